@@ -1,0 +1,219 @@
+//! `check_env`: the environment checker (as SB3's and Gymnasium's), run on a factory so that it
+//! can build fresh instances. Each check reports pass, fail with the reason, or skip.
+
+use rand::Rng as _;
+
+use crate::env::{Env, EnvError, ResetOptions, Step};
+use crate::seed::stream;
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    Pass,
+    Fail(String),
+    Skip(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Check {
+    pub name: &'static str,
+    pub outcome: Outcome,
+}
+
+pub fn all_passed(checks: &[Check]) -> bool {
+    checks.iter().all(|c| !matches!(c.outcome, Outcome::Fail(_)))
+}
+
+fn random_action(env: &dyn Env, rng: &mut crate::seed::Rng) -> Vec<f32> {
+    let s = env.action_space();
+    s.low().iter().zip(s.high()).map(|(&lo, &hi)| lo + (hi - lo) * rng.random::<f32>()).collect()
+}
+
+/// Runs up to `steps` random steps from `reset(seed)`, returning the trajectory.
+fn rollout(env: &mut dyn Env, seed: u64, steps: usize, options: &ResetOptions) -> Result<Vec<Step>, EnvError> {
+    let mut rng = stream(seed, "check-actions");
+    env.reset(Some(seed), options)?;
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        let a = random_action(env, &mut rng);
+        let step = env.step(&a)?;
+        let done = step.done();
+        out.push(step);
+        if done {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+/// Checks an environment built by `make` (already wrapped, e.g. by [`crate::wrappers::standard`]).
+/// `options` is the reset option used throughout (e.g. a context).
+pub fn check_env(make: &dyn Fn() -> Box<dyn Env>, options: &ResetOptions) -> Vec<Check> {
+    let mut checks = Vec::new();
+    let mut push = |name, outcome| checks.push(Check { name, outcome });
+
+    let mut env = make();
+    let (obs_space, act_space) = (env.observation_space().clone(), env.action_space().clone());
+    push(
+        "action space is bounded",
+        if act_space.is_bounded() { Outcome::Pass } else { Outcome::Fail("an action bound is infinite".into()) },
+    );
+    push(
+        "step before reset is an error",
+        match env.step(&vec![0.0; act_space.dim()]) {
+            Err(EnvError::StepBeforeReset) => Outcome::Pass,
+            Err(e) => Outcome::Fail(format!("wrong error: {e}")),
+            Ok(_) => Outcome::Fail("step() before reset() succeeded".into()),
+        },
+    );
+
+    let reset = env.reset(Some(0), options);
+    push(
+        "reset observation has the right shape, is finite and inside the space",
+        match &reset {
+            Err(e) => Outcome::Fail(format!("reset failed: {e}")),
+            Ok((obs, _)) if obs.len() != obs_space.dim() => {
+                Outcome::Fail(format!("{} components, space has {}", obs.len(), obs_space.dim()))
+            }
+            Ok((obs, _)) if !obs.iter().all(|v| v.is_finite()) => Outcome::Fail("non-finite value".into()),
+            Ok((obs, _)) if !obs_space.contains(obs) => Outcome::Fail(format!("outside the space: {obs:?}")),
+            Ok(_) => Outcome::Pass,
+        },
+    );
+
+    // Random steps over a few episodes: shapes, bounds, finiteness and reward = sum of terms.
+    let mut problems = Vec::new();
+    for seed in 0..3u64 {
+        match rollout(&mut *env, seed, 2_000, options) {
+            Err(e) => problems.push(format!("step failed: {e}")),
+            Ok(traj) => {
+                for (t, s) in traj.iter().enumerate() {
+                    if s.obs.len() != obs_space.dim() || !obs_space.contains(&s.obs) {
+                        problems.push(format!("episode {seed} step {t}: observation outside the space"));
+                    }
+                    if !s.reward.is_finite() {
+                        problems.push(format!("episode {seed} step {t}: reward {}", s.reward));
+                    }
+                    if s.info.terms.len() != env.reward_terms().len() {
+                        problems.push(format!(
+                            "episode {seed} step {t}: {} reward terms, reward_terms() names {}",
+                            s.info.terms.len(),
+                            env.reward_terms().len()
+                        ));
+                    }
+                    let sum: f64 = s.info.terms.iter().sum();
+                    if sum != s.reward {
+                        problems.push(format!("episode {seed} step {t}: terms sum to {sum}, reward is {}", s.reward));
+                    }
+                }
+            }
+        }
+        if problems.len() > 5 {
+            break;
+        }
+    }
+    let outcome = if problems.is_empty() {
+        Outcome::Pass
+    } else {
+        Outcome::Fail(problems.into_iter().take(5).collect::<Vec<_>>().join("; "))
+    };
+    push("random steps: observations in the space, finite rewards, reward = sum of its terms", outcome);
+
+    // Same seed, same actions: same trajectory, bit for bit.
+    let a = rollout(&mut *make(), 42, 300, options);
+    let b = rollout(&mut *make(), 42, 300, options);
+    let c = rollout(&mut *make(), 43, 300, options);
+    push(
+        "same seed gives the same trajectory",
+        match (a, b, c) {
+            (Ok(a), Ok(b), Ok(c)) => {
+                if a != b {
+                    Outcome::Fail("two runs with seed 42 differ".into())
+                } else if a == c && !a.is_empty() {
+                    Outcome::Fail("seeds 42 and 43 give the same trajectory: reset ignores the seed".into())
+                } else {
+                    Outcome::Pass
+                }
+            }
+            _ => Outcome::Fail("a rollout failed".into()),
+        },
+    );
+
+    // Truncation at exactly the limit, and step after the end refused.
+    let mut env = make();
+    push(
+        "truncation happens exactly at the time limit",
+        match env.max_episode_steps() {
+            None => Outcome::Skip("no time limit".into()),
+            Some(limit) => {
+                let mut outcome = Outcome::Skip("every try terminated before the limit".into());
+                for seed in 0..20u64 {
+                    match rollout(&mut *env, seed, limit + 10, options) {
+                        Err(e) => {
+                            outcome = Outcome::Fail(format!("step failed: {e}"));
+                            break;
+                        }
+                        Ok(traj) => {
+                            let last = traj.last();
+                            if last.is_some_and(|s| s.terminated) {
+                                continue;
+                            }
+                            let early = traj.iter().position(|s| s.truncated);
+                            outcome = match early {
+                                Some(t) if t + 1 == limit => Outcome::Pass,
+                                Some(t) => Outcome::Fail(format!("truncated after {} steps, limit {limit}", t + 1)),
+                                None => Outcome::Fail(format!("not truncated after {} steps", traj.len())),
+                            };
+                            break;
+                        }
+                    }
+                }
+                outcome
+            }
+        },
+    );
+    let ended = rollout(&mut *env, 7, 100_000, options).is_ok_and(|t| t.last().is_some_and(Step::done));
+    push(
+        "step after the episode ended is an error",
+        match env.step(&vec![0.0; act_space.dim()]) {
+            _ if !ended => Outcome::Skip("no episode ended within 100000 steps".into()),
+            Err(EnvError::StepAfterDone) => Outcome::Pass,
+            Err(e) => Outcome::Fail(format!("wrong error: {e}")),
+            Ok(_) => Outcome::Fail("step() after the end succeeded".into()),
+        },
+    );
+
+    // Saved state restores the exact continuation.
+    let mut env = make();
+    let outcome = (|| -> Result<Outcome, EnvError> {
+        let mut rng = stream(5, "check-actions");
+        env.reset(Some(5), options)?;
+        for _ in 0..3 {
+            let a = random_action(&*env, &mut rng);
+            if env.step(&a)?.done() {
+                return Ok(Outcome::Skip("episode ended within 3 steps".into()));
+            }
+        }
+        let state = env.save_state();
+        let actions: Vec<Vec<f32>> = (0..5).map(|_| random_action(&*env, &mut rng)).collect();
+        let mut run = |env: &mut dyn Env| -> Result<Vec<Step>, EnvError> {
+            let mut out = Vec::new();
+            for a in &actions {
+                let s = env.step(a)?;
+                let done = s.done();
+                out.push(s);
+                if done {
+                    break;
+                }
+            }
+            Ok(out)
+        };
+        let first = run(&mut *env)?;
+        let mut fresh = make();
+        fresh.load_state(&state)?;
+        let second = run(&mut *fresh)?;
+        Ok(if first == second { Outcome::Pass } else { Outcome::Fail("continuations differ".into()) })
+    })()
+    .unwrap_or_else(|e| Outcome::Fail(e.to_string()));
+    push("save_state / load_state restores the exact continuation", outcome);
+    checks
+}

@@ -1,0 +1,315 @@
+//! Run configuration in two stages, as ripgrep does it: a raw config parsed from TOML (every
+//! field defaulted, unknown keys refused) with `--set key=value` overrides applied on top, then
+//! validated once into the typed [`Config`] the rest of the code uses. The resolved raw config
+//! is what a run folder records, so `--config runs/x/config.toml` repeats a run.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("config {source_name}: {message}")]
+    Parse { source_name: String, message: String },
+    #[error("--set {arg}: expected key=value, e.g. --set sac.gamma=0.98")]
+    SetSyntax { arg: String },
+    #[error("--set {key}: {message}")]
+    SetKey { key: String, message: String },
+    #[error("config key {key} = {value}: {message}")]
+    Invalid { key: String, value: String, message: String },
+}
+
+/// The algorithms `train` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    Sac,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Sac => "sac",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawConfig {
+    pub algo: Algo,
+    pub env: EnvConfig,
+    pub sac: SacConfig,
+    pub train: TrainConfig,
+}
+
+impl Default for RawConfig {
+    fn default() -> Self {
+        Self { algo: Algo::Sac, env: EnvConfig::default(), sac: SacConfig::default(), train: TrainConfig::default() }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Environment name, as listed by `sacmoe check-env --help`.
+    pub name: String,
+    /// Overrides the environment's own episode limit (0 keeps the environment's).
+    pub max_episode_steps: usize,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self { name: "pendulum".into(), max_episode_steps: 0 }
+    }
+}
+
+/// SAC's hyper-parameters; defaults are stable-baselines3 2.x's (SPEC §2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Adam step size for actor, critics and log_alpha.
+    pub learning_rate: f64,
+    pub buffer_size: usize,
+    pub batch_size: usize,
+    pub gamma: f64,
+    /// Polyak coefficient: target <- tau * online + (1 - tau) * target.
+    pub tau: f64,
+    /// Environment steps of uniform random actions before learning starts.
+    pub learning_starts: usize,
+    /// Environment steps between gradient phases.
+    pub train_freq: usize,
+    /// Gradient steps per gradient phase.
+    pub gradient_steps: usize,
+    /// Initial entropy coefficient alpha = exp(log_alpha).
+    pub ent_coef_init: f64,
+    /// Target entropy; unset means -dim(A).
+    pub target_entropy: Option<f64>,
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    pub actor_hidden: Vec<usize>,
+    pub critic_hidden: Vec<usize>,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            buffer_size: 1_000_000,
+            batch_size: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            learning_starts: 100,
+            train_freq: 1,
+            gradient_steps: 1,
+            ent_coef_init: 1.0,
+            target_entropy: None,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+            actor_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Total environment steps (`--steps` sets it).
+    pub steps: usize,
+    /// Environment steps between evaluations (0: only at the end).
+    pub eval_every: usize,
+    pub eval_episodes: usize,
+    /// Environment steps between rows of progress.csv.
+    pub log_every: usize,
+    /// Environment steps between checkpoints (0: only at the end).
+    pub checkpoint_every: usize,
+    /// Save the replay buffer beside the checkpoint (needed for an exact resume).
+    pub save_replay: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self { steps: 15_000, eval_every: 5_000, eval_episodes: 5, log_every: 1_000, checkpoint_every: 0, save_replay: true }
+    }
+}
+
+/// The validated configuration. Field meanings are those of [`RawConfig`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    pub raw: RawConfig,
+}
+
+impl std::ops::Deref for Config {
+    type Target = RawConfig;
+    fn deref(&self) -> &RawConfig {
+        &self.raw
+    }
+}
+
+impl RawConfig {
+    /// Parses TOML text; `source_name` names it in errors (a path, or "defaults").
+    pub fn from_toml(text: &str, source_name: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse { source_name: source_name.into(), message: e.to_string() })
+    }
+
+    /// Applies `key=value` overrides (dotted keys, TOML values; a bare word is a string).
+    pub fn with_overrides(&self, sets: &[String]) -> Result<Self, ConfigError> {
+        let mut table = toml::Value::try_from(self).map_err(|e| ConfigError::Parse {
+            source_name: "resolved config".into(),
+            message: e.to_string(),
+        })?;
+        for arg in sets {
+            let (key, value) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax { arg: arg.clone() })?;
+            let key = key.trim();
+            let value = value.trim();
+            let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.to_string()));
+            set_path(&mut table, key, parsed)?;
+            // Deserialise after each override so that the error names the key just set.
+            Self::deserialize(table.clone())
+                .map_err(|e| ConfigError::SetKey { key: key.into(), message: e.to_string() })?;
+        }
+        Self::deserialize(table).map_err(|e| ConfigError::Parse { source_name: "--set".into(), message: e.to_string() })
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Checks every value once; the error names the key and says what is allowed.
+    pub fn validate(self) -> Result<Config, ConfigError> {
+        let bad = |key: &str, value: &dyn std::fmt::Display, message: &str| {
+            Err(ConfigError::Invalid { key: key.into(), value: value.to_string(), message: message.into() })
+        };
+        let s = &self.sac;
+        if !(s.learning_rate > 0.0 && s.learning_rate.is_finite()) {
+            return bad("sac.learning_rate", &s.learning_rate, "must be a positive number");
+        }
+        if s.buffer_size == 0 {
+            return bad("sac.buffer_size", &s.buffer_size, "must be at least 1");
+        }
+        if s.batch_size == 0 {
+            return bad("sac.batch_size", &s.batch_size, "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&s.gamma) {
+            return bad("sac.gamma", &s.gamma, "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&s.tau) {
+            return bad("sac.tau", &s.tau, "must be in [0, 1] (1 copies the critics into the targets)");
+        }
+        if s.train_freq == 0 {
+            return bad("sac.train_freq", &s.train_freq, "must be at least 1");
+        }
+        if !(s.ent_coef_init > 0.0 && s.ent_coef_init.is_finite()) {
+            return bad("sac.ent_coef_init", &s.ent_coef_init, "must be a positive number (alpha = exp(log_alpha))");
+        }
+        if let Some(t) = s.target_entropy {
+            if !t.is_finite() {
+                return bad("sac.target_entropy", &t, "must be finite (leave it unset for -dim(A))");
+            }
+        }
+        if !(s.log_std_min < s.log_std_max) {
+            return bad("sac.log_std_min", &s.log_std_min, "must be below sac.log_std_max");
+        }
+        for (key, widths) in [("sac.actor_hidden", &s.actor_hidden), ("sac.critic_hidden", &s.critic_hidden)] {
+            if widths.contains(&0) {
+                return bad(key, &format!("{widths:?}"), "layer widths must be positive");
+            }
+        }
+        if self.env.name.trim().is_empty() {
+            return bad("env.name", &"\"\"", "must name an environment");
+        }
+        let t = &self.train;
+        if t.steps == 0 {
+            return bad("train.steps", &t.steps, "must be at least 1");
+        }
+        if t.log_every == 0 {
+            return bad("train.log_every", &t.log_every, "must be at least 1");
+        }
+        if t.eval_episodes == 0 {
+            return bad("train.eval_episodes", &t.eval_episodes, "must be at least 1");
+        }
+        Ok(Config { raw: self })
+    }
+}
+
+fn set_path(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), ConfigError> {
+    let mut node = root;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let table = node.as_table_mut().ok_or_else(|| ConfigError::SetKey {
+            key: key.into(),
+            message: format!("{} is not a section", parts[..i].join(".")),
+        })?;
+        if i + 1 == parts.len() {
+            table.insert(part.to_string(), value);
+            return Ok(());
+        }
+        node = table.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    }
+    Err(ConfigError::SetSyntax { arg: key.into() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_sb3s_and_round_trip() {
+        let c = RawConfig::default();
+        assert_eq!((c.sac.batch_size, c.sac.gamma, c.sac.tau, c.sac.learning_starts), (256, 0.99, 0.005, 100));
+        let back = RawConfig::from_toml(&c.to_toml(), "x").unwrap();
+        assert_eq!(back, c);
+        assert_eq!(RawConfig::from_toml("", "empty").unwrap(), c);
+    }
+
+    #[test]
+    fn unknown_keys_are_named() {
+        let err = RawConfig::from_toml("[sac]\ngama = 0.9\n", "my.toml").unwrap_err().to_string();
+        assert!(err.contains("my.toml") && err.contains("gama"), "{err}");
+        let err = RawConfig::default().with_overrides(&["sac.gama=0.9".into()]).unwrap_err().to_string();
+        assert!(err.contains("sac.gama") && err.contains("unknown field"), "{err}");
+        let err = RawConfig::default().with_overrides(&["nosuch.x=1".into()]).unwrap_err().to_string();
+        assert!(err.contains("nosuch"), "{err}");
+    }
+
+    #[test]
+    fn wrong_types_are_named() {
+        let err = RawConfig::from_toml("[sac]\nbatch_size = \"big\"\n", "c.toml").unwrap_err().to_string();
+        assert!(err.contains("batch_size"), "{err}");
+        let err = RawConfig::default().with_overrides(&["sac.batch_size=big".into()]).unwrap_err().to_string();
+        assert!(err.contains("sac.batch_size"), "{err}");
+        assert!(matches!(
+            RawConfig::default().with_overrides(&["sac.batch_size".into()]),
+            Err(ConfigError::SetSyntax { .. })
+        ));
+    }
+
+    #[test]
+    fn overrides_apply() {
+        let c = RawConfig::default()
+            .with_overrides(&["sac.gamma=0.98".into(), "env.name=identity".into(), "sac.actor_hidden=[64, 64]".into()])
+            .unwrap();
+        assert_eq!(c.sac.gamma, 0.98);
+        assert_eq!(c.env.name, "identity");
+        assert_eq!(c.sac.actor_hidden, vec![64, 64]);
+    }
+
+    #[test]
+    fn impossible_values_are_named() {
+        for (set, key) in [
+            ("sac.gamma=1.5", "sac.gamma"),
+            ("sac.tau=-0.1", "sac.tau"),
+            ("sac.batch_size=0", "sac.batch_size"),
+            ("sac.learning_rate=0", "sac.learning_rate"),
+            ("sac.log_std_min=3", "sac.log_std_min"),
+            ("sac.critic_hidden=[256, 0]", "sac.critic_hidden"),
+            ("train.steps=0", "train.steps"),
+        ] {
+            let err = RawConfig::default().with_overrides(&[set.into()]).unwrap().validate().unwrap_err().to_string();
+            assert!(err.contains(key), "{set}: {err}");
+        }
+    }
+}

@@ -1,0 +1,151 @@
+//! The files a run writes, in formats other tools already read: `progress.csv` with
+//! stable-baselines3's column names, `monitor.csv` in SB3's Monitor format (a `#{json}` line,
+//! then `r,l,t`), and `eval.csv`. All are appended to, flushed after every row, and can be cut
+//! back to a known row count when a run resumes from a checkpoint.
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, fsync, rename.
+/// A reader sees the old file or the new one, never a torn one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
+}
+
+/// Keeps the first `lines` lines of a text file (used when resuming: rows written after the
+/// checkpoint was taken are dropped, so a resumed run's logs equal an uninterrupted run's).
+pub fn truncate_lines(path: &Path, lines: usize) -> std::io::Result<()> {
+    let f = File::open(path)?;
+    let mut keep = 0u64;
+    let mut reader = BufReader::new(f);
+    let mut buf = String::new();
+    for _ in 0..lines {
+        buf.clear();
+        let n = reader.read_line(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        keep += n as u64;
+    }
+    OpenOptions::new().write(true).open(path)?.set_len(keep)
+}
+
+/// A CSV file with a fixed header, appended row by row.
+pub struct CsvLog {
+    path: PathBuf,
+    file: File,
+    columns: Vec<String>,
+    lines: usize,
+}
+
+impl CsvLog {
+    /// Creates the file with `header_lines` (e.g. the monitor's `#{...}` line) and the column row.
+    pub fn create(path: &Path, header_lines: &[String], columns: &[&str]) -> std::io::Result<Self> {
+        let mut file = File::create(path)?;
+        for h in header_lines {
+            writeln!(file, "{h}")?;
+        }
+        writeln!(file, "{}", columns.join(","))?;
+        file.flush()?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            file,
+            columns: columns.iter().map(|c| c.to_string()).collect(),
+            lines: header_lines.len() + 1,
+        })
+    }
+
+    /// Reopens a log for appending after cutting it back to `lines` lines.
+    pub fn resume(path: &Path, columns: &[&str], lines: usize) -> std::io::Result<Self> {
+        truncate_lines(path, lines)?;
+        let file = OpenOptions::new().append(true).open(path)?;
+        Ok(Self { path: path.to_path_buf(), file, columns: columns.iter().map(|c| c.to_string()).collect(), lines })
+    }
+
+    pub fn columns(&self) -> &[String] {
+        &self.columns
+    }
+
+    /// Lines written so far, headers included (stored in checkpoints).
+    pub fn lines(&self) -> usize {
+        self.lines
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Appends one row; `values` are in column order, `None` leaves the cell empty.
+    pub fn row(&mut self, values: &[Option<f64>]) -> std::io::Result<()> {
+        debug_assert_eq!(values.len(), self.columns.len());
+        let cells: Vec<String> = values.iter().map(|v| v.map(format_number).unwrap_or_default()).collect();
+        writeln!(self.file, "{}", cells.join(","))?;
+        self.file.flush()?;
+        self.lines += 1;
+        Ok(())
+    }
+}
+
+/// Integers print without a decimal point; everything else with the shortest exact form.
+pub fn format_number(v: f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v}")
+    }
+}
+
+/// Reads a CSV log back as column names and rows of optional numbers (for tests and tools).
+pub fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<Option<f64>>>), csv::Error> {
+    let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).from_path(path)?;
+    let columns = reader.headers()?.iter().map(str::to_string).collect();
+    let mut rows = Vec::new();
+    for rec in reader.records() {
+        rows.push(rec?.iter().map(|c| c.parse::<f64>().ok()).collect());
+    }
+    Ok((columns, rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_log_writes_reads_and_resumes() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("monitor.csv");
+        let mut log = CsvLog::create(&p, &["#{\"t_start\": 0}".into()], &["r", "l", "t"]).unwrap();
+        log.row(&[Some(-1.5), Some(200.0), Some(0.25)]).unwrap();
+        let keep = log.lines();
+        log.row(&[Some(2.0), None, Some(1.0)]).unwrap();
+        drop(log);
+        let (cols, rows) = read_csv(&p).unwrap();
+        assert_eq!(cols, vec!["r", "l", "t"]);
+        assert_eq!(rows, vec![vec![Some(-1.5), Some(200.0), Some(0.25)], vec![Some(2.0), None, Some(1.0)]]);
+        let mut log = CsvLog::resume(&p, &["r", "l", "t"], keep).unwrap();
+        log.row(&[Some(3.0), Some(1.0), Some(2.0)]).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(text, "#{\"t_start\": 0}\nr,l,t\n-1.5,200,0.25\n3,1,2\n");
+    }
+
+    #[test]
+    fn atomic_write_replaces_whole_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.bin");
+        write_atomic(&p, b"first").unwrap();
+        write_atomic(&p, b"second").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"second");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left behind");
+    }
+}

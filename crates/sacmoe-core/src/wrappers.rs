@@ -1,0 +1,222 @@
+//! Wrappers, as in Gymnasium: order enforcing (no step before reset or after the end), a
+//! finiteness check that says who produced a NaN, the time limit, and episode statistics.
+//! [`standard`] stacks them the way every sacmoe environment is used.
+
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use crate::env::{state_from_json, state_to_json, Env, EnvError, EpisodeSummary, Info, ResetOptions, Step};
+use crate::space::BoxSpace;
+
+/// Wraps an environment with, from the inside out: the finiteness check, the time limit (the
+/// env's own unless `max_episode_steps` overrides it), episode statistics and order enforcing
+/// (outermost, so that it sees the time limit's truncation).
+pub fn standard<E: Env + 'static>(env: E, max_episode_steps: Option<usize>) -> Box<dyn Env> {
+    let limit = max_episode_steps.or(env.max_episode_steps());
+    let inner: Box<dyn Env> = match limit {
+        Some(limit) => Box::new(TimeLimit::new(FiniteCheck::new(env), limit)),
+        None => Box::new(FiniteCheck::new(env)),
+    };
+    Box::new(OrderEnforcing::new(EpisodeStats::new(inner)))
+}
+
+macro_rules! delegate_spaces {
+    () => {
+        fn observation_space(&self) -> &BoxSpace {
+            self.env.observation_space()
+        }
+        fn action_space(&self) -> &BoxSpace {
+            self.env.action_space()
+        }
+        fn reward_terms(&self) -> &[&'static str] {
+            self.env.reward_terms()
+        }
+    };
+}
+
+/// Refuses `step` before the first `reset` and after the episode has ended.
+pub struct OrderEnforcing<E> {
+    env: E,
+    state: Phase,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+enum Phase {
+    NeedsReset,
+    Running,
+    Done,
+}
+
+impl<E: Env> OrderEnforcing<E> {
+    pub fn new(env: E) -> Self {
+        Self { env, state: Phase::NeedsReset }
+    }
+}
+
+impl<E: Env> Env for OrderEnforcing<E> {
+    delegate_spaces!();
+    fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+        let out = self.env.reset(seed, options)?;
+        self.state = Phase::Running;
+        Ok(out)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        match self.state {
+            Phase::NeedsReset => return Err(EnvError::StepBeforeReset),
+            Phase::Done => return Err(EnvError::StepAfterDone),
+            Phase::Running => {}
+        }
+        let expected = self.env.action_space().dim();
+        if action.len() != expected {
+            return Err(EnvError::ActionShape { expected, got: action.len() });
+        }
+        let step = self.env.step(action)?;
+        if step.done() {
+            self.state = Phase::Done;
+        }
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        self.env.max_episode_steps()
+    }
+    fn save_state(&self) -> serde_json::Value {
+        json!({ "phase": state_to_json(&self.state), "env": self.env.save_state() })
+    }
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.state = state_from_json(&state["phase"])?;
+        self.env.load_state(&state["env"])
+    }
+}
+
+/// Checks that actions going in and observations and rewards coming out are finite, and says
+/// which side is to blame.
+pub struct FiniteCheck<E> {
+    env: E,
+}
+
+impl<E: Env> FiniteCheck<E> {
+    pub fn new(env: E) -> Self {
+        Self { env }
+    }
+}
+
+fn first_non_finite(xs: &[f32]) -> Option<(usize, f64)> {
+    xs.iter().position(|v| !v.is_finite()).map(|i| (i, f64::from(xs[i])))
+}
+
+fn check_obs(obs: &[f32]) -> Result<(), EnvError> {
+    match first_non_finite(obs) {
+        Some((index, value)) => Err(EnvError::NonFinite { what: "observation", blame: "the environment", index, value }),
+        None => Ok(()),
+    }
+}
+
+impl<E: Env> Env for FiniteCheck<E> {
+    delegate_spaces!();
+    fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+        let (obs, info) = self.env.reset(seed, options)?;
+        check_obs(&obs)?;
+        Ok((obs, info))
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        if let Some((index, value)) = first_non_finite(action) {
+            return Err(EnvError::NonFinite { what: "action", blame: "the policy", index, value });
+        }
+        let step = self.env.step(action)?;
+        check_obs(&step.obs)?;
+        if !step.reward.is_finite() {
+            return Err(EnvError::NonFinite { what: "reward", blame: "the environment", index: 0, value: step.reward });
+        }
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        self.env.max_episode_steps()
+    }
+    fn save_state(&self) -> serde_json::Value {
+        self.env.save_state()
+    }
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.env.load_state(state)
+    }
+}
+
+/// Truncates an episode after exactly `limit` steps (unless it terminated on that step).
+pub struct TimeLimit<E> {
+    env: E,
+    limit: usize,
+    elapsed: usize,
+}
+
+impl<E: Env> TimeLimit<E> {
+    pub fn new(env: E, limit: usize) -> Self {
+        Self { env, limit, elapsed: 0 }
+    }
+}
+
+impl<E: Env> Env for TimeLimit<E> {
+    delegate_spaces!();
+    fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+        self.elapsed = 0;
+        self.env.reset(seed, options)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        let mut step = self.env.step(action)?;
+        self.elapsed += 1;
+        if self.elapsed >= self.limit {
+            step.truncated = true;
+        }
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        Some(self.limit)
+    }
+    fn save_state(&self) -> serde_json::Value {
+        json!({ "elapsed": self.elapsed, "env": self.env.save_state() })
+    }
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.elapsed = state_from_json(&state["elapsed"])?;
+        self.env.load_state(&state["env"])
+    }
+}
+
+/// Accumulates the episode's return and length and reports them in the last step's info.
+pub struct EpisodeStats<E> {
+    env: E,
+    ret: f64,
+    len: usize,
+}
+
+impl<E: Env> EpisodeStats<E> {
+    pub fn new(env: E) -> Self {
+        Self { env, ret: 0.0, len: 0 }
+    }
+}
+
+impl<E: Env> Env for EpisodeStats<E> {
+    delegate_spaces!();
+    fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+        self.ret = 0.0;
+        self.len = 0;
+        self.env.reset(seed, options)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        let mut step = self.env.step(action)?;
+        self.ret += step.reward;
+        self.len += 1;
+        if step.done() {
+            step.info.episode = Some(EpisodeSummary { ret: self.ret, len: self.len });
+        }
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        self.env.max_episode_steps()
+    }
+    fn save_state(&self) -> serde_json::Value {
+        json!({ "ret": self.ret, "len": self.len, "env": self.env.save_state() })
+    }
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.ret = state_from_json(&state["ret"])?;
+        self.len = state_from_json(&state["len"])?;
+        self.env.load_state(&state["env"])
+    }
+}
