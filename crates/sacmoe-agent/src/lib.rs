@@ -1,1 +1,16 @@
-pub fn f() {}
+//! SAC on libtorch (tch): parameter stores, Adam, the actor and critics, the squashed Gaussian,
+//! the gradient step, checkpoints, the training loop and evaluation. The only sacmoe crate that
+//! depends on the tensor library.
+
+pub mod adam;
+pub mod checkpoint;
+pub mod device;
+pub mod eval;
+pub mod gaussian;
+pub mod nets;
+pub mod params;
+pub mod sac;
+pub mod train;
+pub mod update;
+
+pub use sac::Sac;

@@ -1,1 +1,228 @@
-fn main() {}
+//! `sacmoe`: train, evaluate and check environments from the command line. A thin layer over
+//! the library crates; every error is printed as its chain and exits with code 2.
+
+mod bench;
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use sacmoe_agent::device::{parse_device, set_threads};
+use sacmoe_agent::eval::evaluate;
+use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env, Progress, RunOptions};
+use sacmoe_core::check::{all_passed, check_env, Outcome};
+use sacmoe_core::config::RawConfig;
+use sacmoe_core::ResetOptions;
+
+#[derive(Parser)]
+#[command(name = "sacmoe", version, about = "SAC and SAC-MoE for hybrid dynamical systems with latent modes")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train an agent; writes a run folder (config, logs, checkpoint).
+    Train(TrainArgs),
+    /// Evaluate a trained run with deterministic actions.
+    Eval(EvalArgs),
+    /// Check that an environment keeps the API's promises (spaces, seeding, reward terms, limits).
+    CheckEnv {
+        /// Environment name (pendulum, identity).
+        #[arg(long)]
+        env: String,
+    },
+    /// Benchmark training speed (and, with --peers, stable-baselines3's in the same run).
+    Bench(bench::BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Environment name (pendulum, identity); overrides env.name of the config.
+    #[arg(long)]
+    env: Option<String>,
+    /// Algorithm (sac); overrides algo of the config.
+    #[arg(long)]
+    algo: Option<String>,
+    /// TOML config file; every key is optional (see configs/).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. --set sac.gamma=0.98 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Total environment steps (train.steps).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Run seed: every random stream is derived from it.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run folder to create.
+    #[arg(long, required_unless_present = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its checkpoint (to --steps, or its configured total).
+    #[arg(long, conflicts_with_all = ["env", "algo", "config", "sets", "out"])]
+    resume: Option<PathBuf>,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// libtorch threads (results are bit-identical for a given count).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Run folder written by `sacmoe train`.
+    #[arg(long)]
+    run: PathBuf,
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Print one JSON object (mean_return, std_return, mean_length, returns, lengths).
+    #[arg(long)]
+    json: bool,
+    /// Evaluation seed (episode i starts from a seed derived from it, the same for every policy).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("sacmoe: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Train(args) => cmd_train(args),
+        Command::Eval(args) => cmd_eval(args),
+        Command::CheckEnv { env } => cmd_check_env(&env),
+        Command::Bench(args) => bench::run(args),
+    }
+}
+
+fn command_line() -> String {
+    std::env::args().map(|a| if a.contains(' ') { format!("{a:?}") } else { a }).collect::<Vec<_>>().join(" ")
+}
+
+fn progress_bar(total: usize) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps  {per_sec}  eta {eta}  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
+    let device = parse_device(&args.device)?;
+    if args.threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let bar_cell = std::cell::RefCell::new(None::<ProgressBar>);
+    let mut on_progress = |p: Progress| {
+        let mut bar = bar_cell.borrow_mut();
+        let bar = bar.get_or_insert_with(|| progress_bar(p.total));
+        bar.set_position(p.step as u64);
+        if let Some(r) = p.recent_return {
+            bar.set_message(format!("ep_rew_mean {r:.1}"));
+        }
+    };
+    let summary = if let Some(run) = args.resume {
+        let opts = RunOptions { out: run.clone(), seed: 0, device, threads: args.threads, command_line: command_line() };
+        train::resume(opts, args.steps, &mut on_progress).with_context(|| format!("resuming {}", run.display()))?
+    } else {
+        let out = args.out.context("--out is required")?;
+        let mut raw = match &args.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+                RawConfig::from_toml(&text, &p.display().to_string())?
+            }
+            None => RawConfig::default(),
+        };
+        let mut sets = Vec::new();
+        if let Some(env) = &args.env {
+            sets.push(format!("env.name={env:?}"));
+        }
+        if let Some(algo) = &args.algo {
+            sets.push(format!("algo={algo:?}"));
+        }
+        if let Some(steps) = args.steps {
+            sets.push(format!("train.steps={steps}"));
+        }
+        sets.extend(args.sets.iter().cloned());
+        raw = raw.with_overrides(&sets)?;
+        let cfg = raw.validate()?;
+        make_env(&cfg)?; // fail on a bad env name before creating the run folder
+        let opts = RunOptions { out: out.clone(), seed: args.seed, device, threads: args.threads, command_line: command_line() };
+        train::train(cfg, opts, &mut on_progress)?
+    };
+    if let Some(bar) = bar_cell.borrow_mut().take() {
+        bar.finish_and_clear();
+    }
+    let ev = summary.final_eval.as_ref();
+    eprintln!(
+        "trained {} steps ({} episodes) in {:.1} s ({:.0} steps/s); final evaluation: mean return {}",
+        summary.steps,
+        summary.episodes,
+        summary.elapsed_s,
+        summary.steps as f64 / summary.elapsed_s.max(1e-9),
+        ev.map(|e| format!("{:.2} +- {:.2}", e.mean_return, e.std_return)).unwrap_or_else(|| "n/a".into())
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn cmd_eval(args: EvalArgs) -> Result<ExitCode> {
+    let device = parse_device(&args.device)?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    set_threads(1);
+    let (cfg, sac, _) = load_agent(&args.run, device)?;
+    let mut env = make_env(&cfg)?;
+    let mut policy = |obs: &[f32]| sac.act(obs, None);
+    let res = evaluate(&mut *env, &mut policy, args.episodes, eval_seed_base(args.seed), &ResetOptions::default())?;
+    if args.json {
+        println!("{}", serde_json::to_string(&res)?);
+    } else {
+        println!(
+            "{}: {} episodes, mean return {:.2} +- {:.2}, mean length {:.1}",
+            args.run.display(),
+            args.episodes,
+            res.mean_return,
+            res.std_return,
+            res.mean_length
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn cmd_check_env(name: &str) -> Result<ExitCode> {
+    sacmoe_envs::make(name, None)?;
+    let make = || sacmoe_envs::make(name, None).expect("checked above");
+    let checks = check_env(&make, &ResetOptions::default());
+    for c in &checks {
+        match &c.outcome {
+            Outcome::Pass => println!("pass  {}", c.name),
+            Outcome::Skip(why) => println!("skip  {} ({why})", c.name),
+            Outcome::Fail(why) => println!("FAIL  {}: {why}", c.name),
+        }
+    }
+    let ok = all_passed(&checks);
+    println!("{name}: {}", if ok { "all checks passed" } else { "some checks failed" });
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

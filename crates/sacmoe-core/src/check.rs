@@ -195,7 +195,7 @@ pub fn check_env(make: &dyn Fn() -> Box<dyn Env>, options: &ResetOptions) -> Vec
         }
         let state = env.save_state();
         let actions: Vec<Vec<f32>> = (0..5).map(|_| random_action(&*env, &mut rng)).collect();
-        let mut run = |env: &mut dyn Env| -> Result<Vec<Step>, EnvError> {
+        let run = |env: &mut dyn Env| -> Result<Vec<Step>, EnvError> {
             let mut out = Vec::new();
             for a in &actions {
                 let s = env.step(a)?;

@@ -218,7 +218,7 @@ impl ReplayBuffer {
         }
         let mut buf = Self::new(obs_dim, act_dim, capacity);
         let mut r = &body[52..];
-        let mut f32s = |n: usize, r: &mut &[u8]| -> Vec<f32> {
+        let f32s = |n: usize, r: &mut &[u8]| -> Vec<f32> {
             let mut out = vec![0.0f32; n];
             for v in out.iter_mut() {
                 let mut b = [0u8; 4];

@@ -1,0 +1,170 @@
+//! Parameters of one network, stored in one flat tensor with each weight and bias a view into
+//! it. The optimiser and the Polyak update then work on a single tensor (a handful of kernel
+//! calls per network instead of a handful per layer), and a checkpoint is one array per network.
+//!
+//! Initialisation is PyTorch's `nn.Linear` default (weight and bias uniform in
+//! ±1/sqrt(fan_in)), drawn from the run's `init` ChaCha stream so that it is the same on every
+//! machine and device.
+
+use rand::Rng as _;
+use tch::{Device, Kind, Tensor};
+
+use sacmoe_core::seed::Rng;
+
+pub struct ParamStore {
+    flat: Tensor,
+    names: Vec<String>,
+    views: Vec<Tensor>,
+}
+
+/// Collects parameter shapes and initial values, then lays them out in one tensor.
+#[derive(Default)]
+pub struct ParamBuilder {
+    names: Vec<String>,
+    shapes: Vec<Vec<i64>>,
+    values: Vec<f32>,
+}
+
+/// Handles into a [`ParamBuilder`], resolved to tensors by [`ParamStore::get`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ParamId(usize);
+
+impl ParamBuilder {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn add(&mut self, name: String, shape: Vec<i64>, values: impl IntoIterator<Item = f32>) -> ParamId {
+        let before = self.values.len();
+        self.values.extend(values);
+        debug_assert_eq!(self.values.len() - before, shape.iter().product::<i64>() as usize);
+        self.names.push(name);
+        self.shapes.push(shape);
+        ParamId(self.names.len() - 1)
+    }
+
+    /// A linear layer `in -> out` (weight `[out, in]`, bias `[out]`) with PyTorch's default init.
+    pub fn linear(&mut self, name: &str, inp: usize, out: usize, rng: &mut Rng) -> (ParamId, ParamId) {
+        let bound = 1.0 / (inp as f32).sqrt();
+        let w = self.add(
+            format!("{name}.weight"),
+            vec![out as i64, inp as i64],
+            (0..inp * out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>(),
+        );
+        let b = self.add(format!("{name}.bias"), vec![out as i64], (0..out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>());
+        (w, b)
+    }
+
+    /// A parameter with given values (e.g. log_alpha).
+    pub fn value(&mut self, name: &str, shape: &[i64], values: &[f32]) -> ParamId {
+        self.add(name.to_string(), shape.to_vec(), values.iter().copied())
+    }
+
+    pub fn build(self, device: Device) -> ParamStore {
+        let flat = Tensor::from_slice(&self.values).to_device(device);
+        let mut views = Vec::with_capacity(self.shapes.len());
+        let mut offset = 0i64;
+        for shape in &self.shapes {
+            let n: i64 = shape.iter().product();
+            // A view of a tensor that does not require grad is a leaf, so it can require grad
+            // itself; in-place updates of `flat` (under no_grad) show through every view.
+            let v = flat.narrow(0, offset, n).view(shape.as_slice()).set_requires_grad(true);
+            views.push(v);
+            offset += n;
+        }
+        ParamStore { flat, names: self.names, views }
+    }
+}
+
+impl ParamStore {
+    pub fn get(&self, id: ParamId) -> &Tensor {
+        &self.views[id.0]
+    }
+
+    pub fn params(&self) -> &[Tensor] {
+        &self.views
+    }
+
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// The flat parameter vector (no grad). Writes to it change every view.
+    pub fn flat(&self) -> &Tensor {
+        &self.flat
+    }
+
+    pub fn numel(&self) -> usize {
+        self.flat.numel()
+    }
+
+    /// Concatenates per-parameter gradients into one flat gradient.
+    pub fn flatten_grads(&self, grads: &[Tensor]) -> Tensor {
+        let parts: Vec<Tensor> = grads.iter().map(|g| g.reshape([-1])).collect();
+        Tensor::cat(&parts, 0)
+    }
+
+    /// Copies the values into a host vector (for checkpoints and tests).
+    pub fn to_vec(&self) -> Vec<f32> {
+        tensor_to_vec(&self.flat)
+    }
+
+    /// Overwrites every value (shapes must match).
+    pub fn load(&self, values: &[f32]) -> Result<(), String> {
+        if values.len() != self.numel() {
+            return Err(format!("{} values, the network has {}", values.len(), self.numel()));
+        }
+        tch::no_grad(|| {
+            let src = Tensor::from_slice(values).to_device(self.flat.device());
+            let mut flat = self.flat.shallow_clone();
+            flat.copy_(&src);
+        });
+        Ok(())
+    }
+
+    /// A second store with the same layout and a copy of the values (for target networks).
+    pub fn duplicate(&self) -> ParamStore {
+        let flat = tch::no_grad(|| self.flat.copy());
+        let mut offset = 0i64;
+        let views = self
+            .views
+            .iter()
+            .map(|v| {
+                let n = v.numel() as i64;
+                let w = flat.narrow(0, offset, n).view(v.size().as_slice());
+                offset += n;
+                w
+            })
+            .collect();
+        ParamStore { flat, names: self.names.clone(), views }
+    }
+}
+
+pub fn tensor_to_vec(t: &Tensor) -> Vec<f32> {
+    let t = t.to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]);
+    let n = t.numel();
+    let mut out = vec![0.0f32; n];
+    t.copy_data(&mut out, n);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sacmoe_core::seed::stream;
+
+    #[test]
+    fn views_share_the_flat_storage() {
+        let mut b = ParamBuilder::new();
+        let (w, bias) = b.linear("fc", 3, 2, &mut stream(0, "init"));
+        let store = b.build(Device::Cpu);
+        assert_eq!(store.numel(), 8);
+        assert_eq!(store.get(w).size(), vec![2, 3]);
+        assert!(store.get(w).requires_grad() && store.get(w).is_leaf());
+        let all = store.to_vec();
+        assert!(all.iter().all(|v| v.abs() <= 1.0 / 3f32.sqrt()));
+        store.load(&[1.0; 8]).unwrap();
+        assert_eq!(tensor_to_vec(store.get(bias)), vec![1.0, 1.0]);
+        assert!(store.load(&[1.0; 7]).is_err());
+    }
+}

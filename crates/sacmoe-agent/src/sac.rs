@@ -1,0 +1,109 @@
+//! The SAC agent: actor, twin critic and its Polyak target, the entropy temperature, their
+//! optimisers, and acting. The gradient step itself is in [`crate::update`].
+
+use rand_distr::{Distribution, StandardNormal};
+use tch::{Device, Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::nets::{Actor, TwinCritic};
+use crate::params::{tensor_to_vec, ParamBuilder, ParamStore};
+use sacmoe_core::config::SacConfig;
+use sacmoe_core::seed::Rng;
+
+pub struct Sac {
+    pub cfg: SacConfig,
+    pub device: Device,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub actor: Actor,
+    pub critic: TwinCritic,
+    pub critic_target: ParamStore,
+    /// `log_alpha`, one value.
+    pub log_alpha: ParamStore,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
+    pub alpha_opt: Adam,
+    pub target_entropy: f64,
+    pub n_updates: u64,
+}
+
+/// Standard-normal noise `[rows, cols]` from a named host stream, uploaded to `device`. All
+/// randomness of updates and rollouts comes from such streams, never from torch's generator.
+pub fn normal(rng: &mut Rng, rows: usize, cols: usize, device: Device) -> Tensor {
+    let v: Vec<f32> = (0..rows * cols).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_slice(&v).view([rows as i64, cols as i64]).to_device(device)
+}
+
+impl Sac {
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: &SacConfig, init_rng: &mut Rng, device: Device) -> Self {
+        let actor = Actor::new(obs_dim, act_dim, &cfg.actor_hidden, (cfg.log_std_min, cfg.log_std_max), init_rng, device);
+        let critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device);
+        let critic_target = critic.params.duplicate();
+        let mut b = ParamBuilder::new();
+        b.value("log_alpha", &[1], &[cfg.ent_coef_init.ln() as f32]);
+        let log_alpha = b.build(device);
+        let lr = cfg.learning_rate;
+        Self {
+            actor_opt: Adam::new(actor.params.flat(), lr),
+            critic_opt: Adam::new(critic.params.flat(), lr),
+            alpha_opt: Adam::new(log_alpha.flat(), lr),
+            target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
+            cfg: cfg.clone(),
+            device,
+            obs_dim,
+            act_dim,
+            actor,
+            critic,
+            critic_target,
+            log_alpha,
+            n_updates: 0,
+        }
+    }
+
+    pub fn alpha(&self) -> f64 {
+        f64::from(tensor_to_vec(self.log_alpha.flat())[0]).exp()
+    }
+
+    /// The action in `[-1, 1]^A` for one observation: `tanh(mean)` when `noise` is `None`
+    /// (evaluation), else a sample with noise drawn from the given stream (rollouts).
+    pub fn act(&self, obs: &[f32], noise: Option<&mut Rng>) -> Vec<f32> {
+        let (mean, log_std) = tch::no_grad(|| {
+            let x = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_device(self.device);
+            let (m, s) = self.actor.forward(&x);
+            (tensor_to_vec(&m), tensor_to_vec(&s))
+        });
+        match noise {
+            None => mean.iter().map(|m| m.tanh()).collect(),
+            Some(rng) => mean
+                .iter()
+                .zip(&log_std)
+                .map(|(&m, &ls)| {
+                    let e: f32 = StandardNormal.sample(rng);
+                    (m + ls.exp() * e).tanh()
+                })
+                .collect(),
+        }
+    }
+
+    /// Deterministic actions for a batch `[B, obs_dim]` (row-major) -> `[B, act_dim]`.
+    pub fn act_batch(&self, obs: &[f32]) -> Vec<f32> {
+        tch::no_grad(|| {
+            let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_device(self.device);
+            tensor_to_vec(&self.actor.forward(&x).0.tanh())
+        })
+    }
+
+    /// Multiply-adds of one gradient step at batch size `b` (matrix products only): forward
+    /// and backward of every network pass the update makes. Used for the GFLOP/s figure.
+    pub fn update_macs(&self, b: usize) -> usize {
+        let (a, q) = (self.actor.macs(), self.critic.macs());
+        // actor on s (fwd + bwd through weights and inputs, ~3x), actor on s' (fwd),
+        // target critics (fwd), critics on (s, a) (fwd + weight bwd, ~2x + input-free first
+        // layer), critics on (s, a_pi) (fwd + input bwd, ~2x).
+        b * (3 * a + a + q + 2 * q + 2 * q)
+    }
+
+    pub fn kind(&self) -> Kind {
+        Kind::Float
+    }
+}

@@ -1,0 +1,495 @@
+//! The training loop and the run folder.
+//!
+//! A run folder holds `config.toml` (the resolved config), `command.txt`, `meta.json` (version,
+//! seed, threads, device), `progress.csv`, `monitor.csv`, `eval.csv`, `checkpoint.ckpt` and the
+//! replay buffer the checkpoint names. Resuming restores everything the loop depends on (agent,
+//! optimisers, buffer, every RNG stream, the environment mid-episode, the log files cut back to
+//! the checkpoint), so a resumed run writes the same rows as an uninterrupted one.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rand::Rng as _;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::checkpoint::{Checkpoint, CheckpointError};
+use crate::eval::{evaluate, EvalResult};
+use crate::sac::Sac;
+use crate::update::{DeviceBatch, UpdateStats};
+use sacmoe_core::config::{Config, ConfigError, RawConfig};
+use sacmoe_core::logs::CsvLog;
+use sacmoe_core::replay::{Batch, ReplayBuffer, ReplayError};
+use sacmoe_core::seed::{self, streams, Rng};
+use sacmoe_core::{Env, EnvError, ResetOptions};
+
+pub const PROGRESS_COLUMNS: &[&str] = &[
+    "time/total_timesteps",
+    "time/episodes",
+    "time/fps",
+    "time/time_elapsed",
+    "rollout/ep_rew_mean",
+    "rollout/ep_len_mean",
+    "train/actor_loss",
+    "train/critic_loss",
+    "train/ent_coef",
+    "train/ent_coef_loss",
+    "train/learning_rate",
+    "train/n_updates",
+];
+/// Columns of progress.csv that depend on wall time (excluded from determinism comparisons).
+pub const TIME_COLUMNS: &[&str] = &["time/fps", "time/time_elapsed"];
+pub const EVAL_COLUMNS: &[&str] = &["time/total_timesteps", "eval/mean_reward", "eval/std_reward", "eval/mean_ep_length"];
+pub const MONITOR_COLUMNS: &[&str] = &["r", "l", "t"];
+
+pub const CHECKPOINT_FILE: &str = "checkpoint.ckpt";
+
+#[derive(Debug, Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error("environment: {0}")]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Make(#[from] sacmoe_envs::MakeError),
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("run folder {0} already holds a run; continue it with `sacmoe train --resume {0}` or pick another --out")]
+    RunExists(String),
+    #[error("{0}")]
+    Resume(String),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.display().to_string(), source }
+}
+
+/// How to run, beside the config: where, with which seed, on what.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub out: PathBuf,
+    pub seed: u64,
+    pub device: tch::Device,
+    pub threads: usize,
+    /// The command line, recorded in the run folder.
+    pub command_line: String,
+}
+
+/// What the loop reports as it goes (drives the progress bar).
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    pub step: usize,
+    pub total: usize,
+    pub recent_return: Option<f64>,
+}
+
+/// Everything the loop carries between steps, saved in checkpoints.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LoopState {
+    seed: u64,
+    steps: usize,
+    episodes: usize,
+    exploration: Rng,
+    policy: Rng,
+    update: Rng,
+    buffer: Rng,
+    env: serde_json::Value,
+    obs: Vec<f32>,
+    /// (return, length) of the last 100 episodes, for rollout/ep_rew_mean.
+    recent: VecDeque<(f64, usize)>,
+    progress_lines: usize,
+    monitor_lines: usize,
+    eval_lines: usize,
+    replay_file: Option<String>,
+    /// The last update's losses (actor, critic, ent_coef, ent_coef_loss).
+    last_losses: Option<(f64, f64, f64, f64)>,
+}
+
+/// The result of a training run.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub steps: usize,
+    pub episodes: usize,
+    pub final_eval: Option<EvalResult>,
+    pub elapsed_s: f64,
+}
+
+/// Builds the environment of a config.
+pub fn make_env(cfg: &RawConfig) -> Result<Box<dyn Env>, TrainError> {
+    let limit = (cfg.env.max_episode_steps > 0).then_some(cfg.env.max_episode_steps);
+    Ok(sacmoe_envs::make(&cfg.env.name, limit)?)
+}
+
+/// Seed of the first evaluation episode; evaluation episode `i` uses `base + i`.
+pub fn eval_seed_base(seed: u64) -> u64 {
+    seed::stream(seed, streams::EVAL).random()
+}
+
+struct Trainer {
+    cfg: Config,
+    opts: RunOptions,
+    env: Box<dyn Env>,
+    eval_env: Box<dyn Env>,
+    sac: Sac,
+    buffer: ReplayBuffer,
+    st: LoopState,
+    progress: CsvLog,
+    monitor: CsvLog,
+    eval: CsvLog,
+    batch: Batch,
+    last: Option<UpdateStats>,
+    started: Instant,
+    steps_at_start: usize,
+    t_start: f64,
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}
+
+/// Trains from scratch into `opts.out` (which must not hold a run yet).
+pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
+    let out = opts.out.clone();
+    if out.join(CHECKPOINT_FILE).exists() || out.join("progress.csv").exists() {
+        return Err(TrainError::RunExists(out.display().to_string()));
+    }
+    std::fs::create_dir_all(&out).map_err(io(&out))?;
+    crate::device::set_threads(opts.threads);
+    tch::manual_seed(opts.seed as i64);
+
+    let mut env = make_env(&cfg)?;
+    let eval_env = make_env(&cfg)?;
+    let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
+    let sac = Sac::new(obs_dim, act_dim, &cfg.sac, &mut seed::stream(opts.seed, streams::INIT), opts.device);
+    let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
+
+    let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
+    let (obs, _) = env.reset(Some(first_seed), &ResetOptions::default())?;
+
+    write_run_files(&cfg, &opts)?;
+    let t_start = unix_now();
+    let monitor_header = format!("#{}", serde_json::json!({ "t_start": t_start, "env_id": cfg.env.name }));
+    let progress = CsvLog::create(&out.join("progress.csv"), &[], PROGRESS_COLUMNS).map_err(io(&out))?;
+    let monitor = CsvLog::create(&out.join("monitor.csv"), &[monitor_header], MONITOR_COLUMNS).map_err(io(&out))?;
+    let eval = CsvLog::create(&out.join("eval.csv"), &[], EVAL_COLUMNS).map_err(io(&out))?;
+    let st = LoopState {
+        seed: opts.seed,
+        steps: 0,
+        episodes: 0,
+        exploration: seed::stream(opts.seed, streams::EXPLORATION),
+        policy: seed::stream(opts.seed, streams::POLICY),
+        update: seed::stream(opts.seed, streams::UPDATE),
+        buffer: seed::stream(opts.seed, streams::BUFFER),
+        env: serde_json::Value::Null,
+        obs,
+        recent: VecDeque::new(),
+        progress_lines: progress.lines(),
+        monitor_lines: monitor.lines(),
+        eval_lines: eval.lines(),
+        replay_file: None,
+        last_losses: None,
+    };
+    let trainer = Trainer {
+        cfg,
+        opts,
+        env,
+        eval_env,
+        sac,
+        buffer,
+        st,
+        progress,
+        monitor,
+        eval,
+        batch: Batch::default(),
+        last: None,
+        started: Instant::now(),
+        steps_at_start: 0,
+        t_start,
+    };
+    trainer.run(on_progress)
+}
+
+/// Continues the run in `opts.out` from its checkpoint, up to `total_steps` (the run's
+/// configured total when `None`). `opts.seed` is ignored: the run's own seed is used.
+pub fn resume(
+    opts: RunOptions,
+    total_steps: Option<usize>,
+    on_progress: &mut dyn FnMut(Progress),
+) -> Result<TrainSummary, TrainError> {
+    let out = opts.out.clone();
+    let ckpt_path = out.join(CHECKPOINT_FILE);
+    let ckpt = Checkpoint::load(&ckpt_path)?;
+    let mut raw = RawConfig::from_toml(&ckpt.header.config, &ckpt_path.display().to_string())?;
+    if let Some(total) = total_steps {
+        raw.train.steps = total;
+    }
+    let cfg = raw.validate()?;
+    let mut st: LoopState = serde_json::from_value(ckpt.header.trainer.clone())
+        .map_err(|e| TrainError::Resume(format!("{}: trainer state unreadable: {e}", ckpt_path.display())))?;
+    if cfg.train.steps <= st.steps {
+        return Err(TrainError::Resume(format!(
+            "the run in {} is already at step {}; pass --steps above that to train further",
+            out.display(),
+            st.steps
+        )));
+    }
+    crate::device::set_threads(opts.threads);
+    let mut env = make_env(&cfg)?;
+    let eval_env = make_env(&cfg)?;
+    env.load_state(&st.env)?;
+    let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
+    let mut sac = Sac::new(obs_dim, act_dim, &cfg.sac, &mut seed::stream(st.seed, streams::INIT), opts.device);
+    ckpt.restore_agent(&mut sac, &ckpt_path)?;
+
+    let replay_name = st.replay_file.clone().ok_or_else(|| {
+        TrainError::Resume(format!("{} was saved without its replay buffer (train.save_replay = false); it cannot be resumed exactly", out.display()))
+    })?;
+    let saved = ReplayBuffer::load(&out.join(&replay_name))?;
+    let capacity = cfg.sac.buffer_size.min(cfg.train.steps.max(1));
+    let mut buffer = ReplayBuffer::new(obs_dim, act_dim, capacity.max(saved.capacity()));
+    if saved.len() != st.steps.min(saved.capacity()) {
+        return Err(TrainError::Resume(format!("{replay_name} holds {} transitions, the checkpoint expects {}", saved.len(), st.steps)));
+    }
+    if saved.capacity() == buffer.capacity() {
+        buffer = saved;
+    } else {
+        // The run was started with a shorter total: grow the buffer, keeping the order.
+        if saved.len() == saved.capacity() && saved.capacity() < st.steps {
+            return Err(TrainError::Resume("the replay buffer has already wrapped; cannot grow it".into()));
+        }
+        for (o, a, r, n, t, u) in saved.rows() {
+            buffer.push(&o, &a, r, &n, t, u)?;
+        }
+    }
+    let progress = CsvLog::resume(&out.join("progress.csv"), PROGRESS_COLUMNS, st.progress_lines).map_err(io(&out))?;
+    let monitor = CsvLog::resume(&out.join("monitor.csv"), MONITOR_COLUMNS, st.monitor_lines).map_err(io(&out))?;
+    let eval = CsvLog::resume(&out.join("eval.csv"), EVAL_COLUMNS, st.eval_lines).map_err(io(&out))?;
+    // Record the continuation's command line beside the original.
+    let cmd = out.join("command.txt");
+    let mut text = std::fs::read_to_string(&cmd).unwrap_or_default();
+    text.push_str(&format!("{}\n", opts.command_line));
+    std::fs::write(&cmd, text).map_err(io(&cmd))?;
+    st.env = serde_json::Value::Null;
+    let steps_at_start = st.steps;
+    let trainer = Trainer {
+        cfg,
+        opts,
+        env,
+        eval_env,
+        sac,
+        buffer,
+        st,
+        progress,
+        monitor,
+        eval,
+        batch: Batch::default(),
+        last: None,
+        started: Instant::now(),
+        steps_at_start,
+        t_start: unix_now(),
+    };
+    trainer.run(on_progress)
+}
+
+fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
+    let out = &opts.out;
+    let put = |name: &str, text: String| -> Result<(), TrainError> {
+        let p = out.join(name);
+        std::fs::write(&p, text).map_err(io(&p))
+    };
+    put("config.toml", cfg.raw.to_toml())?;
+    put("command.txt", format!("{}\n", opts.command_line))?;
+    let meta = serde_json::json!({
+        "sacmoe_version": env!("CARGO_PKG_VERSION"),
+        "seed": opts.seed,
+        "threads": opts.threads,
+        "device": format!("{:?}", opts.device),
+        "algo": cfg.algo.name(),
+        "env": cfg.env.name,
+        "started_unix": unix_now(),
+        "checkpoint_format": crate::checkpoint::FORMAT_VERSION,
+    });
+    put("meta.json", serde_json::to_string_pretty(&meta).unwrap_or_default())
+}
+
+impl Trainer {
+    fn run(mut self, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
+        let total = self.cfg.train.steps;
+        let sac_cfg = self.cfg.sac.clone();
+        let tcfg = self.cfg.train.clone();
+        let options = ResetOptions::default();
+        let mut final_eval = None;
+        while self.st.steps < total {
+            // Uniform random actions before learning starts (SB3: `num_timesteps < learning_starts`).
+            let action: Vec<f32> = if self.st.steps < sac_cfg.learning_starts {
+                (0..self.sac.act_dim).map(|_| self.st.exploration.random_range(-1.0f32..=1.0)).collect()
+            } else {
+                self.sac.act(&self.st.obs, Some(&mut self.st.policy))
+            };
+            let env_action = self.env.action_space().unscale(&action);
+            let step = self.env.step(&env_action)?;
+            // The stored successor is the step's own observation, also on truncation.
+            self.buffer.push(&self.st.obs, &action, step.reward as f32, &step.obs, step.terminated, step.truncated)?;
+            self.st.steps += 1;
+            if step.done() {
+                let ep = step.info.episode.unwrap_or(sacmoe_core::env::EpisodeSummary { ret: f64::NAN, len: 0 });
+                self.st.episodes += 1;
+                self.st.recent.push_back((ep.ret, ep.len));
+                if self.st.recent.len() > 100 {
+                    self.st.recent.pop_front();
+                }
+                let t = unix_now() - self.t_start;
+                self.monitor
+                    .row(&[Some(round6(ep.ret)), Some(ep.len as f64), Some(round6(t))])
+                    .map_err(io(self.monitor.path()))?;
+                self.st.monitor_lines = self.monitor.lines();
+                self.st.obs = self.env.reset(None, &options)?.0;
+            } else {
+                self.st.obs = step.obs;
+            }
+
+            if self.st.steps > sac_cfg.learning_starts && self.st.steps % sac_cfg.train_freq == 0 {
+                for _ in 0..sac_cfg.gradient_steps {
+                    self.buffer.sample_into(sac_cfg.batch_size, &mut self.st.buffer, &mut self.batch)?;
+                    let batch = DeviceBatch::new(&self.batch, self.sac.obs_dim, self.sac.act_dim, self.sac.device);
+                    self.last = Some(self.sac.update(&batch, &mut self.st.update));
+                }
+            }
+
+            let s = self.st.steps;
+            if s % tcfg.log_every == 0 {
+                self.log_progress()?;
+                self.st.progress_lines = self.progress.lines();
+            }
+            if tcfg.eval_every > 0 && s % tcfg.eval_every == 0 {
+                final_eval = Some(self.evaluate()?);
+                self.st.eval_lines = self.eval.lines();
+            }
+            if tcfg.checkpoint_every > 0 && s % tcfg.checkpoint_every == 0 && s < total {
+                self.save_checkpoint()?;
+            }
+            if s % 100 == 0 || s == total {
+                on_progress(Progress { step: s, total, recent_return: self.recent_mean().map(|m| m.0) });
+            }
+        }
+        // Rows off the logging grid are not counted in the checkpoint's line counts, so that a
+        // resumed run drops them and writes exactly the rows an uninterrupted run would.
+        if self.st.steps % tcfg.log_every != 0 {
+            self.log_progress()?;
+        }
+        if tcfg.eval_every == 0 || self.st.steps % tcfg.eval_every != 0 {
+            final_eval = Some(self.evaluate()?);
+        }
+        self.save_checkpoint()?;
+        Ok(TrainSummary {
+            steps: self.st.steps,
+            episodes: self.st.episodes,
+            final_eval,
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn recent_mean(&self) -> Option<(f64, f64)> {
+        if self.st.recent.is_empty() {
+            return None;
+        }
+        let n = self.st.recent.len() as f64;
+        Some((
+            self.st.recent.iter().map(|r| r.0).sum::<f64>() / n,
+            self.st.recent.iter().map(|r| r.1 as f64).sum::<f64>() / n,
+        ))
+    }
+
+    fn log_progress(&mut self) -> Result<(), TrainError> {
+        if let Some(stats) = self.last.take() {
+            self.st.last_losses = Some(stats.values());
+        }
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let fps = (self.st.steps - self.steps_at_start) as f64 / elapsed.max(1e-9);
+        let recent = self.recent_mean();
+        let losses = self.st.last_losses;
+        let row = [
+            Some(self.st.steps as f64),
+            Some(self.st.episodes as f64),
+            Some(fps.floor()),
+            Some(elapsed.floor()),
+            recent.map(|r| r.0),
+            recent.map(|r| r.1),
+            losses.map(|l| l.0),
+            losses.map(|l| l.1),
+            losses.map(|l| l.2),
+            losses.map(|l| l.3),
+            Some(self.cfg.sac.learning_rate),
+            Some(self.sac.n_updates as f64),
+        ];
+        self.progress.row(&row).map_err(io(self.progress.path()))
+    }
+
+    fn evaluate(&mut self) -> Result<EvalResult, TrainError> {
+        let sac = &self.sac;
+        let mut policy = |obs: &[f32]| sac.act(obs, None);
+        let res = evaluate(
+            &mut *self.eval_env,
+            &mut policy,
+            self.cfg.train.eval_episodes,
+            eval_seed_base(self.st.seed),
+            &ResetOptions::default(),
+        )?;
+        self.eval
+            .row(&[Some(self.st.steps as f64), Some(res.mean_return), Some(res.std_return), Some(res.mean_length)])
+            .map_err(io(self.eval.path()))?;
+        Ok(res)
+    }
+
+    fn save_checkpoint(&mut self) -> Result<(), TrainError> {
+        let out = self.opts.out.clone();
+        let old = self.st.replay_file.clone();
+        if self.cfg.train.save_replay {
+            // A new file per checkpoint; the old one is removed only after the checkpoint that
+            // names the new one is in place, so a crash at any point leaves a consistent pair.
+            let name = format!("replay-{}.bin", self.st.steps);
+            self.buffer.save(&out.join(&name))?;
+            self.st.replay_file = Some(name);
+        }
+        if let Some(stats) = self.last.take() {
+            self.st.last_losses = Some(stats.values());
+        }
+        self.st.env = self.env.save_state();
+        let trainer = serde_json::to_value(&self.st).map_err(|e| TrainError::Resume(e.to_string()))?;
+        self.st.env = serde_json::Value::Null;
+        Checkpoint::from_agent(&self.sac, self.cfg.raw.to_toml(), trainer).save(&out.join(CHECKPOINT_FILE))?;
+        if let Some(old) = old.filter(|o| Some(o) != self.st.replay_file.as_ref()) {
+            let _ = std::fs::remove_file(out.join(old));
+        }
+        Ok(())
+    }
+}
+
+/// SB3's Monitor rounds r and t to 6 decimals.
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
+}
+
+/// Loads the agent of a finished (or checkpointed) run for evaluation.
+pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64), TrainError> {
+    let path = run.join(CHECKPOINT_FILE);
+    if !path.exists() {
+        return Err(TrainError::Resume(format!(
+            "{} has no {CHECKPOINT_FILE}: is it a run folder written by `sacmoe train`?",
+            run.display()
+        )));
+    }
+    let ckpt = Checkpoint::load(&path)?;
+    let cfg = RawConfig::from_toml(&ckpt.header.config, &path.display().to_string())?.validate()?;
+    let env = make_env(&cfg)?;
+    let (o, a) = (env.observation_space().dim(), env.action_space().dim());
+    let seed = ckpt.header.trainer.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
+    let mut sac = Sac::new(o, a, &cfg.sac, &mut seed::stream(seed, streams::INIT), device);
+    ckpt.restore_agent(&mut sac, &path)?;
+    Ok((cfg, sac, seed))
+}

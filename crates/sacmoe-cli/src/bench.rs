@@ -1,0 +1,251 @@
+//! `sacmoe bench`: training speed, measured (never asserted in tests). Reports SAC training
+//! steps/s on Pendulum (env step + gradient step), gradient updates/s at the paper's sizes, the
+//! machine's f32 matmul peak and the fraction of it an update reaches, and peak memory; with
+//! `--peers`, stable-baselines3's SAC on the same workloads, measured alternately in the same run.
+
+use std::path::PathBuf;
+use std::process::{Command, ExitCode};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+
+use sacmoe_agent::device::set_threads;
+use sacmoe_agent::train::{self, RunOptions};
+use sacmoe_agent::update::DeviceBatch;
+use sacmoe_agent::Sac;
+use sacmoe_core::config::{RawConfig, SacConfig};
+use sacmoe_core::replay::ReplayBuffer;
+use sacmoe_core::seed::stream;
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Also measure stable-baselines3 (installed into the project's venv on first use).
+    #[arg(long)]
+    peers: bool,
+    /// Gradient updates per measurement.
+    #[arg(long, default_value_t = 300)]
+    updates: usize,
+    /// Pendulum training steps per measurement (after learning_starts).
+    #[arg(long, default_value_t = 1000)]
+    train_steps: usize,
+    /// Alternating rounds (ours, SB3, ours, SB3, ...); the median is reported.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Thread counts to measure.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    threads: Vec<usize>,
+}
+
+const SIZES: &[(usize, usize)] = &[(17, 6), (288, 2)];
+const SB3_PIN: &[&str] = &["stable-baselines3==2.7.1", "gymnasium==1.2.2"];
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+/// Peak resident memory of this process (VmHWM), in MiB.
+fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// GFLOP/s of a 2048^3 f32 matmul (the best of a few).
+fn matmul_peak(threads: usize) -> f64 {
+    set_threads(threads);
+    let n = 2048i64;
+    let a = tch::Tensor::randn([n, n], (tch::Kind::Float, tch::Device::Cpu));
+    let b = tch::Tensor::randn([n, n], (tch::Kind::Float, tch::Device::Cpu));
+    let _ = a.matmul(&b);
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let t = Instant::now();
+        let c = a.matmul(&b);
+        let _ = c.double_value(&[0, 0]);
+        best = best.max(2.0 * (n * n * n) as f64 / t.elapsed().as_secs_f64() / 1e9);
+    }
+    best
+}
+
+/// (updates/s, GFLOP/s) of our SAC update at the given sizes.
+fn our_updates(obs: usize, act: usize, threads: usize, n: usize) -> (f64, f64) {
+    set_threads(threads);
+    let cfg = SacConfig::default();
+    let mut sac = Sac::new(obs, act, &cfg, &mut stream(0, "init"), tch::Device::Cpu);
+    let mut buf = ReplayBuffer::new(obs, act, 5_000);
+    let mut rng = stream(0, "bench");
+    use rand::Rng as _;
+    for _ in 0..5_000 {
+        let o: Vec<f32> = (0..obs).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let a: Vec<f32> = (0..act).map(|_| rng.random_range(-1.0..1.0)).collect();
+        buf.push(&o, &a, rng.random_range(-1.0..1.0), &o, false, false).expect("shapes");
+    }
+    let (mut sample_rng, mut noise) = (stream(0, "buffer"), stream(0, "update"));
+    let mut step = |sac: &mut Sac| {
+        let b = buf.sample(256, &mut sample_rng).expect("filled");
+        let b = DeviceBatch::new(&b, obs, act, tch::Device::Cpu);
+        sac.update(&b, &mut noise)
+    };
+    for _ in 0..20 {
+        step(&mut sac);
+    }
+    let t = Instant::now();
+    for _ in 0..n {
+        step(&mut sac);
+    }
+    let dt = t.elapsed().as_secs_f64();
+    let ups = n as f64 / dt;
+    (ups, 2.0 * sac.update_macs(256) as f64 * ups / 1e9)
+}
+
+/// Training steps/s on Pendulum, after learning_starts and a warm-up, through the real loop.
+fn our_train(threads: usize, n: usize) -> Result<f64> {
+    let dir = tempfile_dir()?;
+    let run = |steps: usize, out: PathBuf| -> Result<f64> {
+        let raw = RawConfig::default().with_overrides(&[
+            "env.name=\"pendulum\"".into(),
+            format!("train.steps={steps}"),
+            "train.eval_every=0".into(),
+            "train.eval_episodes=1".into(),
+            "train.save_replay=false".into(),
+        ])?;
+        let opts = RunOptions { out, seed: 0, device: tch::Device::Cpu, threads, command_line: "bench".into() };
+        let t = Instant::now();
+        train::train(raw.validate()?, opts, &mut |_| {})?;
+        Ok(t.elapsed().as_secs_f64())
+    };
+    // The difference of two runs removes learning_starts, set-up and the final evaluation.
+    let short = run(300, dir.join("a"))?;
+    let long = run(300 + n, dir.join("b"))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(n as f64 / (long - short).max(1e-9))
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("sacmoe-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+fn python() -> Result<PathBuf> {
+    let venv = std::env::var("SACMOE_VENV")
+        .context("SACMOE_VENV is not set: run the benchmark through ./sacmoe, which sets up the project's venv")?;
+    Ok(PathBuf::from(venv).join("bin/python"))
+}
+
+fn ensure_sb3(py: &PathBuf) -> Result<()> {
+    let ok = Command::new(py).args(["-c", "import stable_baselines3, gymnasium"]).output().map(|o| o.status.success());
+    if ok.unwrap_or(false) {
+        return Ok(());
+    }
+    eprintln!("bench: installing {} into the project's venv (one time)", SB3_PIN.join(" "));
+    let st = Command::new(py).args(["-m", "pip", "install", "-q", "--disable-pip-version-check"]).args(SB3_PIN).status()?;
+    if !st.success() {
+        bail!("installing stable-baselines3 failed; check that PyPI is reachable");
+    }
+    Ok(())
+}
+
+fn sb3(py: &PathBuf, args: &[String]) -> Result<Value> {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/sb3_bench.py");
+    let out = Command::new(py).arg(script).args(args).output().context("running benches/sb3_bench.py")?;
+    if !out.status.success() {
+        bail!("benches/sb3_bench.py failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let last = text.lines().last().unwrap_or("{}");
+    Ok(serde_json::from_str(last)?)
+}
+
+pub fn run(args: BenchArgs) -> Result<ExitCode> {
+    let py = if args.peers {
+        let py = python()?;
+        ensure_sb3(&py)?;
+        Some(py)
+    } else {
+        None
+    };
+    let mut report = serde_json::Map::new();
+    let mut lines = Vec::new();
+    let headline = |k: &str, v: f64, report: &mut serde_json::Map<String, Value>| {
+        report.entry(k.to_string()).or_insert(json!(v));
+    };
+    for &threads in &args.threads {
+        let peak = matmul_peak(threads);
+        report.insert(format!("matmul_peak_gflops_{threads}t"), json!(peak));
+        headline("matmul_peak_gflops", peak, &mut report);
+        lines.push(format!("f32 matmul peak, {threads} thread(s): {peak:.1} GFLOP/s"));
+        for &(obs, act) in SIZES {
+            let (mut ours, mut gf, mut theirs) = (vec![], vec![], vec![]);
+            for _ in 0..args.rounds {
+                let (u, g) = our_updates(obs, act, threads, args.updates);
+                ours.push(u);
+                gf.push(g);
+                if let Some(py) = &py {
+                    let a = ["updates", "--obs", &obs.to_string(), "--act", &act.to_string(), "--threads", &threads.to_string(), "--n", &args.updates.to_string()]
+                        .map(String::from);
+                    theirs.push(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN));
+                }
+            }
+            let (u, g) = (median(ours), median(gf));
+            let key = format!("obs{obs}_act{act}_{threads}t");
+            report.insert(format!("sac_updates_per_s_{key}"), json!(u));
+            report.insert(format!("update_gflops_{key}"), json!(g));
+            report.insert(format!("update_peak_fraction_{key}"), json!(g / peak));
+            headline("sac_updates_per_s", u, &mut report);
+            headline("update_gflops", g, &mut report);
+            let mut line = format!(
+                "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s): {u:.1} ({g:.1} GFLOP/s, {:.0}% of peak)",
+                100.0 * g / peak
+            );
+            if !theirs.is_empty() {
+                let t = median(theirs);
+                report.insert(format!("sb3_updates_per_s_{key}"), json!(t));
+                headline("sb3_updates_per_s", t, &mut report);
+                line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
+            }
+            lines.push(line);
+        }
+        let (mut ours, mut theirs) = (vec![], vec![]);
+        for _ in 0..args.rounds {
+            ours.push(our_train(threads, args.train_steps)?);
+            if let Some(py) = &py {
+                let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()].map(String::from);
+                theirs.push(sb3(py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+            }
+        }
+        let u = median(ours);
+        report.insert(format!("sac_train_steps_per_s_{threads}t"), json!(u));
+        headline("sac_train_steps_per_s", u, &mut report);
+        let mut line = format!("SAC training steps/s on Pendulum (env step + update), {threads} thread(s): {u:.1}");
+        if !theirs.is_empty() {
+            let t = median(theirs);
+            report.insert(format!("sb3_train_steps_per_s_{threads}t"), json!(t));
+            headline("sb3_train_steps_per_s", t, &mut report);
+            line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
+        }
+        lines.push(line);
+    }
+    if let Some(m) = peak_rss_mib() {
+        report.insert("peak_rss_mib".into(), json!(m));
+        lines.push(format!("peak resident memory of the sacmoe process: {m:.0} MiB"));
+    }
+    if args.json {
+        println!("{}", Value::Object(report));
+    } else {
+        for l in lines {
+            println!("{l}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
