@@ -22,7 +22,9 @@ pub const FORMAT_VERSION: u32 = 1;
 pub enum CheckpointError {
     #[error("cannot read checkpoint {path}: {source}")]
     Io { path: String, source: std::io::Error },
-    #[error("checkpoint {path} is not a sacmoe checkpoint (wrong magic bytes); pass a run folder written by `sacmoe train`")]
+    #[error(
+        "checkpoint {path} is not a sacmoe checkpoint (wrong magic bytes); pass a run folder written by `sacmoe train`"
+    )]
     NotACheckpoint { path: String },
     #[error("checkpoint {path} is truncated or corrupted ({reason}); use an earlier copy or retrain")]
     Corrupt { path: String, reason: String },
@@ -101,7 +103,9 @@ impl Checkpoint {
         load(&sac.log_alpha, "log_alpha")?;
         let steps = self.header.adam_steps;
         for (i, (name, opt)) in
-            [("actor", &mut sac.actor_opt), ("critic", &mut sac.critic_opt), ("log_alpha", &mut sac.alpha_opt)].into_iter().enumerate()
+            [("actor", &mut sac.actor_opt), ("critic", &mut sac.critic_opt), ("log_alpha", &mut sac.alpha_opt)]
+                .into_iter()
+                .enumerate()
         {
             for (suffix, t) in [("exp_avg", &opt.exp_avg), ("exp_avg_sq", &opt.exp_avg_sq)] {
                 let key = format!("adam.{name}.{suffix}");
@@ -109,7 +113,9 @@ impl Checkpoint {
                 if v.len() != t.numel() {
                     return Err(mismatch(format!("{key}: {} values, expected {}", v.len(), t.numel())));
                 }
-                tch::no_grad(|| t.shallow_clone().copy_(&tch::Tensor::from_slice(v).to_device(t.device())));
+                tch::no_grad(|| {
+                    t.shallow_clone().copy_(&tch::Tensor::from_slice(v).to_kind(t.kind()).to_device(t.device()))
+                });
             }
             opt.step = steps[i];
         }
@@ -180,8 +186,13 @@ impl Checkpoint {
             let name = String::from_utf8(r.take(nlen).ok_or_else(|| corrupt("array name cut short"))?.to_vec())
                 .map_err(|_| corrupt("array name is not UTF-8"))?;
             let len = r.u64().ok_or_else(|| corrupt("array length cut short"))? as usize;
-            let raw = r.take(len.checked_mul(4).ok_or_else(|| corrupt("array too long"))?).ok_or_else(|| corrupt("array cut short"))?;
-            arrays.insert(name, raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect());
+            let raw = r
+                .take(len.checked_mul(4).ok_or_else(|| corrupt("array too long"))?)
+                .ok_or_else(|| corrupt("array cut short"))?;
+            arrays.insert(
+                name,
+                raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+            );
         }
         if !r.bytes.is_empty() {
             return Err(corrupt("trailing bytes"));

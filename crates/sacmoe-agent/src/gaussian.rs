@@ -18,7 +18,7 @@ pub fn sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, Tensor)
     let gauss = (eps * eps * -0.5) - log_std - LOG_SQRT_2PI;
     // SB3's order: (1 - a^2) + eps, with 1 - a^2 computed as -(a^2) + 1 (the same IEEE result).
     let correction = ((-(&a * &a) + 1.0) + TANH_EPS).log();
-    let log_prob = (gauss - correction).sum_dim_intlist(1, true, tch::Kind::Float);
+    let log_prob = (gauss - correction).sum_dim_intlist(1, true, mean.kind());
     (a, log_prob)
 }
 

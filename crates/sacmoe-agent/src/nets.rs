@@ -1,6 +1,6 @@
 //! The networks of SAC: an MLP, the squashed-Gaussian actor and the twin Q critic.
 
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use crate::params::{ParamBuilder, ParamId, ParamStore};
 use sacmoe_core::seed::Rng;
@@ -17,7 +17,8 @@ impl Mlp {
         let mut sizes = vec![inp];
         sizes.extend_from_slice(hidden);
         sizes.push(out);
-        let layers = sizes.windows(2).enumerate().map(|(i, w)| b.linear(&format!("{name}.{i}"), w[0], w[1], rng)).collect();
+        let layers =
+            sizes.windows(2).enumerate().map(|(i, w)| b.linear(&format!("{name}.{i}"), w[0], w[1], rng)).collect();
         Self { layers }
     }
 
@@ -58,10 +59,11 @@ impl Actor {
         log_std_range: (f64, f64),
         rng: &mut Rng,
         device: Device,
+        kind: Kind,
     ) -> Self {
         let mut b = ParamBuilder::new();
         let net = Mlp::new(&mut b, "actor", obs_dim, hidden, 2 * act_dim, rng);
-        Self { params: b.build(device), net, act_dim, log_std_min: log_std_range.0, log_std_max: log_std_range.1 }
+        Self { params: b.build(device, kind), net, act_dim, log_std_min: log_std_range.0, log_std_max: log_std_range.1 }
     }
 
     /// `obs: [B, obs_dim] -> (mean [B, A], log_std [B, A])`, log_std clamped.
@@ -90,11 +92,11 @@ pub struct TwinCritic {
 }
 
 impl TwinCritic {
-    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], rng: &mut Rng, device: Device) -> Self {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], rng: &mut Rng, device: Device, kind: Kind) -> Self {
         let mut b = ParamBuilder::new();
         let q1 = Mlp::new(&mut b, "qf0", obs_dim + act_dim, hidden, 1, rng);
         let q2 = Mlp::new(&mut b, "qf1", obs_dim + act_dim, hidden, 1, rng);
-        Self { params: b.build(device), q1, q2 }
+        Self { params: b.build(device, kind), q1, q2 }
     }
 
     /// `(obs [B, o], action [B, a]) -> (q1 [B, 1], q2 [B, 1])`, with the given parameters (the

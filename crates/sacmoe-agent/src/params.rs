@@ -51,7 +51,11 @@ impl ParamBuilder {
             vec![out as i64, inp as i64],
             (0..inp * out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>(),
         );
-        let b = self.add(format!("{name}.bias"), vec![out as i64], (0..out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>());
+        let b = self.add(
+            format!("{name}.bias"),
+            vec![out as i64],
+            (0..out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>(),
+        );
         (w, b)
     }
 
@@ -60,8 +64,9 @@ impl ParamBuilder {
         self.add(name.to_string(), shape.to_vec(), values.iter().copied())
     }
 
-    pub fn build(self, device: Device) -> ParamStore {
-        let flat = Tensor::from_slice(&self.values).to_device(device);
+    /// Lays the parameters out on `device` as `kind` (Float for training; Double for gradient checks).
+    pub fn build(self, device: Device, kind: Kind) -> ParamStore {
+        let flat = Tensor::from_slice(&self.values).to_kind(kind).to_device(device);
         let mut views = Vec::with_capacity(self.shapes.len());
         let mut offset = 0i64;
         for shape in &self.shapes {
@@ -115,7 +120,7 @@ impl ParamStore {
             return Err(format!("{} values, the network has {}", values.len(), self.numel()));
         }
         tch::no_grad(|| {
-            let src = Tensor::from_slice(values).to_device(self.flat.device());
+            let src = Tensor::from_slice(values).to_kind(self.flat.kind()).to_device(self.flat.device());
             let mut flat = self.flat.shallow_clone();
             flat.copy_(&src);
         });
@@ -157,7 +162,7 @@ mod tests {
     fn views_share_the_flat_storage() {
         let mut b = ParamBuilder::new();
         let (w, bias) = b.linear("fc", 3, 2, &mut stream(0, "init"));
-        let store = b.build(Device::Cpu);
+        let store = b.build(Device::Cpu, Kind::Float);
         assert_eq!(store.numel(), 8);
         assert_eq!(store.get(w).size(), vec![2, 3]);
         assert!(store.get(w).requires_grad() && store.get(w).is_leaf());

@@ -13,6 +13,8 @@ use sacmoe_core::seed::Rng;
 pub struct Sac {
     pub cfg: SacConfig,
     pub device: Device,
+    /// Float for training; Double for gradient checks.
+    pub kind: Kind,
     pub obs_dim: usize,
     pub act_dim: usize,
     pub actor: Actor,
@@ -29,19 +31,31 @@ pub struct Sac {
 
 /// Standard-normal noise `[rows, cols]` from a named host stream, uploaded to `device`. All
 /// randomness of updates and rollouts comes from such streams, never from torch's generator.
-pub fn normal(rng: &mut Rng, rows: usize, cols: usize, device: Device) -> Tensor {
+pub fn normal(rng: &mut Rng, rows: usize, cols: usize, device: Device, kind: Kind) -> Tensor {
     let v: Vec<f32> = (0..rows * cols).map(|_| StandardNormal.sample(rng)).collect();
-    Tensor::from_slice(&v).view([rows as i64, cols as i64]).to_device(device)
+    Tensor::from_slice(&v).view([rows as i64, cols as i64]).to_kind(kind).to_device(device)
 }
 
 impl Sac {
     pub fn new(obs_dim: usize, act_dim: usize, cfg: &SacConfig, init_rng: &mut Rng, device: Device) -> Self {
-        let actor = Actor::new(obs_dim, act_dim, &cfg.actor_hidden, (cfg.log_std_min, cfg.log_std_max), init_rng, device);
-        let critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device);
+        Self::with_kind(obs_dim, act_dim, cfg, init_rng, device, Kind::Float)
+    }
+
+    pub fn with_kind(
+        obs_dim: usize,
+        act_dim: usize,
+        cfg: &SacConfig,
+        init_rng: &mut Rng,
+        device: Device,
+        kind: Kind,
+    ) -> Self {
+        let log_std_range = (cfg.log_std_min, cfg.log_std_max);
+        let actor = Actor::new(obs_dim, act_dim, &cfg.actor_hidden, log_std_range, init_rng, device, kind);
+        let critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device, kind);
         let critic_target = critic.params.duplicate();
         let mut b = ParamBuilder::new();
         b.value("log_alpha", &[1], &[cfg.ent_coef_init.ln() as f32]);
-        let log_alpha = b.build(device);
+        let log_alpha = b.build(device, kind);
         let lr = cfg.learning_rate;
         Self {
             actor_opt: Adam::new(actor.params.flat(), lr),
@@ -50,6 +64,7 @@ impl Sac {
             target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
             cfg: cfg.clone(),
             device,
+            kind,
             obs_dim,
             act_dim,
             actor,
@@ -68,7 +83,7 @@ impl Sac {
     /// (evaluation), else a sample with noise drawn from the given stream (rollouts).
     pub fn act(&self, obs: &[f32], noise: Option<&mut Rng>) -> Vec<f32> {
         let (mean, log_std) = tch::no_grad(|| {
-            let x = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_device(self.device);
+            let x = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_kind(self.kind).to_device(self.device);
             let (m, s) = self.actor.forward(&x);
             (tensor_to_vec(&m), tensor_to_vec(&s))
         });
@@ -88,7 +103,7 @@ impl Sac {
     /// Deterministic actions for a batch `[B, obs_dim]` (row-major) -> `[B, act_dim]`.
     pub fn act_batch(&self, obs: &[f32]) -> Vec<f32> {
         tch::no_grad(|| {
-            let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_device(self.device);
+            let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
             tensor_to_vec(&self.actor.forward(&x).0.tanh())
         })
     }
@@ -101,9 +116,5 @@ impl Sac {
         // target critics (fwd), critics on (s, a) (fwd + weight bwd, ~2x + input-free first
         // layer), critics on (s, a_pi) (fwd + input bwd, ~2x).
         b * (3 * a + a + q + 2 * q + 2 * q)
-    }
-
-    pub fn kind(&self) -> Kind {
-        Kind::Float
     }
 }

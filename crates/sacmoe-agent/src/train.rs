@@ -40,7 +40,8 @@ pub const PROGRESS_COLUMNS: &[&str] = &[
 ];
 /// Columns of progress.csv that depend on wall time (excluded from determinism comparisons).
 pub const TIME_COLUMNS: &[&str] = &["time/fps", "time/time_elapsed"];
-pub const EVAL_COLUMNS: &[&str] = &["time/total_timesteps", "eval/mean_reward", "eval/std_reward", "eval/mean_ep_length"];
+pub const EVAL_COLUMNS: &[&str] =
+    &["time/total_timesteps", "eval/mean_reward", "eval/std_reward", "eval/mean_ep_length"];
 pub const MONITOR_COLUMNS: &[&str] = &["r", "l", "t"];
 
 pub const CHECKPOINT_FILE: &str = "checkpoint.ckpt";
@@ -247,13 +248,20 @@ pub fn resume(
     ckpt.restore_agent(&mut sac, &ckpt_path)?;
 
     let replay_name = st.replay_file.clone().ok_or_else(|| {
-        TrainError::Resume(format!("{} was saved without its replay buffer (train.save_replay = false); it cannot be resumed exactly", out.display()))
+        TrainError::Resume(format!(
+            "{} was saved without its replay buffer (train.save_replay = false); it cannot be resumed exactly",
+            out.display()
+        ))
     })?;
     let saved = ReplayBuffer::load(&out.join(&replay_name))?;
     let capacity = cfg.sac.buffer_size.min(cfg.train.steps.max(1));
     let mut buffer = ReplayBuffer::new(obs_dim, act_dim, capacity.max(saved.capacity()));
     if saved.len() != st.steps.min(saved.capacity()) {
-        return Err(TrainError::Resume(format!("{replay_name} holds {} transitions, the checkpoint expects {}", saved.len(), st.steps)));
+        return Err(TrainError::Resume(format!(
+            "{replay_name} holds {} transitions, the checkpoint expects {}",
+            saved.len(),
+            st.steps
+        )));
     }
     if saved.capacity() == buffer.capacity() {
         buffer = saved;
@@ -353,36 +361,36 @@ impl Trainer {
                 self.st.obs = step.obs;
             }
 
-            if self.st.steps > sac_cfg.learning_starts && self.st.steps % sac_cfg.train_freq == 0 {
+            if self.st.steps > sac_cfg.learning_starts && self.st.steps.is_multiple_of(sac_cfg.train_freq) {
                 for _ in 0..sac_cfg.gradient_steps {
                     self.buffer.sample_into(sac_cfg.batch_size, &mut self.st.buffer, &mut self.batch)?;
-                    let batch = DeviceBatch::new(&self.batch, self.sac.obs_dim, self.sac.act_dim, self.sac.device);
+                    let batch = DeviceBatch::new(&self.batch, &self.sac);
                     self.last = Some(self.sac.update(&batch, &mut self.st.update));
                 }
             }
 
             let s = self.st.steps;
-            if s % tcfg.log_every == 0 {
+            if s.is_multiple_of(tcfg.log_every) {
                 self.log_progress()?;
                 self.st.progress_lines = self.progress.lines();
             }
-            if tcfg.eval_every > 0 && s % tcfg.eval_every == 0 {
+            if tcfg.eval_every > 0 && s.is_multiple_of(tcfg.eval_every) {
                 final_eval = Some(self.evaluate()?);
                 self.st.eval_lines = self.eval.lines();
             }
-            if tcfg.checkpoint_every > 0 && s % tcfg.checkpoint_every == 0 && s < total {
+            if tcfg.checkpoint_every > 0 && s.is_multiple_of(tcfg.checkpoint_every) && s < total {
                 self.save_checkpoint()?;
             }
-            if s % 100 == 0 || s == total {
+            if s.is_multiple_of(100) || s == total {
                 on_progress(Progress { step: s, total, recent_return: self.recent_mean().map(|m| m.0) });
             }
         }
         // Rows off the logging grid are not counted in the checkpoint's line counts, so that a
         // resumed run drops them and writes exactly the rows an uninterrupted run would.
-        if self.st.steps % tcfg.log_every != 0 {
+        if !self.st.steps.is_multiple_of(tcfg.log_every) {
             self.log_progress()?;
         }
-        if tcfg.eval_every == 0 || self.st.steps % tcfg.eval_every != 0 {
+        if tcfg.eval_every == 0 || !self.st.steps.is_multiple_of(tcfg.eval_every) {
             final_eval = Some(self.evaluate()?);
         }
         self.save_checkpoint()?;

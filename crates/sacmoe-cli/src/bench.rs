@@ -93,7 +93,7 @@ fn our_updates(obs: usize, act: usize, threads: usize, n: usize) -> (f64, f64) {
     let (mut sample_rng, mut noise) = (stream(0, "buffer"), stream(0, "update"));
     let mut step = |sac: &mut Sac| {
         let b = buf.sample(256, &mut sample_rng).expect("filled");
-        let b = DeviceBatch::new(&b, obs, act, tch::Device::Cpu);
+        let b = DeviceBatch::new(&b, sac);
         sac.update(&b, &mut noise)
     };
     for _ in 0..20 {
@@ -149,7 +149,8 @@ fn ensure_sb3(py: &PathBuf) -> Result<()> {
         return Ok(());
     }
     eprintln!("bench: installing {} into the project's venv (one time)", SB3_PIN.join(" "));
-    let st = Command::new(py).args(["-m", "pip", "install", "-q", "--disable-pip-version-check"]).args(SB3_PIN).status()?;
+    let st =
+        Command::new(py).args(["-m", "pip", "install", "-q", "--disable-pip-version-check"]).args(SB3_PIN).status()?;
     if !st.success() {
         bail!("installing stable-baselines3 failed; check that PyPI is reachable");
     }
@@ -192,8 +193,18 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 ours.push(u);
                 gf.push(g);
                 if let Some(py) = &py {
-                    let a = ["updates", "--obs", &obs.to_string(), "--act", &act.to_string(), "--threads", &threads.to_string(), "--n", &args.updates.to_string()]
-                        .map(String::from);
+                    let a = [
+                        "updates",
+                        "--obs",
+                        &obs.to_string(),
+                        "--act",
+                        &act.to_string(),
+                        "--threads",
+                        &threads.to_string(),
+                        "--n",
+                        &args.updates.to_string(),
+                    ]
+                    .map(String::from);
                     theirs.push(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN));
                 }
             }
@@ -220,7 +231,8 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         for _ in 0..args.rounds {
             ours.push(our_train(threads, args.train_steps)?);
             if let Some(py) = &py {
-                let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()].map(String::from);
+                let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()]
+                    .map(String::from);
                 theirs.push(sb3(py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
             }
         }

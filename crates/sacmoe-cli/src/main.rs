@@ -27,6 +27,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The quick start: a short SAC training on Pendulum, then an evaluation (about a minute).
+    Demo {
+        #[arg(long, default_value_t = 6000)]
+        steps: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Run folder (default: the first free runs/demo-N).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+    },
     /// Train an agent; writes a run folder (config, logs, checkpoint).
     Train(TrainArgs),
     /// Evaluate a trained run with deterministic actions.
@@ -104,6 +116,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Demo { steps, seed, out, episodes } => cmd_demo(steps, seed, out, episodes),
         Command::Train(args) => cmd_train(args),
         Command::Eval(args) => cmd_eval(args),
         Command::CheckEnv { env } => cmd_check_env(&env),
@@ -143,7 +156,8 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
         }
     };
     let summary = if let Some(run) = args.resume {
-        let opts = RunOptions { out: run.clone(), seed: 0, device, threads: args.threads, command_line: command_line() };
+        let opts =
+            RunOptions { out: run.clone(), seed: 0, device, threads: args.threads, command_line: command_line() };
         train::resume(opts, args.steps, &mut on_progress).with_context(|| format!("resuming {}", run.display()))?
     } else {
         let out = args.out.context("--out is required")?;
@@ -168,7 +182,13 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
         raw = raw.with_overrides(&sets)?;
         let cfg = raw.validate()?;
         make_env(&cfg)?; // fail on a bad env name before creating the run folder
-        let opts = RunOptions { out: out.clone(), seed: args.seed, device, threads: args.threads, command_line: command_line() };
+        let opts = RunOptions {
+            out: out.clone(),
+            seed: args.seed,
+            device,
+            threads: args.threads,
+            command_line: command_line(),
+        };
         train::train(cfg, opts, &mut on_progress)?
     };
     if let Some(bar) = bar_cell.borrow_mut().take() {
@@ -182,6 +202,35 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
         summary.elapsed_s,
         summary.steps as f64 / summary.elapsed_s.max(1e-9),
         ev.map(|e| format!("{:.2} +- {:.2}", e.mean_return, e.std_return)).unwrap_or_else(|| "n/a".into())
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> Result<ExitCode> {
+    let out = out.unwrap_or_else(|| {
+        (1..)
+            .map(|k| PathBuf::from(format!("runs/demo-{k}")))
+            .find(|p| !p.exists())
+            .unwrap_or_else(|| "runs/demo".into())
+    });
+    eprintln!("demo: training SAC on Pendulum-v1 for {steps} steps into {}", out.display());
+    cmd_train(TrainArgs {
+        env: Some("pendulum".into()),
+        algo: Some("sac".into()),
+        config: None,
+        sets: vec![],
+        steps: Some(steps),
+        seed,
+        out: Some(out.clone()),
+        resume: None,
+        device: "cpu".into(),
+        threads: 1,
+    })?;
+    eprintln!("demo: evaluating {episodes} episodes with deterministic actions");
+    cmd_eval(EvalArgs { run: out.clone(), episodes, json: false, seed: 0, device: "cpu".into() })?;
+    eprintln!(
+        "demo: logs in {0}/progress.csv, monitor.csv, eval.csv; continue with `./sacmoe train --resume {0} --steps 15000`",
+        out.display()
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -129,7 +129,14 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { steps: 15_000, eval_every: 5_000, eval_episodes: 5, log_every: 1_000, checkpoint_every: 0, save_replay: true }
+        Self {
+            steps: 15_000,
+            eval_every: 5_000,
+            eval_episodes: 5,
+            log_every: 1_000,
+            checkpoint_every: 0,
+            save_replay: true,
+        }
     }
 }
 
@@ -154,10 +161,8 @@ impl RawConfig {
 
     /// Applies `key=value` overrides (dotted keys, TOML values; a bare word is a string).
     pub fn with_overrides(&self, sets: &[String]) -> Result<Self, ConfigError> {
-        let mut table = toml::Value::try_from(self).map_err(|e| ConfigError::Parse {
-            source_name: "resolved config".into(),
-            message: e.to_string(),
-        })?;
+        let mut table = toml::Value::try_from(self)
+            .map_err(|e| ConfigError::Parse { source_name: "resolved config".into(), message: e.to_string() })?;
         for arg in sets {
             let (key, value) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax { arg: arg.clone() })?;
             let key = key.trim();
@@ -210,7 +215,7 @@ impl RawConfig {
                 return bad("sac.target_entropy", &t, "must be finite (leave it unset for -dim(A))");
             }
         }
-        if !(s.log_std_min < s.log_std_max) {
+        if s.log_std_min.partial_cmp(&s.log_std_max) != Some(std::cmp::Ordering::Less) {
             return bad("sac.log_std_min", &s.log_std_min, "must be below sac.log_std_max");
         }
         for (key, widths) in [("sac.actor_hidden", &s.actor_hidden), ("sac.critic_hidden", &s.critic_hidden)] {

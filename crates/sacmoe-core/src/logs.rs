@@ -106,8 +106,11 @@ pub fn format_number(v: f64) -> String {
     }
 }
 
+/// Column names and rows of optional numbers.
+pub type CsvTable = (Vec<String>, Vec<Vec<Option<f64>>>);
+
 /// Reads a CSV log back as column names and rows of optional numbers (for tests and tools).
-pub fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<Option<f64>>>), csv::Error> {
+pub fn read_csv(path: &Path) -> Result<CsvTable, csv::Error> {
     let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).from_path(path)?;
     let columns = reader.headers()?.iter().map(str::to_string).collect();
     let mut rows = Vec::new();

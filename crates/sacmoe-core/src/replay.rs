@@ -19,7 +19,9 @@ const VERSION: u32 = 1;
 
 #[derive(Debug, Error)]
 pub enum ReplayError {
-    #[error("transition has obs {obs}, action {act}, next_obs {next}; the buffer expects obs {obs_dim}, action {act_dim}")]
+    #[error(
+        "transition has obs {obs}, action {act}, next_obs {next}; the buffer expects obs {obs_dim}, action {act_dim}"
+    )]
     Shape { obs: usize, act: usize, next: usize, obs_dim: usize, act_dim: usize },
     #[error("cannot sample from an empty replay buffer")]
     Empty,
@@ -39,6 +41,11 @@ pub struct Batch {
     /// 1.0 where the episode terminated after this transition (no bootstrap), else 0.0.
     pub terminated: Vec<f32>,
 }
+
+/// One stored transition, borrowed: (obs, action, reward, next_obs, terminated, truncated).
+pub type TransitionRef<'a> = (&'a [f32], &'a [f32], f32, &'a [f32], bool, bool);
+/// One stored transition, owned.
+pub type Transition = (Vec<f32>, Vec<f32>, f32, Vec<f32>, bool, bool);
 
 pub struct ReplayBuffer {
     obs_dim: usize,
@@ -122,7 +129,7 @@ impl ReplayBuffer {
     }
 
     /// The `k`-th stored transition, oldest first: (obs, action, reward, next_obs, terminated, truncated).
-    pub fn get(&self, k: usize) -> Option<(&[f32], &[f32], f32, &[f32], bool, bool)> {
+    pub fn get(&self, k: usize) -> Option<TransitionRef<'_>> {
         if k >= self.len {
             return None;
         }
@@ -130,7 +137,7 @@ impl ReplayBuffer {
         Some(self.row(i))
     }
 
-    fn row(&self, i: usize) -> (&[f32], &[f32], f32, &[f32], bool, bool) {
+    fn row(&self, i: usize) -> TransitionRef<'_> {
         (
             &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim],
             &self.actions[i * self.act_dim..(i + 1) * self.act_dim],
@@ -262,7 +269,7 @@ impl ReplayBuffer {
     }
 
     /// All stored transitions, oldest first (for tests and inspection).
-    pub fn rows(&self) -> Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool, bool)> {
+    pub fn rows(&self) -> Vec<Transition> {
         (0..self.len)
             .map(|k| {
                 let (o, a, r, n, t, u) = self.get(k).expect("k < len");
@@ -289,7 +296,7 @@ mod tests {
 
     fn row(k: u32) -> Row {
         let f = k as f32;
-        (vec![f, -f], vec![f * 0.5], f * 10.0, vec![f + 1.0, -f - 1.0], k % 7 == 0, k % 5 == 0)
+        (vec![f, -f], vec![f * 0.5], f * 10.0, vec![f + 1.0, -f - 1.0], k.is_multiple_of(7), k.is_multiple_of(5))
     }
 
     fn push(buf: &mut ReplayBuffer, r: &Row) {

@@ -71,18 +71,12 @@ impl BoxSpace {
     /// Maps an action in `[-1, 1]^n` (the policy's squashed output) into the box, as
     /// stable-baselines3's `unscale_action` does.
     pub fn unscale(&self, a: &[f32]) -> Vec<f32> {
-        a.iter()
-            .zip(self.low.iter().zip(&self.high))
-            .map(|(&v, (&lo, &hi))| lo + 0.5 * (v + 1.0) * (hi - lo))
-            .collect()
+        a.iter().zip(self.low.iter().zip(&self.high)).map(|(&v, (&lo, &hi))| lo + 0.5 * (v + 1.0) * (hi - lo)).collect()
     }
 
     /// The inverse of [`BoxSpace::unscale`].
     pub fn scale(&self, a: &[f32]) -> Vec<f32> {
-        a.iter()
-            .zip(self.low.iter().zip(&self.high))
-            .map(|(&v, (&lo, &hi))| 2.0 * (v - lo) / (hi - lo) - 1.0)
-            .collect()
+        a.iter().zip(self.low.iter().zip(&self.high)).map(|(&v, (&lo, &hi))| 2.0 * (v - lo) / (hi - lo) - 1.0).collect()
     }
 }
 

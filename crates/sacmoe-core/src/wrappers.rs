@@ -106,7 +106,9 @@ fn first_non_finite(xs: &[f32]) -> Option<(usize, f64)> {
 
 fn check_obs(obs: &[f32]) -> Result<(), EnvError> {
     match first_non_finite(obs) {
-        Some((index, value)) => Err(EnvError::NonFinite { what: "observation", blame: "the environment", index, value }),
+        Some((index, value)) => {
+            Err(EnvError::NonFinite { what: "observation", blame: "the environment", index, value })
+        }
         None => Ok(()),
     }
 }
@@ -218,5 +220,85 @@ impl<E: Env> Env for EpisodeStats<E> {
         self.ret = state_from_json(&state["ret"])?;
         self.len = state_from_json(&state["len"])?;
         self.env.load_state(&state["env"])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Info;
+
+    /// An env that returns whatever observation and reward it is told to.
+    struct Puppet {
+        space: BoxSpace,
+        obs: f32,
+        reward: f64,
+    }
+
+    impl Env for Puppet {
+        fn observation_space(&self) -> &BoxSpace {
+            &self.space
+        }
+        fn action_space(&self) -> &BoxSpace {
+            &self.space
+        }
+        fn reward_terms(&self) -> &[&'static str] {
+            &["r"]
+        }
+        fn reset(&mut self, _: Option<u64>, _: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+            Ok((vec![0.0], Info::default()))
+        }
+        fn step(&mut self, _: &[f32]) -> Result<Step, EnvError> {
+            Ok(Step {
+                obs: vec![self.obs],
+                reward: self.reward,
+                terminated: false,
+                truncated: false,
+                info: Info { terms: vec![self.reward], ..Info::default() },
+            })
+        }
+        fn save_state(&self) -> serde_json::Value {
+            serde_json::Value::Null
+        }
+        fn load_state(&mut self, _: &serde_json::Value) -> Result<(), EnvError> {
+            Ok(())
+        }
+    }
+
+    fn puppet(obs: f32, reward: f64) -> Box<dyn Env> {
+        let space = BoxSpace::uniform(1, f32::NEG_INFINITY, f32::INFINITY).unwrap();
+        standard(Puppet { space, obs, reward }, Some(3))
+    }
+
+    #[test]
+    fn non_finite_values_are_blamed_on_their_source() {
+        let mut env = puppet(0.0, 0.0);
+        env.reset(None, &ResetOptions::default()).unwrap();
+        let err = env.step(&[f32::NAN]).unwrap_err().to_string();
+        assert!(err.contains("NaN or infinity in the action, from the policy"), "{err}");
+        let mut env = puppet(f32::NAN, 0.0);
+        env.reset(None, &ResetOptions::default()).unwrap();
+        let err = env.step(&[0.0]).unwrap_err().to_string();
+        assert!(err.contains("in the observation, from the environment"), "{err}");
+        let mut env = puppet(0.0, f64::INFINITY);
+        env.reset(None, &ResetOptions::default()).unwrap();
+        let err = env.step(&[0.0]).unwrap_err().to_string();
+        assert!(err.contains("in the reward, from the environment"), "{err}");
+    }
+
+    #[test]
+    fn time_limit_truncates_exactly_and_stats_report_the_episode() {
+        let mut env = puppet(0.0, 1.5);
+        assert!(matches!(env.step(&[0.0]), Err(EnvError::StepBeforeReset)));
+        env.reset(None, &ResetOptions::default()).unwrap();
+        assert!(!env.step(&[0.0]).unwrap().truncated);
+        assert!(!env.step(&[0.0]).unwrap().truncated);
+        let last = env.step(&[0.0]).unwrap();
+        assert!(last.truncated && !last.terminated);
+        assert_eq!(last.info.episode, Some(EpisodeSummary { ret: 4.5, len: 3 }));
+        assert!(matches!(env.step(&[0.0]), Err(EnvError::StepAfterDone)));
+        assert!(matches!(env.step(&[0.0, 1.0]), Err(EnvError::StepAfterDone)));
+        env.reset(None, &ResetOptions::default()).unwrap();
+        assert!(matches!(env.step(&[0.0, 1.0]), Err(EnvError::ActionShape { expected: 1, got: 2 })));
     }
 }

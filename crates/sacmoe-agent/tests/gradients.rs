@@ -1,0 +1,167 @@
+//! The SAC losses' gradients against central finite differences, in f64 on a tiny network;
+//! the TD target by hand; Polyak's edge cases.
+
+#![allow(clippy::unwrap_used)]
+
+use tch::{Device, Kind, Tensor};
+
+use sacmoe_agent::params::{tensor_to_vec, ParamStore};
+use sacmoe_agent::update::DeviceBatch;
+use sacmoe_agent::Sac;
+use sacmoe_core::config::SacConfig;
+use sacmoe_core::replay::Batch;
+use sacmoe_core::seed::stream;
+
+const B: usize = 6;
+const OBS: usize = 3;
+const ACT: usize = 2;
+
+fn tiny() -> Sac {
+    let cfg = SacConfig { actor_hidden: vec![8, 8], critic_hidden: vec![8, 8], ..SacConfig::default() };
+    let sac = Sac::with_kind(OBS, ACT, &cfg, &mut stream(1, "init"), Device::Cpu, Kind::Double);
+    // Make the targets differ from the critics, so that mixing them up would show.
+    let t: Vec<f32> =
+        sac.critic_target.to_vec().iter().enumerate().map(|(i, v)| v + 0.05 * ((i % 7) as f32 - 3.0)).collect();
+    sac.critic_target.load(&t).unwrap();
+    sac
+}
+
+fn batch(sac: &Sac) -> DeviceBatch {
+    use rand::Rng as _;
+    let mut r = stream(2, "data");
+    let mut v = |n: usize| (0..n).map(|_| r.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    let b = Batch {
+        obs: v(B * OBS),
+        actions: v(B * ACT),
+        rewards: v(B),
+        next_obs: v(B * OBS),
+        terminated: vec![0.0, 1.0, 0.0, 0.0, 1.0, 0.0],
+    };
+    DeviceBatch::new(&b, sac)
+}
+
+/// Compares `grad` with central differences of `f` for every parameter of `store`.
+fn check(store: &ParamStore, grad: &[f32], f: &dyn Fn() -> f64) {
+    let base = store.to_vec();
+    // The store keeps f64 values; to_vec/load go through f32, so perturb in f64 directly.
+    let flat = store.flat().shallow_clone();
+    let h = 1e-6;
+    let mut worst = 0.0f64;
+    for (k, &an) in grad.iter().enumerate().take(base.len()) {
+        let orig = flat.double_value(&[k as i64]);
+        let set = |v: f64| {
+            let _ = tch::no_grad(|| flat.get(k as i64).fill_(v));
+        };
+        set(orig + h);
+        let up = f();
+        set(orig - h);
+        let down = f();
+        set(orig);
+        let fd = (up - down) / (2.0 * h);
+        let an = f64::from(an);
+        let err = (fd - an).abs() / (1e-4 + fd.abs().max(an.abs()));
+        worst = worst.max(err);
+        assert!(err < 1e-4, "parameter {k}: analytic {an}, finite difference {fd}");
+    }
+    assert!(worst < 1e-4);
+}
+
+fn grads_f64(store: &ParamStore, loss: &Tensor) -> Vec<f32> {
+    let g = Tensor::run_backward(&[loss], store.params(), false, false);
+    tensor_to_vec(&store.flatten_grads(&g))
+}
+
+#[test]
+fn critic_loss_gradient_matches_finite_differences() {
+    let sac = tiny();
+    let b = batch(&sac);
+    let eps = sac.draw_noise(B, &mut stream(3, "update"));
+    let alpha = Tensor::from_slice(&[0.3f64]);
+    let target = sac.td_target(&b, &eps.next, &alpha);
+    let grad = grads_f64(&sac.critic.params, &sac.critic_loss(&b, &target));
+    check(&sac.critic.params, &grad, &|| tch::no_grad(|| sac.critic_loss(&b, &target).double_value(&[])));
+}
+
+#[test]
+fn actor_loss_gradient_matches_finite_differences() {
+    let sac = tiny();
+    let b = batch(&sac);
+    let eps = sac.draw_noise(B, &mut stream(3, "update"));
+    let alpha = Tensor::from_slice(&[0.3f64]);
+    let loss = || {
+        let (a, lp) = sac.sample_actions(&b.obs, &eps.pi);
+        sac.actor_loss(&b.obs, &a, &lp, &alpha)
+    };
+    let grad = grads_f64(&sac.actor.params, &loss());
+    check(&sac.actor.params, &grad, &|| tch::no_grad(|| loss().double_value(&[])));
+}
+
+#[test]
+fn alpha_loss_gradient_is_minus_mean_of_log_pi_plus_target() {
+    let sac = tiny();
+    let b = batch(&sac);
+    let eps = sac.draw_noise(B, &mut stream(3, "update"));
+    let (_, lp) = sac.sample_actions(&b.obs, &eps.pi);
+    let grad = grads_f64(&sac.log_alpha, &sac.alpha_loss(&lp));
+    let lp = tensor_to_vec(&lp);
+    let expected = -(lp.iter().map(|&v| f64::from(v)).sum::<f64>() / B as f64 + sac.target_entropy);
+    assert!((f64::from(grad[0]) - expected).abs() < 1e-5, "{} vs {expected}", grad[0]);
+    assert_eq!(sac.target_entropy, -(ACT as f64), "target entropy defaults to -dim(A)");
+    check(&sac.log_alpha, &grad, &|| {
+        tch::no_grad(|| sac.alpha_loss(&Tensor::from_slice(&lp).view([-1, 1]).to_kind(Kind::Double)).double_value(&[]))
+    });
+}
+
+#[test]
+fn td_target_bootstraps_unless_terminated() {
+    let sac = tiny();
+    let b = batch(&sac);
+    let eps = sac.draw_noise(B, &mut stream(3, "update"));
+    let alpha = Tensor::from_slice(&[0.3f64]);
+    let y = tensor_to_vec(&sac.td_target(&b, &eps.next, &alpha));
+    // By hand: next actions from the actor, min over the *target* critics, minus alpha log pi.
+    let (a2, lp2) = sac.sample_actions(&b.next_obs, &eps.next);
+    let (q1, q2) = sac.critic.forward_with(&sac.critic_target, &b.next_obs, &a2);
+    let (q1, q2, lp2) = (tensor_to_vec(&q1), tensor_to_vec(&q2), tensor_to_vec(&lp2));
+    let r = tensor_to_vec(&b.rewards);
+    let term = tensor_to_vec(&b.terminated);
+    for i in 0..B {
+        let soft = f64::from(q1[i].min(q2[i])) - 0.3 * f64::from(lp2[i]);
+        let expected = f64::from(r[i]) + if term[i] == 1.0 { 0.0 } else { 0.99 * soft };
+        assert!((f64::from(y[i]) - expected).abs() < 1e-5, "row {i}: {} vs {expected}", y[i]);
+    }
+}
+
+#[test]
+fn polyak_edge_cases() {
+    let sac = tiny();
+    let before = sac.critic_target.to_vec();
+    sac.polyak(0.0);
+    assert_eq!(sac.critic_target.to_vec(), before, "tau = 0 leaves the targets unchanged");
+    sac.polyak(1.0);
+    assert_eq!(sac.critic_target.to_vec(), sac.critic.params.to_vec(), "tau = 1 copies the critics");
+    let sac = tiny();
+    let (t0, c) = (sac.critic_target.to_vec(), sac.critic.params.to_vec());
+    sac.polyak(0.25);
+    for ((t1, t0), c) in sac.critic_target.to_vec().iter().zip(&t0).zip(&c) {
+        assert!((t1 - (0.75 * t0 + 0.25 * c)).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn an_update_moves_every_network() {
+    let mut sac = tiny();
+    let b = batch(&sac);
+    let (a0, c0, t0, l0) =
+        (sac.actor.params.to_vec(), sac.critic.params.to_vec(), sac.critic_target.to_vec(), sac.alpha());
+    let mut noise = stream(4, "update");
+    for _ in 0..50 {
+        sac.update(&b, &mut noise);
+    }
+    assert_ne!(sac.actor.params.to_vec(), a0);
+    assert_ne!(sac.critic.params.to_vec(), c0);
+    assert_ne!(sac.critic_target.to_vec(), t0);
+    assert_ne!(sac.alpha(), l0);
+    assert_eq!(sac.n_updates, 50);
+    assert_eq!((sac.actor_opt.step, sac.critic_opt.step, sac.alpha_opt.step), (50, 50, 50));
+}

@@ -1,0 +1,196 @@
+//! Whole training runs through the library: determinism, resume equivalence, checkpoints,
+//! and learning on the identity task.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+
+use sacmoe_agent::checkpoint::Checkpoint;
+use sacmoe_agent::eval::evaluate;
+use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env, RunOptions, TIME_COLUMNS};
+use sacmoe_agent::update::DeviceBatch;
+use sacmoe_agent::Sac;
+use sacmoe_core::config::{Config, RawConfig, SacConfig};
+use sacmoe_core::logs::read_csv;
+use sacmoe_core::replay::Batch;
+use sacmoe_core::seed::stream;
+use sacmoe_core::ResetOptions;
+
+/// A small, fast Pendulum config: narrow networks, short logging and evaluation grids.
+fn small(steps: usize) -> Config {
+    RawConfig::default()
+        .with_overrides(&[
+            format!("train.steps={steps}"),
+            "sac.actor_hidden=[32, 32]".into(),
+            "sac.critic_hidden=[32, 32]".into(),
+            "sac.batch_size=32".into(),
+            "train.log_every=100".into(),
+            "train.eval_every=200".into(),
+            "train.eval_episodes=1".into(),
+        ])
+        .unwrap()
+        .validate()
+        .unwrap()
+}
+
+fn opts(out: &Path, seed: u64) -> RunOptions {
+    RunOptions { out: out.to_path_buf(), seed, device: tch::Device::Cpu, threads: 1, command_line: "test".into() }
+}
+
+/// progress.csv without the wall-time columns.
+fn progress(dir: &Path) -> Vec<Vec<Option<f64>>> {
+    let (cols, rows) = read_csv(&dir.join("progress.csv")).unwrap();
+    let keep: Vec<usize> = (0..cols.len()).filter(|&i| !TIME_COLUMNS.contains(&cols[i].as_str())).collect();
+    rows.iter().map(|r| keep.iter().map(|&i| r[i]).collect()).collect()
+}
+
+fn monitor_rl(dir: &Path) -> Vec<(Option<f64>, Option<f64>)> {
+    read_csv(&dir.join("monitor.csv")).unwrap().1.iter().map(|r| (r[0], r[1])).collect()
+}
+
+fn eval_rows(dir: &Path) -> Vec<Vec<Option<f64>>> {
+    read_csv(&dir.join("eval.csv")).unwrap().1
+}
+
+#[test]
+fn same_seed_gives_bit_identical_logs() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b, c) = (d.path().join("a"), d.path().join("b"), d.path().join("c"));
+    train::train(small(500), opts(&a, 3), &mut |_| {}).unwrap();
+    train::train(small(500), opts(&b, 3), &mut |_| {}).unwrap();
+    train::train(small(500), opts(&c, 4), &mut |_| {}).unwrap();
+    let pa = progress(&a);
+    assert_eq!(pa.len(), 5);
+    assert!(pa.last().unwrap().iter().all(|v| v.is_some()), "every column filled once training has started");
+    assert_eq!(pa, progress(&b));
+    assert_eq!(eval_rows(&a), eval_rows(&b));
+    assert_eq!(monitor_rl(&a), monitor_rl(&b));
+    assert_ne!(pa, progress(&c), "a different seed gives a different run");
+    // The run folder records the resolved config, the command line and the version.
+    let cfg = std::fs::read_to_string(a.join("config.toml")).unwrap();
+    assert_eq!(RawConfig::from_toml(&cfg, "x").unwrap(), small(500).raw);
+    assert_eq!(std::fs::read_to_string(a.join("command.txt")).unwrap(), "test\n");
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["sacmoe_version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(meta["seed"], 3);
+}
+
+#[test]
+fn resume_equals_an_uninterrupted_run() {
+    let d = tempfile::tempdir().unwrap();
+    let (full, split) = (d.path().join("full"), d.path().join("split"));
+    train::train(small(600), opts(&full, 5), &mut |_| {}).unwrap();
+    // 250 is off both grids (log 100, eval 200): the first half writes extra end-of-run rows
+    // that the resume must drop. The episode in progress (Pendulum: 200 steps) is resumed too.
+    train::train(small(250), opts(&split, 5), &mut |_| {}).unwrap();
+    let err = train::train(small(600), opts(&split, 5), &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("already holds a run") && err.contains("--resume"), "{err}");
+    train::resume(opts(&split, 0), Some(600), &mut |_| {}).unwrap();
+    assert_eq!(progress(&full), progress(&split));
+    assert_eq!(eval_rows(&full), eval_rows(&split));
+    assert_eq!(monitor_rl(&full), monitor_rl(&split));
+    let a = Checkpoint::load(&full.join("checkpoint.ckpt")).unwrap();
+    let b = Checkpoint::load(&split.join("checkpoint.ckpt")).unwrap();
+    assert_eq!(a.arrays, b.arrays, "same weights, targets, log_alpha and Adam moments");
+    // Only the latest replay file is kept.
+    let replays: Vec<_> = std::fs::read_dir(&split)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("replay-"))
+        .collect();
+    assert_eq!(replays.len(), 1);
+    let err = train::resume(opts(&split, 0), Some(600), &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("already at step 600"), "{err}");
+}
+
+#[test]
+fn save_load_gives_the_same_actions() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = SacConfig { actor_hidden: vec![16], critic_hidden: vec![16], ..SacConfig::default() };
+    let mut sac = Sac::new(3, 1, &cfg, &mut stream(0, "init"), tch::Device::Cpu);
+    let b = Batch {
+        obs: vec![0.1; 12],
+        actions: vec![0.2; 4],
+        rewards: vec![1.0; 4],
+        next_obs: vec![0.3; 12],
+        terminated: vec![0.0; 4],
+    };
+    let b = DeviceBatch::new(&b, &sac);
+    let mut noise = stream(0, "update");
+    for _ in 0..5 {
+        sac.update(&b, &mut noise);
+    }
+    let path = d.path().join("x.ckpt");
+    let raw = RawConfig { sac: cfg.clone(), ..RawConfig::default() };
+    Checkpoint::from_agent(&sac, raw.to_toml(), serde_json::json!({})).save(&path).unwrap();
+    let mut back = Sac::new(3, 1, &cfg, &mut stream(99, "init"), tch::Device::Cpu);
+    let obs: Vec<Vec<f32>> = (0..10).map(|i| vec![i as f32 * 0.1 - 0.5, 0.3, -0.2]).collect();
+    assert_ne!(
+        obs.iter().map(|o| sac.act(o, None)).collect::<Vec<_>>(),
+        obs.iter().map(|o| back.act(o, None)).collect::<Vec<_>>()
+    );
+    Checkpoint::load(&path).unwrap().restore_agent(&mut back, &path).unwrap();
+    for o in &obs {
+        assert_eq!(sac.act(o, None), back.act(o, None));
+        assert_eq!(sac.act(o, Some(&mut stream(1, "p"))), back.act(o, Some(&mut stream(1, "p"))));
+    }
+    assert_eq!(back.n_updates, 5);
+    assert_eq!(back.alpha(), sac.alpha());
+}
+
+#[test]
+fn damaged_checkpoints_are_clear_errors() {
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("run");
+    train::train(small(150), opts(&run, 0), &mut |_| {}).unwrap();
+    let path = run.join("checkpoint.ckpt");
+    let good = std::fs::read(&path).unwrap();
+    assert!(load_agent(&run, tch::Device::Cpu).is_ok());
+
+    std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+    let err = load_agent(&run, tch::Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("truncated or corrupted"), "{err}");
+
+    let mut flipped = good.clone();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 0x40;
+    std::fs::write(&path, &flipped).unwrap();
+    let err = load_agent(&run, tch::Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("truncated or corrupted"), "{err}");
+
+    std::fs::write(&path, b"PK\x03\x04 this is a zip file, not a checkpoint").unwrap();
+    let err = load_agent(&run, tch::Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("not a sacmoe checkpoint"), "{err}");
+
+    std::fs::write(&path, b"").unwrap();
+    assert!(load_agent(&run, tch::Device::Cpu).err().unwrap().to_string().contains("not a sacmoe checkpoint"));
+
+    let err = load_agent(&d.path().join("nowhere"), tch::Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("no checkpoint.ckpt"), "{err}");
+}
+
+/// SAC solves the one-step identity task within 1000 environment steps. The entropy
+/// coefficient starts at 0.1 instead of 1: with alpha = 1 the entropy bonus (tanh saturation
+/// costs entropy) still pulls the mean towards 0 after 900 updates, and the task is about
+/// precision (mean return 0.81 at alpha_0 = 1, 0.99 at 0.1 on seed 0).
+#[test]
+fn sac_learns_identity_within_1000_steps() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = RawConfig::default()
+        .with_overrides(&[
+            "env.name=\"identity\"".into(),
+            "train.steps=1000".into(),
+            "train.eval_every=0".into(),
+            "sac.ent_coef_init=0.1".into(),
+        ])
+        .unwrap()
+        .validate()
+        .unwrap();
+    train::train(cfg, opts(&d.path().join("id"), 0), &mut |_| {}).unwrap();
+    let (cfg, sac, _) = load_agent(&d.path().join("id"), tch::Device::Cpu).unwrap();
+    let mut env = make_env(&cfg).unwrap();
+    let mut policy = |o: &[f32]| sac.act(o, None);
+    let res = evaluate(&mut *env, &mut policy, 200, eval_seed_base(0), &ResetOptions::default()).unwrap();
+    // reward = 1 - |a - target|; random actions score about 0.33, a perfect match 1.
+    assert!(res.mean_return > 0.95, "identity not solved: mean return {}", res.mean_return);
+}
