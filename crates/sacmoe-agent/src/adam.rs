@@ -28,19 +28,26 @@ impl Adam {
     }
 
     /// One step on `param` (flat, no grad) with gradient `grad` (same shape).
+    ///
+    /// torch computes `param -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`; here the scalar
+    /// factors are folded so that the whole step is eight in-place kernels on the flat tensor
+    /// (the same value up to float rounding).
     pub fn step(&mut self, param: &Tensor, grad: &Tensor) {
         tch::no_grad(|| {
             self.step += 1;
             let bias_correction1 = 1.0 - self.beta1.powi(self.step as i32);
-            let bias_correction2 = 1.0 - self.beta2.powi(self.step as i32);
-            // torch: exp_avg.lerp_(grad, 1 - beta1); exp_avg_sq.mul_(beta2).addcmul_(grad, grad, 1 - beta2)
+            let bias_correction2_sqrt = (1.0 - self.beta2.powi(self.step as i32)).sqrt();
+            let step_size = self.lr / bias_correction1;
+            // m = lerp(m, g, 1 - beta1); v = beta2 v + (1 - beta2) g^2
             let _ = self.exp_avg.lerp_(grad, 1.0 - self.beta1);
             let _ = self.exp_avg_sq.g_mul_scalar_(self.beta2);
-            let _ = self.exp_avg_sq.g_add_(&(grad * grad * (1.0 - self.beta2)));
-            // denom = exp_avg_sq.sqrt() / sqrt(bias_correction2) + eps; param -= lr / bc1 * exp_avg / denom
-            let denom = self.exp_avg_sq.sqrt() / bias_correction2.sqrt() + self.eps;
-            let mut p = param.shallow_clone();
-            let _ = p.g_sub_(&(&self.exp_avg / denom * (self.lr / bias_correction1)));
+            let scaled = grad * (1.0 - self.beta2).sqrt();
+            let _ = self.exp_avg_sq.addcmul_(&scaled, &scaled);
+            // denom' = -(sqrt(v) + eps sqrt(bc2)) / (step_size sqrt(bc2)), then p += m / denom'
+            let mut denom = self.exp_avg_sq.sqrt();
+            let _ = denom.g_add_scalar_(self.eps * bias_correction2_sqrt);
+            let _ = denom.g_mul_scalar_(-1.0 / (step_size * bias_correction2_sqrt));
+            let _ = param.shallow_clone().addcdiv_(&self.exp_avg, &denom);
         });
     }
 }

@@ -38,4 +38,19 @@ pub fn parse_device(name: &str) -> Result<tch::Device, DeviceError> {
 /// given thread count; they may differ between counts (reduction order).
 pub fn set_threads(threads: usize) {
     tch::set_num_threads(threads.max(1) as i32);
+    flush_denormals();
+}
+
+/// Treats subnormal floats as zero on this thread (`torch.set_flush_denormal(True)`): Adam's
+/// moments of parameters whose gradient stays zero decay into the subnormal range, where x86
+/// arithmetic is tens of times slower. Deterministic, and it changes only values below 1e-38.
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(deprecated)]
+    // SAFETY: sets the FTZ (bit 15) and DAZ (bit 6) flags of this thread's MXCSR register;
+    // every x86_64 CPU has SSE2 and both flags.
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | 0x8040);
+    }
 }

@@ -84,33 +84,63 @@ impl Actor {
     }
 }
 
-/// Two Q networks on `concat(obs, action)`, in one parameter store (one optimiser, as SB3).
+/// Two Q networks on `concat(obs, action)`, in one parameter store (one optimiser, as SB3),
+/// evaluated together: the first layers of both nets are stacked into one `Linear(in, 2h)` and
+/// each later layer is a batched matrix product over the pair (`[2, B, h]`). Same function as
+/// two separate MLPs, with half the kernel launches and larger matrix products.
 pub struct TwinCritic {
     pub params: ParamStore,
-    q1: Mlp,
-    q2: Mlp,
+    /// `weight [2 h1, in]`, `bias [2 h1]`: rows `0..h1` are Q1's, `h1..2 h1` Q2's.
+    first: (ParamId, ParamId),
+    /// `weight [2, out, in]`, `bias [2, 1, out]`.
+    rest: Vec<(ParamId, ParamId)>,
+    hidden: Vec<usize>,
+    inp: usize,
 }
 
 impl TwinCritic {
     pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], rng: &mut Rng, device: Device, kind: Kind) -> Self {
+        assert!(!hidden.is_empty(), "the critic needs at least one hidden layer");
+        let inp = obs_dim + act_dim;
         let mut b = ParamBuilder::new();
-        let q1 = Mlp::new(&mut b, "qf0", obs_dim + act_dim, hidden, 1, rng);
-        let q2 = Mlp::new(&mut b, "qf1", obs_dim + act_dim, hidden, 1, rng);
-        Self { params: b.build(device, kind), q1, q2 }
+        let first = b.stacked_linear("qf.0", 2, inp, hidden[0], rng, false);
+        let mut sizes = hidden.to_vec();
+        sizes.push(1);
+        let rest = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| b.stacked_linear(&format!("qf.{}", i + 1), 2, w[0], w[1], rng, true))
+            .collect();
+        Self { params: b.build(device, kind), first, rest, hidden: hidden.to_vec(), inp }
     }
 
     /// `(obs [B, o], action [B, a]) -> (q1 [B, 1], q2 [B, 1])`, with the given parameters (the
     /// online ones or the target copy, which share the layout).
     pub fn forward_with(&self, p: &ParamStore, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
         let x = Tensor::cat(&[obs, action], 1);
-        (self.q1.forward(p, &x), self.q2.forward(p, &x))
+        let bsz = x.size()[0];
+        let h1 = self.hidden[0] as i64;
+        // [B, 2 h1] -> [2, B, h1]
+        let mut h = x.linear(p.get(self.first.0), Some(p.get(self.first.1))).relu().view([bsz, 2, h1]).transpose(0, 1);
+        let last = self.rest.len() - 1;
+        for (i, &(w, b)) in self.rest.iter().enumerate() {
+            h = p.get(b).baddbmm(&h, &p.get(w).transpose(1, 2), 1.0, 1.0);
+            if i < last {
+                h = h.relu();
+            }
+        }
+        (h.get(0), h.get(1))
     }
 
     pub fn forward(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
         self.forward_with(&self.params, obs, action)
     }
 
+    /// Multiply-adds per sample of one forward pass of both nets.
     pub fn macs(&self) -> usize {
-        self.q1.macs(&self.params) + self.q2.macs(&self.params)
+        let mut sizes = vec![self.inp];
+        sizes.extend_from_slice(&self.hidden);
+        sizes.push(1);
+        2 * sizes.windows(2).map(|w| w[0] * w[1]).sum::<usize>()
     }
 }

@@ -59,6 +59,29 @@ impl ParamBuilder {
         (w, b)
     }
 
+    /// `n` linear layers `inp -> out` side by side, each with PyTorch's default init. With
+    /// `batched`, weight `[n, out, in]` and bias `[n, 1, out]` (for `baddbmm`); otherwise stacked
+    /// along the output, weight `[n out, in]` and bias `[n out]` (one `Linear(in, n out)`).
+    pub fn stacked_linear(
+        &mut self,
+        name: &str,
+        n: usize,
+        inp: usize,
+        out: usize,
+        rng: &mut Rng,
+        batched: bool,
+    ) -> (ParamId, ParamId) {
+        let bound = 1.0 / (inp as f32).sqrt();
+        let (mut w, mut b) = (Vec::with_capacity(n * inp * out), Vec::with_capacity(n * out));
+        for _ in 0..n {
+            w.extend((0..inp * out).map(|_| rng.random_range(-bound..bound)));
+            b.extend((0..out).map(|_| rng.random_range(-bound..bound)));
+        }
+        let (n, inp, out) = (n as i64, inp as i64, out as i64);
+        let (ws, bs) = if batched { (vec![n, out, inp], vec![n, 1, out]) } else { (vec![n * out, inp], vec![n * out]) };
+        (self.add(format!("{name}.weight"), ws, w), self.add(format!("{name}.bias"), bs, b))
+    }
+
     /// A parameter with given values (e.g. log_alpha).
     pub fn value(&mut self, name: &str, shape: &[i64], values: &[f32]) -> ParamId {
         self.add(name.to_string(), shape.to_vec(), values.iter().copied())
