@@ -61,7 +61,7 @@ impl Checkpoint {
         let mut put = |name: &str, t: &tch::Tensor| {
             arrays.insert(name.to_string(), tensor_to_vec(t));
         };
-        put("actor", sac.actor.params.flat());
+        put("actor", sac.actor.params().flat());
         put("critic", sac.critic.params.flat());
         put("critic_target", sac.critic_target.flat());
         put("log_alpha", sac.log_alpha.flat());
@@ -97,7 +97,7 @@ impl Checkpoint {
         let load = |store: &crate::params::ParamStore, name: &str| -> Result<(), CheckpointError> {
             store.load(get(name)?).map_err(|e| mismatch(format!("{name}: {e}")))
         };
-        load(&sac.actor.params, "actor")?;
+        load(sac.actor.params(), "actor")?;
         load(&sac.critic.params, "critic")?;
         load(&sac.critic_target, "critic_target")?;
         load(&sac.log_alpha, "log_alpha")?;

@@ -82,6 +82,31 @@ impl ParamBuilder {
         (self.add(format!("{name}.weight"), ws, w), self.add(format!("{name}.bias"), bs, b))
     }
 
+    /// `n` linear layers `inp -> out` side by side along the input: weight `[out, n inp]`
+    /// (columns `i inp .. (i + 1) inp` are layer i's), bias `[n, out]`; PyTorch's default init.
+    pub fn side_by_side_linear(
+        &mut self,
+        name: &str,
+        n: usize,
+        inp: usize,
+        out: usize,
+        rng: &mut Rng,
+    ) -> (ParamId, ParamId) {
+        let bound = 1.0 / (inp as f32).sqrt();
+        let mut w = vec![0.0f32; out * n * inp];
+        let mut b = Vec::with_capacity(n * out);
+        for i in 0..n {
+            for o in 0..out {
+                for j in 0..inp {
+                    w[o * n * inp + i * inp + j] = rng.random_range(-bound..bound);
+                }
+            }
+            b.extend((0..out).map(|_| rng.random_range(-bound..bound)));
+        }
+        let (n, inp, out) = (n as i64, inp as i64, out as i64);
+        (self.add(format!("{name}.weight"), vec![out, n * inp], w), self.add(format!("{name}.bias"), vec![n, out], b))
+    }
+
     /// A parameter with given values (e.g. log_alpha).
     pub fn value(&mut self, name: &str, shape: &[i64], values: &[f32]) -> ParamId {
         self.add(name.to_string(), shape.to_vec(), values.iter().copied())
@@ -109,6 +134,21 @@ impl ParamStore {
         &self.views[id.0]
     }
 
+    /// The parameter called `name` (e.g. `router.weight`), if there is one.
+    pub fn by_name(&self, name: &str) -> Option<&Tensor> {
+        self.names.iter().position(|n| n == name).map(|i| &self.views[i])
+    }
+
+    /// Overwrites the parameter called `name` with `values` (same shape), without gradient.
+    pub fn set(&self, name: &str, values: &Tensor) -> Result<(), String> {
+        let v = self.by_name(name).ok_or_else(|| format!("no parameter {name}; have {}", self.names.join(", ")))?;
+        if v.size() != values.size() {
+            return Err(format!("{name}: shape {:?}, given {:?}", v.size(), values.size()));
+        }
+        tch::no_grad(|| v.shallow_clone().copy_(&values.to_kind(v.kind()).to_device(v.device())));
+        Ok(())
+    }
+
     pub fn params(&self) -> &[Tensor] {
         &self.views
     }
@@ -126,9 +166,14 @@ impl ParamStore {
         self.flat.numel()
     }
 
-    /// Concatenates per-parameter gradients into one flat gradient.
+    /// Concatenates per-parameter gradients into one flat gradient (a parameter the loss does
+    /// not reach has an undefined gradient: zeros).
     pub fn flatten_grads(&self, grads: &[Tensor]) -> Tensor {
-        let parts: Vec<Tensor> = grads.iter().map(|g| g.reshape([-1])).collect();
+        let parts: Vec<Tensor> = grads
+            .iter()
+            .zip(&self.views)
+            .map(|(g, v)| if g.defined() { g.reshape([-1]) } else { v.detach().zeros_like().reshape([-1]) })
+            .collect();
         Tensor::cat(&parts, 0)
     }
 

@@ -5,9 +5,11 @@ use rand_distr::{Distribution, StandardNormal};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
+use crate::moe::MoeActor;
 use crate::nets::{Actor, TwinCritic};
 use crate::params::{tensor_to_vec, ParamBuilder, ParamStore};
-use sacmoe_core::config::SacConfig;
+use crate::policy::Policy;
+use sacmoe_core::config::{Algo, RawConfig, SacConfig};
 use sacmoe_core::seed::Rng;
 
 pub struct Sac {
@@ -17,7 +19,7 @@ pub struct Sac {
     pub kind: Kind,
     pub obs_dim: usize,
     pub act_dim: usize,
-    pub actor: Actor,
+    pub actor: Policy,
     pub critic: TwinCritic,
     pub critic_target: ParamStore,
     /// `log_alpha`, one value.
@@ -27,6 +29,17 @@ pub struct Sac {
     pub alpha_opt: Adam,
     pub target_entropy: f64,
     pub n_updates: u64,
+}
+
+/// Per-token routing of a batch: `experts[(b * tokens + t) * top_k + j]` is the j-th choice of
+/// token t of observation b, `weights[...]` its weight (the k weights of a token sum to 1).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TokenRouting {
+    pub batch: usize,
+    pub tokens: usize,
+    pub top_k: usize,
+    pub experts: Vec<usize>,
+    pub weights: Vec<f32>,
 }
 
 /// Standard-normal noise `[rows, cols]` from a named host stream, uploaded to `device`. All
@@ -50,7 +63,43 @@ impl Sac {
         kind: Kind,
     ) -> Self {
         let log_std_range = (cfg.log_std_min, cfg.log_std_max);
-        let actor = Actor::new(obs_dim, act_dim, &cfg.actor_hidden, log_std_range, init_rng, device, kind);
+        let actor = Policy::Mlp(Actor::new(obs_dim, act_dim, &cfg.actor_hidden, log_std_range, init_rng, device, kind));
+        Self::with_policy(obs_dim, act_dim, cfg, actor, init_rng, device, kind)
+    }
+
+    /// The agent of a config: the MLP actor for `sac`, the MoE actor for `sac-moe`.
+    pub fn from_config(obs_dim: usize, act_dim: usize, raw: &RawConfig, init_rng: &mut Rng, device: Device) -> Self {
+        Self::from_config_with_kind(obs_dim, act_dim, raw, init_rng, device, Kind::Float)
+    }
+
+    pub fn from_config_with_kind(
+        obs_dim: usize,
+        act_dim: usize,
+        raw: &RawConfig,
+        init_rng: &mut Rng,
+        device: Device,
+        kind: Kind,
+    ) -> Self {
+        let cfg = &raw.sac;
+        match raw.algo {
+            Algo::Sac => Self::with_kind(obs_dim, act_dim, cfg, init_rng, device, kind),
+            Algo::SacMoe => {
+                let range = (cfg.log_std_min, cfg.log_std_max);
+                let actor = Policy::Moe(MoeActor::new(obs_dim, act_dim, &raw.moe, range, init_rng, device, kind));
+                Self::with_policy(obs_dim, act_dim, cfg, actor, init_rng, device, kind)
+            }
+        }
+    }
+
+    fn with_policy(
+        obs_dim: usize,
+        act_dim: usize,
+        cfg: &SacConfig,
+        actor: Policy,
+        init_rng: &mut Rng,
+        device: Device,
+        kind: Kind,
+    ) -> Self {
         let critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device, kind);
         let critic_target = critic.params.duplicate();
         let mut b = ParamBuilder::new();
@@ -58,7 +107,7 @@ impl Sac {
         let log_alpha = b.build(device, kind);
         let lr = cfg.learning_rate;
         Self {
-            actor_opt: Adam::new(actor.params.flat(), lr),
+            actor_opt: Adam::new(actor.params().flat(), lr),
             critic_opt: Adam::new(critic.params.flat(), lr),
             alpha_opt: Adam::new(log_alpha.flat(), lr),
             target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
@@ -84,8 +133,8 @@ impl Sac {
     pub fn act(&self, obs: &[f32], noise: Option<&mut Rng>) -> Vec<f32> {
         let (mean, log_std) = tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_kind(self.kind).to_device(self.device);
-            let (m, s) = self.actor.forward(&x);
-            (tensor_to_vec(&m), tensor_to_vec(&s))
+            let out = self.actor.forward(&x, None);
+            (tensor_to_vec(&out.mean), tensor_to_vec(&out.log_std))
         });
         match noise {
             None => mean.iter().map(|m| m.tanh()).collect(),
@@ -100,11 +149,32 @@ impl Sac {
         }
     }
 
+    /// The clean routing of a batch of observations `[B, obs_dim]` (row-major), `None` for the
+    /// MLP actor: for each observation and token, the chosen experts (best first) and their
+    /// renormalised weights. The router analysis builds on this.
+    pub fn routing(&self, obs: &[f32]) -> Option<TokenRouting> {
+        let Policy::Moe(m) = &self.actor else { return None };
+        tch::no_grad(|| {
+            let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
+            let r = m.route(&m.tokens(&x), None);
+            let (b, t, k) = (x.size()[0] as usize, m.cfg.tokens, m.cfg.top_k);
+            let idx: Vec<i64> = Vec::try_from(r.topk.to_device(Device::Cpu).reshape([-1])).unwrap_or_default();
+            let w = tensor_to_vec(&r.weights.gather(1, &r.topk, false));
+            Some(TokenRouting {
+                batch: b,
+                tokens: t,
+                top_k: k,
+                experts: idx.into_iter().map(|e| e as usize).collect(),
+                weights: w,
+            })
+        })
+    }
+
     /// Deterministic actions for a batch `[B, obs_dim]` (row-major) -> `[B, act_dim]`.
     pub fn act_batch(&self, obs: &[f32]) -> Vec<f32> {
         tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
-            tensor_to_vec(&self.actor.forward(&x).0.tanh())
+            tensor_to_vec(&self.actor.forward(&x, None).mean.tanh())
         })
     }
 

@@ -17,13 +17,14 @@ use thiserror::Error;
 use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::eval::{evaluate, EvalResult};
 use crate::sac::Sac;
-use crate::update::{DeviceBatch, UpdateStats};
+use crate::update::{DeviceBatch, UpdateStats, UpdateValues};
 use sacmoe_core::config::{Config, ConfigError, RawConfig};
 use sacmoe_core::logs::CsvLog;
 use sacmoe_core::replay::{Batch, ReplayBuffer, ReplayError};
 use sacmoe_core::seed::{self, streams, Rng};
 use sacmoe_core::{Env, EnvError, ResetOptions};
 
+/// The columns of progress.csv every run has; MoE runs add [`moe_columns`].
 pub const PROGRESS_COLUMNS: &[&str] = &[
     "time/total_timesteps",
     "time/episodes",
@@ -38,6 +39,24 @@ pub const PROGRESS_COLUMNS: &[&str] = &[
     "train/learning_rate",
     "train/n_updates",
 ];
+/// The MoE actor's columns: the load loss, the fraction of token slots per expert, the mean
+/// entropy of the router's softmax.
+pub fn moe_columns(experts: usize) -> Vec<String> {
+    let mut c = vec!["train/load_loss".to_string()];
+    c.extend((0..experts).map(|e| format!("moe/expert_frac_{e}")));
+    c.push("moe/gate_entropy".into());
+    c
+}
+
+/// All columns of progress.csv for a config.
+pub fn progress_columns(cfg: &RawConfig) -> Vec<String> {
+    let mut c: Vec<String> = PROGRESS_COLUMNS.iter().map(|s| s.to_string()).collect();
+    if cfg.algo == sacmoe_core::config::Algo::SacMoe {
+        c.extend(moe_columns(cfg.moe.experts));
+    }
+    c
+}
+
 /// Columns of progress.csv that depend on wall time (excluded from determinism comparisons).
 pub const TIME_COLUMNS: &[&str] = &["time/fps", "time/time_elapsed"];
 pub const EVAL_COLUMNS: &[&str] =
@@ -107,8 +126,8 @@ struct LoopState {
     monitor_lines: usize,
     eval_lines: usize,
     replay_file: Option<String>,
-    /// The last update's losses (actor, critic, ent_coef, ent_coef_loss).
-    last_losses: Option<(f64, f64, f64, f64)>,
+    /// The last update's logged values.
+    last_losses: Option<UpdateValues>,
 }
 
 /// The result of a training run.
@@ -166,7 +185,7 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
     let mut env = make_env(&cfg)?;
     let eval_env = make_env(&cfg)?;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
-    let sac = Sac::new(obs_dim, act_dim, &cfg.sac, &mut seed::stream(opts.seed, streams::INIT), opts.device);
+    let sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(opts.seed, streams::INIT), opts.device);
     let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
 
     let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
@@ -175,7 +194,9 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
     write_run_files(&cfg, &opts)?;
     let t_start = unix_now();
     let monitor_header = format!("#{}", serde_json::json!({ "t_start": t_start, "env_id": cfg.env.name }));
-    let progress = CsvLog::create(&out.join("progress.csv"), &[], PROGRESS_COLUMNS).map_err(io(&out))?;
+    let columns = progress_columns(&cfg);
+    let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let progress = CsvLog::create(&out.join("progress.csv"), &[], &columns).map_err(io(&out))?;
     let monitor = CsvLog::create(&out.join("monitor.csv"), &[monitor_header], MONITOR_COLUMNS).map_err(io(&out))?;
     let eval = CsvLog::create(&out.join("eval.csv"), &[], EVAL_COLUMNS).map_err(io(&out))?;
     let st = LoopState {
@@ -244,7 +265,7 @@ pub fn resume(
     let eval_env = make_env(&cfg)?;
     env.load_state(&st.env)?;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
-    let mut sac = Sac::new(obs_dim, act_dim, &cfg.sac, &mut seed::stream(st.seed, streams::INIT), opts.device);
+    let mut sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(st.seed, streams::INIT), opts.device);
     ckpt.restore_agent(&mut sac, &ckpt_path)?;
 
     let replay_name = st.replay_file.clone().ok_or_else(|| {
@@ -274,7 +295,9 @@ pub fn resume(
             buffer.push(&o, &a, r, &n, t, u)?;
         }
     }
-    let progress = CsvLog::resume(&out.join("progress.csv"), PROGRESS_COLUMNS, st.progress_lines).map_err(io(&out))?;
+    let columns = progress_columns(&cfg);
+    let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let progress = CsvLog::resume(&out.join("progress.csv"), &columns, st.progress_lines).map_err(io(&out))?;
     let monitor = CsvLog::resume(&out.join("monitor.csv"), MONITOR_COLUMNS, st.monitor_lines).map_err(io(&out))?;
     let eval = CsvLog::resume(&out.join("eval.csv"), EVAL_COLUMNS, st.eval_lines).map_err(io(&out))?;
     // Record the continuation's command line beside the original.
@@ -420,21 +443,28 @@ impl Trainer {
         let elapsed = self.started.elapsed().as_secs_f64();
         let fps = (self.st.steps - self.steps_at_start) as f64 / elapsed.max(1e-9);
         let recent = self.recent_mean();
-        let losses = self.st.last_losses;
-        let row = [
+        let l = self.st.last_losses.as_ref();
+        let mut row = vec![
             Some(self.st.steps as f64),
             Some(self.st.episodes as f64),
             Some(fps.floor()),
             Some(elapsed.floor()),
             recent.map(|r| r.0),
             recent.map(|r| r.1),
-            losses.map(|l| l.0),
-            losses.map(|l| l.1),
-            losses.map(|l| l.2),
-            losses.map(|l| l.3),
+            l.map(|l| l.actor_loss),
+            l.map(|l| l.critic_loss),
+            l.map(|l| l.ent_coef),
+            l.map(|l| l.ent_coef_loss),
             Some(self.cfg.sac.learning_rate),
             Some(self.sac.n_updates as f64),
         ];
+        let experts = self.sac.actor.experts();
+        if experts > 0 {
+            let moe = l.and_then(|l| l.moe.as_ref());
+            row.push(moe.map(|m| m.0));
+            row.extend((0..experts).map(|e| moe.map(|m| m.1[e])));
+            row.push(moe.map(|m| m.2));
+        }
         self.progress.row(&row).map_err(io(self.progress.path()))
     }
 
@@ -497,7 +527,7 @@ pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64),
     let env = make_env(&cfg)?;
     let (o, a) = (env.observation_space().dim(), env.action_space().dim());
     let seed = ckpt.header.trainer.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
-    let mut sac = Sac::new(o, a, &cfg.sac, &mut seed::stream(seed, streams::INIT), device);
+    let mut sac = Sac::from_config(o, a, &cfg, &mut seed::stream(seed, streams::INIT), device);
     ckpt.restore_agent(&mut sac, &path)?;
     Ok((cfg, sac, seed))
 }

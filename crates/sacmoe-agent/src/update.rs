@@ -4,6 +4,7 @@
 use tch::Tensor;
 
 use crate::gaussian;
+use crate::moe::{routing_stats, Routing};
 use crate::sac::{normal, Sac};
 use sacmoe_core::replay::Batch;
 use sacmoe_core::seed::Rng;
@@ -15,17 +16,39 @@ pub struct UpdateStats {
     pub critic_loss: Tensor,
     pub ent_coef: f64,
     pub ent_coef_loss: Tensor,
+    /// MoE only: the load loss (unweighted) and the routing of the actor-loss forward pass.
+    pub moe: Option<(Tensor, RoutingSnapshot)>,
+}
+
+/// The detached parts of a routing that the logs need.
+pub struct RoutingSnapshot {
+    pub mask: Tensor,
+    pub probs: Tensor,
+}
+
+/// Logged numbers of one update.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct UpdateValues {
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    pub ent_coef: f64,
+    pub ent_coef_loss: f64,
+    /// MoE only: (load loss, fraction of token slots per expert, mean gate entropy).
+    pub moe: Option<(f64, Vec<f64>, f64)>,
 }
 
 impl UpdateStats {
-    /// `(actor_loss, critic_loss, ent_coef, ent_coef_loss)`.
-    pub fn values(&self) -> (f64, f64, f64, f64) {
-        (
-            self.actor_loss.double_value(&[]),
-            self.critic_loss.double_value(&[]),
-            self.ent_coef,
-            self.ent_coef_loss.double_value(&[]),
-        )
+    pub fn values(&self) -> UpdateValues {
+        UpdateValues {
+            actor_loss: self.actor_loss.double_value(&[]),
+            critic_loss: self.critic_loss.double_value(&[]),
+            ent_coef: self.ent_coef,
+            ent_coef_loss: self.ent_coef_loss.double_value(&[]),
+            moe: self.moe.as_ref().map(|(l, r)| {
+                let (fracs, entropy) = routing_stats(&r.mask, &r.probs);
+                (l.double_value(&[]), fracs, entropy)
+            }),
+        }
     }
 }
 
@@ -54,24 +77,36 @@ impl DeviceBatch {
     }
 }
 
-/// The reparameterisation noise of one step: for the actions at `s` and at `s'`.
+/// The noise of one step: reparameterisation noise for the actions at `s` and at `s'`, and
+/// (MoE with routing noise) standard-normal routing noise for both forward passes.
 pub struct StepNoise {
     pub pi: Tensor,
     pub next: Tensor,
+    pub route_pi: Option<Tensor>,
+    pub route_next: Option<Tensor>,
 }
 
 impl Sac {
     pub fn draw_noise(&self, batch: usize, rng: &mut Rng) -> StepNoise {
-        StepNoise {
-            pi: normal(rng, batch, self.act_dim, self.device, self.kind),
-            next: normal(rng, batch, self.act_dim, self.device, self.kind),
-        }
+        let pi = normal(rng, batch, self.act_dim, self.device, self.kind);
+        let next = normal(rng, batch, self.act_dim, self.device, self.kind);
+        let shape = self.actor.routing_noise_shape(batch);
+        let route_pi = shape.map(|(r, c)| normal(rng, r, c, self.device, self.kind));
+        let route_next = shape.map(|(r, c)| normal(rng, r, c, self.device, self.kind));
+        StepNoise { pi, next, route_pi, route_next }
     }
 
-    /// `a_pi ~ pi(.|s)` and its log-prob `[B, 1]`, differentiable in the actor's parameters.
-    pub fn sample_actions(&self, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
-        let (mean, log_std) = self.actor.forward(obs);
-        gaussian::sample(&mean, &log_std, eps)
+    /// `a_pi ~ pi(.|s)` and its log-prob `[B, 1]`, differentiable in the actor's parameters,
+    /// and the routing (MoE). `routing_noise` is given inside gradient updates only.
+    pub fn sample_actions(
+        &self,
+        obs: &Tensor,
+        eps: &Tensor,
+        routing_noise: Option<&Tensor>,
+    ) -> (Tensor, Tensor, Option<Routing>) {
+        let out = self.actor.forward(obs, routing_noise);
+        let (a, log_pi) = gaussian::sample(&out.mean, &out.log_std, eps);
+        (a, log_pi, out.routing)
     }
 
     /// `-mean(log_alpha * (log_pi + target_entropy).detach())`.
@@ -82,9 +117,9 @@ impl Sac {
 
     /// `y = r + gamma (1 - terminated) (min_j Q'_j(s', a') - alpha log pi(a'|s'))`, no gradient.
     /// Bootstrap on truncation, not on termination: the buffer's mask is `terminated` only.
-    pub fn td_target(&self, batch: &DeviceBatch, eps_next: &Tensor, alpha: &Tensor) -> Tensor {
+    pub fn td_target(&self, batch: &DeviceBatch, noise: &StepNoise, alpha: &Tensor) -> Tensor {
         tch::no_grad(|| {
-            let (a2, log_pi2) = self.sample_actions(&batch.next_obs, eps_next);
+            let (a2, log_pi2, _) = self.sample_actions(&batch.next_obs, &noise.next, noise.route_next.as_ref());
             let (q1t, q2t) = self.critic.forward_with(&self.critic_target, &batch.next_obs, &a2);
             let next_q = q1t.minimum(&q2t) - alpha * log_pi2;
             &batch.rewards + (1.0 - &batch.terminated) * self.cfg.gamma * next_q
@@ -97,10 +132,22 @@ impl Sac {
         0.5 * (q1.mse_loss(target, tch::Reduction::Mean) + q2.mse_loss(target, tch::Reduction::Mean))
     }
 
-    /// `mean(alpha log pi(a_pi|s) - min_j Q_j(s, a_pi))`.
-    pub fn actor_loss(&self, obs: &Tensor, a_pi: &Tensor, log_pi: &Tensor, alpha: &Tensor) -> Tensor {
+    /// `mean(alpha log pi(a_pi|s) - min_j Q_j(s, a_pi)) + lambda_load L_load`, the load loss
+    /// (MoE) from this same forward pass's routing. Returns the loss and the unweighted load loss.
+    pub fn actor_loss(
+        &self,
+        obs: &Tensor,
+        a_pi: &Tensor,
+        log_pi: &Tensor,
+        alpha: &Tensor,
+        routing: Option<&Routing>,
+    ) -> (Tensor, Option<Tensor>) {
         let (q1p, q2p) = self.critic.forward(obs, a_pi);
-        (alpha * log_pi - q1p.minimum(&q2p)).mean(self.kind)
+        let loss = (alpha * log_pi - q1p.minimum(&q2p)).mean(self.kind);
+        match self.actor.weighted_load_loss(routing) {
+            Some((weighted, raw)) => (loss + weighted, Some(raw)),
+            None => (loss, None),
+        }
     }
 
     /// One gradient step on `batch`, with reparameterisation noise from `noise`.
@@ -108,7 +155,7 @@ impl Sac {
         let eps = self.draw_noise(batch.obs.size()[0] as usize, noise);
 
         // (1) Temperature. alpha for this step is the value before its update (SB3).
-        let (a_pi, log_pi) = self.sample_actions(&batch.obs, &eps.pi);
+        let (a_pi, log_pi, routing) = self.sample_actions(&batch.obs, &eps.pi, eps.route_pi.as_ref());
         let alpha = self.log_alpha.params()[0].detach().exp();
         let ent_coef = alpha.double_value(&[0]);
         let ent_coef_loss = self.alpha_loss(&log_pi);
@@ -116,7 +163,7 @@ impl Sac {
         self.alpha_opt.step(self.log_alpha.flat(), &g[0].reshape([-1]));
 
         // (2) The TD target, from the target critics and the current actor.
-        let target = self.td_target(batch, &eps.next, &alpha);
+        let target = self.td_target(batch, &eps, &alpha);
 
         // (3) Critics.
         let critic_loss = self.critic_loss(batch, &target);
@@ -125,9 +172,11 @@ impl Sac {
 
         // (4) Actor, through the just-updated critics. Gradients are taken for the actor's
         // parameters only (SB3 also fills the critics' gradients here and discards them).
-        let actor_loss = self.actor_loss(&batch.obs, &a_pi, &log_pi, &alpha);
-        let grads = Tensor::run_backward(&[&actor_loss], self.actor.params.params(), false, false);
-        self.actor_opt.step(self.actor.params.flat(), &self.actor.params.flatten_grads(&grads));
+        // MoE: plus lambda_load * L_load from this forward pass (not from the target's).
+        let (actor_loss, load_loss) = self.actor_loss(&batch.obs, &a_pi, &log_pi, &alpha, routing.as_ref());
+        let params = self.actor.params();
+        let grads = Tensor::run_backward(&[&actor_loss], params.params(), false, false);
+        self.actor_opt.step(params.flat(), &params.flatten_grads(&grads));
 
         // (5) Polyak: target <- (1 - tau) target + tau online (SB3's polyak_update).
         self.polyak(self.cfg.tau);
@@ -137,6 +186,9 @@ impl Sac {
             critic_loss: critic_loss.detach(),
             ent_coef,
             ent_coef_loss: ent_coef_loss.detach(),
+            moe: load_loss
+                .zip(routing)
+                .map(|(l, r)| (l.detach(), RoutingSnapshot { mask: r.mask.detach(), probs: r.probs.detach() })),
         }
     }
 

@@ -77,7 +77,7 @@ fn critic_loss_gradient_matches_finite_differences() {
     let b = batch(&sac);
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
     let alpha = Tensor::from_slice(&[0.3f64]);
-    let target = sac.td_target(&b, &eps.next, &alpha);
+    let target = sac.td_target(&b, &eps, &alpha);
     let grad = grads_f64(&sac.critic.params, &sac.critic_loss(&b, &target));
     check(&sac.critic.params, &grad, &|| tch::no_grad(|| sac.critic_loss(&b, &target).double_value(&[])));
 }
@@ -89,11 +89,11 @@ fn actor_loss_gradient_matches_finite_differences() {
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
     let alpha = Tensor::from_slice(&[0.3f64]);
     let loss = || {
-        let (a, lp) = sac.sample_actions(&b.obs, &eps.pi);
-        sac.actor_loss(&b.obs, &a, &lp, &alpha)
+        let (a, lp, _) = sac.sample_actions(&b.obs, &eps.pi, None);
+        sac.actor_loss(&b.obs, &a, &lp, &alpha, None).0
     };
-    let grad = grads_f64(&sac.actor.params, &loss());
-    check(&sac.actor.params, &grad, &|| tch::no_grad(|| loss().double_value(&[])));
+    let grad = grads_f64(sac.actor.params(), &loss());
+    check(sac.actor.params(), &grad, &|| tch::no_grad(|| loss().double_value(&[])));
 }
 
 #[test]
@@ -101,7 +101,7 @@ fn alpha_loss_gradient_is_minus_mean_of_log_pi_plus_target() {
     let sac = tiny();
     let b = batch(&sac);
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
-    let (_, lp) = sac.sample_actions(&b.obs, &eps.pi);
+    let (_, lp, _) = sac.sample_actions(&b.obs, &eps.pi, None);
     let grad = grads_f64(&sac.log_alpha, &sac.alpha_loss(&lp));
     let lp = tensor_to_vec(&lp);
     let expected = -(lp.iter().map(|&v| f64::from(v)).sum::<f64>() / B as f64 + sac.target_entropy);
@@ -118,9 +118,9 @@ fn td_target_bootstraps_unless_terminated() {
     let b = batch(&sac);
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
     let alpha = Tensor::from_slice(&[0.3f64]);
-    let y = tensor_to_vec(&sac.td_target(&b, &eps.next, &alpha));
+    let y = tensor_to_vec(&sac.td_target(&b, &eps, &alpha));
     // By hand: next actions from the actor, min over the *target* critics, minus alpha log pi.
-    let (a2, lp2) = sac.sample_actions(&b.next_obs, &eps.next);
+    let (a2, lp2, _) = sac.sample_actions(&b.next_obs, &eps.next, None);
     let (q1, q2) = sac.critic.forward_with(&sac.critic_target, &b.next_obs, &a2);
     let (q1, q2, lp2) = (tensor_to_vec(&q1), tensor_to_vec(&q2), tensor_to_vec(&lp2));
     let r = tensor_to_vec(&b.rewards);
@@ -153,12 +153,12 @@ fn an_update_moves_every_network() {
     let mut sac = tiny();
     let b = batch(&sac);
     let (a0, c0, t0, l0) =
-        (sac.actor.params.to_vec(), sac.critic.params.to_vec(), sac.critic_target.to_vec(), sac.alpha());
+        (sac.actor.params().to_vec(), sac.critic.params.to_vec(), sac.critic_target.to_vec(), sac.alpha());
     let mut noise = stream(4, "update");
     for _ in 0..50 {
         sac.update(&b, &mut noise);
     }
-    assert_ne!(sac.actor.params.to_vec(), a0);
+    assert_ne!(sac.actor.params().to_vec(), a0);
     assert_ne!(sac.critic.params.to_vec(), c0);
     assert_ne!(sac.critic_target.to_vec(), t0);
     assert_ne!(sac.alpha(), l0);

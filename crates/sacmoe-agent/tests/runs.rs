@@ -18,8 +18,17 @@ use sacmoe_core::ResetOptions;
 
 /// A small, fast Pendulum config: narrow networks, short logging and evaluation grids.
 fn small(steps: usize) -> Config {
+    small_algo(steps, "sac")
+}
+
+fn small_algo(steps: usize, algo: &str) -> Config {
     RawConfig::default()
         .with_overrides(&[
+            format!("algo={algo:?}"),
+            "moe.tokens=4".into(),
+            "moe.token_dim=8".into(),
+            "moe.expert_hidden=16".into(),
+            "moe.encoder_hidden=[32]".into(),
             format!("train.steps={steps}"),
             "sac.actor_hidden=[32, 32]".into(),
             "sac.critic_hidden=[32, 32]".into(),
@@ -73,6 +82,29 @@ fn same_seed_gives_bit_identical_logs() {
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["sacmoe_version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(meta["seed"], 3);
+}
+
+#[test]
+fn sac_moe_runs_are_deterministic_resumable_and_log_routing() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b, split) = (d.path().join("a"), d.path().join("b"), d.path().join("split"));
+    train::train(small_algo(400, "sac-moe"), opts(&a, 2), &mut |_| {}).unwrap();
+    train::train(small_algo(400, "sac-moe"), opts(&b, 2), &mut |_| {}).unwrap();
+    assert_eq!(progress(&a), progress(&b));
+    train::train(small_algo(250, "sac-moe"), opts(&split, 2), &mut |_| {}).unwrap();
+    train::resume(opts(&split, 0), Some(400), &mut |_| {}).unwrap();
+    assert_eq!(progress(&a), progress(&split));
+    assert_eq!(eval_rows(&a), eval_rows(&split));
+    let (cols, rows) = read_csv(&a.join("progress.csv")).unwrap();
+    let col = |name: &str| cols.iter().position(|c| c == name).unwrap_or_else(|| panic!("no column {name}"));
+    let last = rows.last().unwrap();
+    let fracs: f64 = (0..4).map(|e| last[col(&format!("moe/expert_frac_{e}"))].unwrap()).sum();
+    assert!((fracs - 1.0).abs() < 1e-9, "expert fractions sum to 1: {fracs}");
+    assert!(last[col("train/load_loss")].unwrap() >= 0.0);
+    let entropy = last[col("moe/gate_entropy")].unwrap();
+    assert!(entropy > 0.0 && entropy <= 4f64.ln() + 1e-9);
+    let (_, sac, _) = load_agent(&a, tch::Device::Cpu).unwrap();
+    assert!(sac.routing(&[0.1, 0.2, 0.3]).is_some(), "the checkpoint restores an MoE actor");
 }
 
 #[test]
@@ -169,15 +201,15 @@ fn damaged_checkpoints_are_clear_errors() {
     assert!(err.contains("no checkpoint.ckpt"), "{err}");
 }
 
-/// SAC solves the one-step identity task within 1000 environment steps. The entropy
-/// coefficient starts at 0.1 instead of 1: with alpha = 1 the entropy bonus (tanh saturation
-/// costs entropy) still pulls the mean towards 0 after 900 updates, and the task is about
-/// precision (mean return 0.81 at alpha_0 = 1, 0.99 at 0.1 on seed 0).
-#[test]
-fn sac_learns_identity_within_1000_steps() {
+/// SAC and SAC-MoE solve the one-step identity task within 1000 environment steps. The
+/// entropy coefficient starts at 0.1 instead of 1: with alpha = 1 the entropy bonus (tanh
+/// saturation costs entropy) still pulls the mean towards 0 after 900 updates, and the task is
+/// about precision (SAC: mean return 0.81 at alpha_0 = 1, 0.99 at 0.1 on seed 0).
+fn learns_identity(algo: &str) -> f64 {
     let d = tempfile::tempdir().unwrap();
     let cfg = RawConfig::default()
         .with_overrides(&[
+            format!("algo={algo:?}"),
             "env.name=\"identity\"".into(),
             "train.steps=1000".into(),
             "train.eval_every=0".into(),
@@ -190,7 +222,18 @@ fn sac_learns_identity_within_1000_steps() {
     let (cfg, sac, _) = load_agent(&d.path().join("id"), tch::Device::Cpu).unwrap();
     let mut env = make_env(&cfg).unwrap();
     let mut policy = |o: &[f32]| sac.act(o, None);
-    let res = evaluate(&mut *env, &mut policy, 200, eval_seed_base(0), &ResetOptions::default()).unwrap();
     // reward = 1 - |a - target|; random actions score about 0.33, a perfect match 1.
-    assert!(res.mean_return > 0.95, "identity not solved: mean return {}", res.mean_return);
+    evaluate(&mut *env, &mut policy, 200, eval_seed_base(0), &ResetOptions::default()).unwrap().mean_return
+}
+
+#[test]
+fn sac_learns_identity_within_1000_steps() {
+    let r = learns_identity("sac");
+    assert!(r > 0.95, "identity not solved: mean return {r}");
+}
+
+#[test]
+fn sac_moe_learns_identity_within_1000_steps() {
+    let r = learns_identity("sac-moe");
+    assert!(r > 0.95, "identity not solved: mean return {r}");
 }

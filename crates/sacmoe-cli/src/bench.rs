@@ -14,7 +14,7 @@ use sacmoe_agent::device::set_threads;
 use sacmoe_agent::train::{self, RunOptions};
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
-use sacmoe_core::config::{RawConfig, SacConfig};
+use sacmoe_core::config::{Algo, Dispatch, RawConfig};
 use sacmoe_core::replay::ReplayBuffer;
 use sacmoe_core::seed::stream;
 
@@ -77,11 +77,16 @@ fn matmul_peak(threads: usize) -> f64 {
     best
 }
 
-/// (updates/s, GFLOP/s) of our SAC update at the given sizes.
-fn our_updates(obs: usize, act: usize, threads: usize, n: usize) -> (f64, f64) {
+/// (updates/s, GFLOP/s) of our SAC update at the given sizes; with `moe`, SAC-MoE's with that
+/// expert dispatch.
+fn our_updates(obs: usize, act: usize, threads: usize, n: usize, moe: Option<Dispatch>) -> (f64, f64) {
     set_threads(threads);
-    let cfg = SacConfig::default();
-    let mut sac = Sac::new(obs, act, &cfg, &mut stream(0, "init"), tch::Device::Cpu);
+    let mut raw = RawConfig::default();
+    if let Some(dispatch) = moe {
+        raw.algo = Algo::SacMoe;
+        raw.moe.dispatch = dispatch;
+    }
+    let mut sac = Sac::from_config(obs, act, &raw, &mut stream(0, "init"), tch::Device::Cpu);
     let mut buf = ReplayBuffer::new(obs, act, 5_000);
     let mut rng = stream(0, "bench");
     use rand::Rng as _;
@@ -189,7 +194,7 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         for &(obs, act) in SIZES {
             let (mut ours, mut gf, mut theirs) = (vec![], vec![], vec![]);
             for _ in 0..args.rounds {
-                let (u, g) = our_updates(obs, act, threads, args.updates);
+                let (u, g) = our_updates(obs, act, threads, args.updates, None);
                 ours.push(u);
                 gf.push(g);
                 if let Some(py) = &py {
@@ -226,6 +231,19 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
             }
             lines.push(line);
+            for (name, dispatch) in [("dense", Dispatch::Dense), ("gathered", Dispatch::Gathered)] {
+                let ups = median(
+                    (0..args.rounds).map(|_| our_updates(obs, act, threads, args.updates, Some(dispatch)).0).collect(),
+                );
+                report.insert(format!("sac_moe_{name}_updates_per_s_{key}"), json!(ups));
+                if name == "dense" {
+                    headline("sac_moe_updates_per_s", ups, &mut report);
+                }
+                lines.push(format!(
+                    "SAC-MoE updates/s ({name} experts), obs {obs} act {act}, {threads} thread(s): {ups:.1} ({:.2}x the SAC update's time)",
+                    u / ups
+                ));
+            }
         }
         let (mut ours, mut theirs) = (vec![], vec![]);
         for _ in 0..args.rounds {

@@ -22,13 +22,66 @@ pub enum ConfigError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
+    /// SAC with the MLP actor (SPEC §2).
     Sac,
+    /// SAC with the Mixture-of-Experts actor (SPEC §3).
+    SacMoe,
 }
 
 impl Algo {
     pub fn name(self) -> &'static str {
         match self {
             Algo::Sac => "sac",
+            Algo::SacMoe => "sac-moe",
+        }
+    }
+}
+
+/// How the MoE actor evaluates its experts; both give the same result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Dispatch {
+    /// Every expert on every token, weighted by the (mostly zero) routing weights.
+    Dense,
+    /// Each expert only on the tokens routed to it (gather, compute, scatter-add).
+    Gathered,
+}
+
+/// The MoE actor of SPEC §3 (used when `algo = "sac-moe"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MoeConfig {
+    /// T: tokens per observation (the paper's heads).
+    pub tokens: usize,
+    /// d: width of a token.
+    pub token_dim: usize,
+    /// E: number of experts.
+    pub experts: usize,
+    /// k: experts per token.
+    pub top_k: usize,
+    /// Hidden width of an expert (d -> h -> d).
+    pub expert_hidden: usize,
+    /// Hidden layers of the encoder obs -> ... -> T*d.
+    pub encoder_hidden: Vec<usize>,
+    /// Weight of the load-balancing loss in the actor loss.
+    pub lambda_load: f64,
+    /// Noisy top-k routing (noise N(0, 1/E^2)) inside gradient updates.
+    pub routing_noise: bool,
+    pub dispatch: Dispatch,
+}
+
+impl Default for MoeConfig {
+    fn default() -> Self {
+        Self {
+            tokens: 8,
+            token_dim: 32,
+            experts: 4,
+            top_k: 2,
+            expert_hidden: 64,
+            encoder_hidden: vec![256],
+            lambda_load: 0.01,
+            routing_noise: true,
+            dispatch: Dispatch::Gathered,
         }
     }
 }
@@ -39,12 +92,19 @@ pub struct RawConfig {
     pub algo: Algo,
     pub env: EnvConfig,
     pub sac: SacConfig,
+    pub moe: MoeConfig,
     pub train: TrainConfig,
 }
 
 impl Default for RawConfig {
     fn default() -> Self {
-        Self { algo: Algo::Sac, env: EnvConfig::default(), sac: SacConfig::default(), train: TrainConfig::default() }
+        Self {
+            algo: Algo::Sac,
+            env: EnvConfig::default(),
+            sac: SacConfig::default(),
+            moe: MoeConfig::default(),
+            train: TrainConfig::default(),
+        }
     }
 }
 
@@ -223,6 +283,27 @@ impl RawConfig {
                 return bad(key, &format!("{widths:?}"), "layer widths must be positive");
             }
         }
+        let m = &self.moe;
+        for (key, v) in [
+            ("moe.tokens", m.tokens),
+            ("moe.token_dim", m.token_dim),
+            ("moe.experts", m.experts),
+            ("moe.top_k", m.top_k),
+            ("moe.expert_hidden", m.expert_hidden),
+        ] {
+            if v == 0 {
+                return bad(key, &v, "must be at least 1");
+            }
+        }
+        if m.top_k > m.experts {
+            return bad("moe.top_k", &m.top_k, &format!("must not exceed moe.experts = {}", m.experts));
+        }
+        if m.encoder_hidden.contains(&0) {
+            return bad("moe.encoder_hidden", &format!("{:?}", m.encoder_hidden), "layer widths must be positive");
+        }
+        if !(m.lambda_load >= 0.0 && m.lambda_load.is_finite()) {
+            return bad("moe.lambda_load", &m.lambda_load, "must be a non-negative number");
+        }
         if self.env.name.trim().is_empty() {
             return bad("env.name", &"\"\"", "must name an environment");
         }
@@ -312,6 +393,9 @@ mod tests {
             ("sac.log_std_min=3", "sac.log_std_min"),
             ("sac.critic_hidden=[256, 0]", "sac.critic_hidden"),
             ("train.steps=0", "train.steps"),
+            ("moe.top_k=5", "moe.top_k"),
+            ("moe.experts=0", "moe.experts"),
+            ("moe.lambda_load=-1", "moe.lambda_load"),
         ] {
             let err = RawConfig::default().with_overrides(&[set.into()]).unwrap().validate().unwrap_err().to_string();
             assert!(err.contains(key), "{set}: {err}");
