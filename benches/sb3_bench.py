@@ -1,11 +1,12 @@
 """The stable-baselines3 side of `sacmoe bench --peers`: the same measurements, SB3's SAC.
 
-  python benches/sb3_bench.py updates --obs 17 --act 6 --threads 1 --n 200
+  python benches/sb3_bench.py updates --obs 17 --act 6 --threads 1 --n 200 [--moe]
   python benches/sb3_bench.py train --threads 1 --n 1000
 
 Prints one JSON object. `updates`: gradient steps/s of SAC.train() at [256, 256], batch 256, on a
-replay buffer filled with random transitions. `train`: SAC.learn() on Pendulum-v1 (env step plus
-one gradient step per step), timed after learning_starts and a warm-up.
+replay buffer filled with random transitions; with --moe the actor is SPEC §3's MoE actor written
+in PyTorch (as the paper's stack would have it). `train`: SAC.learn() on Pendulum-v1 (env step
+plus one gradient step per step), timed after learning_starts and a warm-up.
 """
 
 import argparse
@@ -16,6 +17,62 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.sac.policies import Actor, SACPolicy
+from torch import nn
+
+
+class MoeActor(Actor):
+    """SPEC §3's actor: encoder -> T tokens of d -> noisy top-k router over E experts -> head.
+
+    SB3's SAC.train has no hook for an auxiliary loss, so the load loss is computed in the
+    training forward pass and joined to the graph as lambda * (L - L.detach()): the same
+    computation and backward work as adding it to the actor loss, values unchanged."""
+
+    T, D, E, K, H, LAMBDA = 8, 32, 4, 2, 64, 0.01
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        obs = self.features_dim
+        act = self.action_space.shape[0]
+        T, D, E, H = self.T, self.D, self.E, self.H
+        self.latent_pi = nn.Sequential(nn.Linear(obs, 256), nn.ReLU(), nn.Linear(256, T * D))
+        self.router = nn.Linear(D, E)
+        self.w1 = nn.Parameter(th.empty(E, D, H).uniform_(-D**-0.5, D**-0.5))
+        self.b1 = nn.Parameter(th.empty(E, 1, H).uniform_(-D**-0.5, D**-0.5))
+        self.w2 = nn.Parameter(th.empty(E, H, D).uniform_(-H**-0.5, H**-0.5))
+        self.b2 = nn.Parameter(th.empty(E, 1, D).uniform_(-H**-0.5, H**-0.5))
+        self.mu = nn.Linear(T * D, act)
+        self.log_std = nn.Linear(T * D, act)
+
+    def get_action_dist_params(self, obs):
+        features = self.extract_features(obs, self.features_extractor)
+        b = features.shape[0]
+        h = self.latent_pi(features).reshape(b * self.T, self.D)
+        z = self.router(h)
+        noisy = z + th.randn_like(z) / self.E if self.training else z
+        probs = noisy.softmax(-1)
+        top = noisy.topk(self.K + 1 if self.K < self.E else self.K, dim=-1)
+        idx = top.indices[:, : self.K]
+        mask = th.zeros_like(probs).scatter(1, idx, 1.0)
+        w = probs * mask
+        w = w / w.sum(-1, keepdim=True)
+        u = th.relu(th.baddbmm(self.b1, h.unsqueeze(0).expand(self.E, -1, -1), self.w1))
+        y = (th.baddbmm(self.b2, u, self.w2) * w.t().unsqueeze(-1)).sum(0).reshape(b, -1)
+        mean, log_std = self.mu(y), th.clamp(self.log_std(y), -20, 2)
+        if self.training:
+            vals = top.values.detach()
+            thr = th.where(mask > 0, vals[:, self.K : self.K + 1], vals[:, self.K - 1 : self.K])
+            p = 0.5 * (1 + th.erf((z - thr) * self.E / 2**0.5))
+            load = p.sum(0)
+            loss = load.var(unbiased=False) / (load.mean() ** 2 + 1e-10)
+            mean = mean + self.LAMBDA * (loss - loss.detach())
+        return mean, log_std, {}
+
+
+class MoePolicy(SACPolicy):
+    def make_actor(self, features_extractor=None):
+        kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return MoeActor(**kwargs).to(self.device)
 
 
 class BoxEnv(gym.Env):
@@ -33,7 +90,8 @@ class BoxEnv(gym.Env):
 
 
 def updates(args):
-    model = SAC("MlpPolicy", BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0, device="cpu")
+    policy = MoePolicy if args.moe else "MlpPolicy"
+    model = SAC(policy, BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0, device="cpu")
     rng = np.random.default_rng(0)
     buf = model.replay_buffer
     for _ in range(5_000):
@@ -67,6 +125,7 @@ def main():
     p.add_argument("--act", type=int, default=6)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--n", type=int, default=200)
+    p.add_argument("--moe", action="store_true", help="SPEC §3's MoE actor instead of SB3's MLP actor")
     args = p.parse_args()
     th.set_num_threads(args.threads)
     out = updates(args) if args.mode == "updates" else train(args)

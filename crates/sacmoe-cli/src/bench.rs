@@ -231,17 +231,44 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
             }
             lines.push(line);
-            for (name, dispatch) in [("dense", Dispatch::Dense), ("gathered", Dispatch::Gathered)] {
-                let ups = median(
-                    (0..args.rounds).map(|_| our_updates(obs, act, threads, args.updates, Some(dispatch)).0).collect(),
-                );
-                report.insert(format!("sac_moe_{name}_updates_per_s_{key}"), json!(ups));
-                if name == "dense" {
-                    headline("sac_moe_updates_per_s", ups, &mut report);
+            // SAC-MoE with both expert dispatches, and SB3 with the same actor in PyTorch.
+            let (mut dense, mut gathered, mut sb3_moe) = (vec![], vec![], vec![]);
+            for _ in 0..args.rounds {
+                dense.push(our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense)).0);
+                gathered.push(our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered)).0);
+                if let Some(py) = &py {
+                    let a = [
+                        "updates",
+                        "--moe",
+                        "--obs",
+                        &obs.to_string(),
+                        "--act",
+                        &act.to_string(),
+                        "--threads",
+                        &threads.to_string(),
+                        "--n",
+                        &args.updates.to_string(),
+                    ]
+                    .map(String::from);
+                    sb3_moe.push(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN));
                 }
+            }
+            for (name, ups) in [("dense", median(dense)), ("gathered", median(gathered))] {
+                report.insert(format!("sac_moe_{name}_updates_per_s_{key}"), json!(ups));
                 lines.push(format!(
                     "SAC-MoE updates/s ({name} experts), obs {obs} act {act}, {threads} thread(s): {ups:.1} ({:.2}x the SAC update's time)",
                     u / ups
+                ));
+            }
+            let default = report[&format!("sac_moe_gathered_updates_per_s_{key}")].as_f64().unwrap_or(f64::NAN);
+            headline("sac_moe_updates_per_s", default, &mut report);
+            if !sb3_moe.is_empty() {
+                let t = median(sb3_moe);
+                report.insert(format!("sb3_moe_updates_per_s_{key}"), json!(t));
+                headline("sb3_moe_updates_per_s", t, &mut report);
+                lines.push(format!(
+                    "SB3 SAC with the same MoE actor in PyTorch: {t:.1} updates/s; ratio {:.2}x",
+                    default / t
                 ));
             }
         }
