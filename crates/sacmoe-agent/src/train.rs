@@ -158,14 +158,43 @@ struct Trainer {
     sac: Sac,
     buffer: ReplayBuffer,
     st: LoopState,
-    progress: CsvLog,
-    monitor: CsvLog,
-    eval: CsvLog,
+    logs: Logs,
     batch: Batch,
     last: Option<UpdateStats>,
     started: Instant,
     steps_at_start: usize,
     t_start: f64,
+}
+
+/// The three log files of a run.
+struct Logs {
+    progress: CsvLog,
+    monitor: CsvLog,
+    eval: CsvLog,
+}
+
+impl Logs {
+    fn create(out: &Path, cfg: &RawConfig, t_start: f64) -> Result<Self, TrainError> {
+        let columns = progress_columns(cfg);
+        let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
+        let monitor_header = format!("#{}", serde_json::json!({ "t_start": t_start, "env_id": cfg.env.name }));
+        Ok(Self {
+            progress: CsvLog::create(&out.join("progress.csv"), &[], &columns).map_err(io(out))?,
+            monitor: CsvLog::create(&out.join("monitor.csv"), &[monitor_header], MONITOR_COLUMNS).map_err(io(out))?,
+            eval: CsvLog::create(&out.join("eval.csv"), &[], EVAL_COLUMNS).map_err(io(out))?,
+        })
+    }
+
+    /// Reopens the logs, cut back to the line counts recorded in the checkpoint.
+    fn resume(out: &Path, cfg: &RawConfig, st: &LoopState) -> Result<Self, TrainError> {
+        let columns = progress_columns(cfg);
+        let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
+        Ok(Self {
+            progress: CsvLog::resume(&out.join("progress.csv"), &columns, st.progress_lines).map_err(io(out))?,
+            monitor: CsvLog::resume(&out.join("monitor.csv"), MONITOR_COLUMNS, st.monitor_lines).map_err(io(out))?,
+            eval: CsvLog::resume(&out.join("eval.csv"), EVAL_COLUMNS, st.eval_lines).map_err(io(out))?,
+        })
+    }
 }
 
 fn unix_now() -> f64 {
@@ -193,12 +222,7 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
 
     write_run_files(&cfg, &opts)?;
     let t_start = unix_now();
-    let monitor_header = format!("#{}", serde_json::json!({ "t_start": t_start, "env_id": cfg.env.name }));
-    let columns = progress_columns(&cfg);
-    let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let progress = CsvLog::create(&out.join("progress.csv"), &[], &columns).map_err(io(&out))?;
-    let monitor = CsvLog::create(&out.join("monitor.csv"), &[monitor_header], MONITOR_COLUMNS).map_err(io(&out))?;
-    let eval = CsvLog::create(&out.join("eval.csv"), &[], EVAL_COLUMNS).map_err(io(&out))?;
+    let logs = Logs::create(&out, &cfg, t_start)?;
     let st = LoopState {
         seed: opts.seed,
         steps: 0,
@@ -210,29 +234,13 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         env: serde_json::Value::Null,
         obs,
         recent: VecDeque::new(),
-        progress_lines: progress.lines(),
-        monitor_lines: monitor.lines(),
-        eval_lines: eval.lines(),
+        progress_lines: logs.progress.lines(),
+        monitor_lines: logs.monitor.lines(),
+        eval_lines: logs.eval.lines(),
         replay_file: None,
         last_losses: None,
     };
-    let trainer = Trainer {
-        cfg,
-        opts,
-        env,
-        eval_env,
-        sac,
-        buffer,
-        st,
-        progress,
-        monitor,
-        eval,
-        batch: Batch::default(),
-        last: None,
-        started: Instant::now(),
-        steps_at_start: 0,
-        t_start,
-    };
+    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, t_start);
     trainer.run(on_progress)
 }
 
@@ -295,35 +303,14 @@ pub fn resume(
             buffer.push(&o, &a, r, &n, t, u)?;
         }
     }
-    let columns = progress_columns(&cfg);
-    let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let progress = CsvLog::resume(&out.join("progress.csv"), &columns, st.progress_lines).map_err(io(&out))?;
-    let monitor = CsvLog::resume(&out.join("monitor.csv"), MONITOR_COLUMNS, st.monitor_lines).map_err(io(&out))?;
-    let eval = CsvLog::resume(&out.join("eval.csv"), EVAL_COLUMNS, st.eval_lines).map_err(io(&out))?;
+    let logs = Logs::resume(&out, &cfg, &st)?;
     // Record the continuation's command line beside the original.
     let cmd = out.join("command.txt");
     let mut text = std::fs::read_to_string(&cmd).unwrap_or_default();
     text.push_str(&format!("{}\n", opts.command_line));
     std::fs::write(&cmd, text).map_err(io(&cmd))?;
     st.env = serde_json::Value::Null;
-    let steps_at_start = st.steps;
-    let trainer = Trainer {
-        cfg,
-        opts,
-        env,
-        eval_env,
-        sac,
-        buffer,
-        st,
-        progress,
-        monitor,
-        eval,
-        batch: Batch::default(),
-        last: None,
-        started: Instant::now(),
-        steps_at_start,
-        t_start: unix_now(),
-    };
+    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, unix_now());
     trainer.run(on_progress)
 }
 
@@ -349,6 +336,35 @@ fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
 }
 
 impl Trainer {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        cfg: Config,
+        opts: RunOptions,
+        [env, eval_env]: [Box<dyn Env>; 2],
+        sac: Sac,
+        buffer: ReplayBuffer,
+        st: LoopState,
+        logs: Logs,
+        t_start: f64,
+    ) -> Self {
+        let steps_at_start = st.steps;
+        Self {
+            cfg,
+            opts,
+            env,
+            eval_env,
+            sac,
+            buffer,
+            st,
+            logs,
+            batch: Batch::default(),
+            last: None,
+            started: Instant::now(),
+            steps_at_start,
+            t_start,
+        }
+    }
+
     fn run(mut self, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
         let total = self.cfg.train.steps;
         let sac_cfg = self.cfg.sac.clone();
@@ -375,10 +391,11 @@ impl Trainer {
                     self.st.recent.pop_front();
                 }
                 let t = unix_now() - self.t_start;
-                self.monitor
+                self.logs
+                    .monitor
                     .row(&[Some(round6(ep.ret)), Some(ep.len as f64), Some(round6(t))])
-                    .map_err(io(self.monitor.path()))?;
-                self.st.monitor_lines = self.monitor.lines();
+                    .map_err(io(self.logs.monitor.path()))?;
+                self.st.monitor_lines = self.logs.monitor.lines();
                 self.st.obs = self.env.reset(None, &options)?.0;
             } else {
                 self.st.obs = step.obs;
@@ -395,11 +412,11 @@ impl Trainer {
             let s = self.st.steps;
             if s.is_multiple_of(tcfg.log_every) {
                 self.log_progress()?;
-                self.st.progress_lines = self.progress.lines();
+                self.st.progress_lines = self.logs.progress.lines();
             }
             if tcfg.eval_every > 0 && s.is_multiple_of(tcfg.eval_every) {
                 final_eval = Some(self.evaluate()?);
-                self.st.eval_lines = self.eval.lines();
+                self.st.eval_lines = self.logs.eval.lines();
             }
             if tcfg.checkpoint_every > 0 && s.is_multiple_of(tcfg.checkpoint_every) && s < total {
                 self.save_checkpoint()?;
@@ -465,7 +482,7 @@ impl Trainer {
             row.extend((0..experts).map(|e| moe.map(|m| m.1[e])));
             row.push(moe.map(|m| m.2));
         }
-        self.progress.row(&row).map_err(io(self.progress.path()))
+        self.logs.progress.row(&row).map_err(io(self.logs.progress.path()))
     }
 
     fn evaluate(&mut self) -> Result<EvalResult, TrainError> {
@@ -478,9 +495,10 @@ impl Trainer {
             eval_seed_base(self.st.seed),
             &ResetOptions::default(),
         )?;
-        self.eval
+        self.logs
+            .eval
             .row(&[Some(self.st.steps as f64), Some(res.mean_return), Some(res.std_return), Some(res.mean_length)])
-            .map_err(io(self.eval.path()))?;
+            .map_err(io(self.logs.eval.path()))?;
         Ok(res)
     }
 

@@ -3,9 +3,11 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use tch::{Device, Kind, Tensor};
 
-use sacmoe_agent::params::{tensor_to_vec, ParamStore};
+use sacmoe_agent::params::tensor_to_vec;
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
 use sacmoe_core::config::SacConfig;
@@ -40,37 +42,6 @@ fn batch(sac: &Sac) -> DeviceBatch {
     DeviceBatch::new(&b, sac)
 }
 
-/// Compares `grad` with central differences of `f` for every parameter of `store`.
-fn check(store: &ParamStore, grad: &[f32], f: &dyn Fn() -> f64) {
-    let base = store.to_vec();
-    // The store keeps f64 values; to_vec/load go through f32, so perturb in f64 directly.
-    let flat = store.flat().shallow_clone();
-    let h = 1e-6;
-    let mut worst = 0.0f64;
-    for (k, &an) in grad.iter().enumerate().take(base.len()) {
-        let orig = flat.double_value(&[k as i64]);
-        let set = |v: f64| {
-            let _ = tch::no_grad(|| flat.get(k as i64).fill_(v));
-        };
-        set(orig + h);
-        let up = f();
-        set(orig - h);
-        let down = f();
-        set(orig);
-        let fd = (up - down) / (2.0 * h);
-        let an = f64::from(an);
-        let err = (fd - an).abs() / (1e-4 + fd.abs().max(an.abs()));
-        worst = worst.max(err);
-        assert!(err < 1e-4, "parameter {k}: analytic {an}, finite difference {fd}");
-    }
-    assert!(worst < 1e-4);
-}
-
-fn grads_f64(store: &ParamStore, loss: &Tensor) -> Vec<f32> {
-    let g = Tensor::run_backward(&[loss], store.params(), false, false);
-    tensor_to_vec(&store.flatten_grads(&g))
-}
-
 #[test]
 fn critic_loss_gradient_matches_finite_differences() {
     let sac = tiny();
@@ -78,8 +49,13 @@ fn critic_loss_gradient_matches_finite_differences() {
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
     let alpha = Tensor::from_slice(&[0.3f64]);
     let target = sac.td_target(&b, &eps, &alpha);
-    let grad = grads_f64(&sac.critic.params, &sac.critic_loss(&b, &target));
-    check(&sac.critic.params, &grad, &|| tch::no_grad(|| sac.critic_loss(&b, &target).double_value(&[])));
+    let grad = common::gradient(&sac.critic.params, &sac.critic_loss(&b, &target));
+    common::check_gradient(
+        &sac.critic.params,
+        &grad,
+        &|| tch::no_grad(|| sac.critic_loss(&b, &target).double_value(&[])),
+        "critic loss",
+    );
 }
 
 #[test]
@@ -92,8 +68,8 @@ fn actor_loss_gradient_matches_finite_differences() {
         let (a, lp, _) = sac.sample_actions(&b.obs, &eps.pi, None);
         sac.actor_loss(&b.obs, &a, &lp, &alpha, None).0
     };
-    let grad = grads_f64(sac.actor.params(), &loss());
-    check(sac.actor.params(), &grad, &|| tch::no_grad(|| loss().double_value(&[])));
+    let grad = common::gradient(sac.actor.params(), &loss());
+    common::check_gradient(sac.actor.params(), &grad, &|| tch::no_grad(|| loss().double_value(&[])), "critic loss");
 }
 
 #[test]
@@ -102,14 +78,21 @@ fn alpha_loss_gradient_is_minus_mean_of_log_pi_plus_target() {
     let b = batch(&sac);
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
     let (_, lp, _) = sac.sample_actions(&b.obs, &eps.pi, None);
-    let grad = grads_f64(&sac.log_alpha, &sac.alpha_loss(&lp));
+    let grad = common::gradient(&sac.log_alpha, &sac.alpha_loss(&lp));
     let lp = tensor_to_vec(&lp);
     let expected = -(lp.iter().map(|&v| f64::from(v)).sum::<f64>() / B as f64 + sac.target_entropy);
     assert!((f64::from(grad[0]) - expected).abs() < 1e-5, "{} vs {expected}", grad[0]);
     assert_eq!(sac.target_entropy, -(ACT as f64), "target entropy defaults to -dim(A)");
-    check(&sac.log_alpha, &grad, &|| {
-        tch::no_grad(|| sac.alpha_loss(&Tensor::from_slice(&lp).view([-1, 1]).to_kind(Kind::Double)).double_value(&[]))
-    });
+    common::check_gradient(
+        &sac.log_alpha,
+        &grad,
+        &|| {
+            tch::no_grad(|| {
+                sac.alpha_loss(&Tensor::from_slice(&lp).view([-1, 1]).to_kind(Kind::Double)).double_value(&[])
+            })
+        },
+        "critic loss",
+    );
 }
 
 #[test]

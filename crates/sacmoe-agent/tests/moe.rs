@@ -4,10 +4,12 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use tch::{Device, Kind, Tensor};
 
 use sacmoe_agent::moe::MoeActor;
-use sacmoe_agent::params::{tensor_to_vec, ParamStore};
+use sacmoe_agent::params::tensor_to_vec;
 use sacmoe_agent::policy::Policy;
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
@@ -143,35 +145,6 @@ fn load_loss_by_hand() {
     assert!(expected > 0.01, "the example is not trivially balanced");
 }
 
-/// Central differences of `f` against `grad` over every element of `store`.
-fn check(store: &ParamStore, grad: &[f32], f: &dyn Fn() -> f64, what: &str) {
-    let flat = store.flat().shallow_clone();
-    let h = 1e-6;
-    let mut checked = 0;
-    for (k, &an) in grad.iter().enumerate() {
-        let orig = flat.double_value(&[k as i64]);
-        let set = |v: f64| {
-            let _ = tch::no_grad(|| flat.get(k as i64).fill_(v));
-        };
-        set(orig + h);
-        let up = f();
-        set(orig - h);
-        let down = f();
-        set(orig);
-        let fd = (up - down) / (2.0 * h);
-        let an = f64::from(an);
-        let err = (fd - an).abs() / (1e-4 + fd.abs().max(an.abs()));
-        assert!(err < 1e-4, "{what}: parameter {k}: analytic {an}, finite difference {fd}");
-        checked += 1;
-    }
-    assert!(checked > 0);
-}
-
-fn grads(store: &ParamStore, loss: &Tensor) -> Vec<f32> {
-    let g = Tensor::run_backward(&[loss], store.params(), false, false);
-    tensor_to_vec(&store.flatten_grads(&g))
-}
-
 #[test]
 fn load_loss_gradient_matches_finite_differences_with_the_noise_fixed() {
     // Through the encoder and the router, with the noise and the (constant) thresholds fixed.
@@ -183,9 +156,9 @@ fn load_loss_gradient_matches_finite_differences_with_the_noise_fixed() {
     let thr = m.load_thresholds(&m.forward(&obs, Some(&noise)).routing);
     let loss = || m.load_loss_given(&m.forward(&obs, Some(&noise)).routing, &thr);
     assert_eq!(loss().double_value(&[]), m.load_loss(&m.forward(&obs, Some(&noise)).routing).double_value(&[]));
-    let g = grads(&m.params, &loss());
+    let g = common::gradient(&m.params, &loss());
     assert!(g.iter().any(|v| *v != 0.0), "the load loss reaches the router and encoder");
-    check(&m.params, &g, &|| tch::no_grad(|| loss().double_value(&[])), "load loss");
+    common::check_gradient(&m.params, &g, &|| tch::no_grad(|| loss().double_value(&[])), "load loss");
 }
 
 fn tiny_moe(dispatch: Dispatch, lambda: f64) -> Sac {
@@ -229,8 +202,8 @@ fn whole_actor_loss_gradient_matches_finite_differences() {
             assert!(load.is_some());
             loss
         };
-        let g = grads(sac.actor.params(), &loss());
-        check(sac.actor.params(), &g, &|| tch::no_grad(|| loss().double_value(&[])), "actor loss");
+        let g = common::gradient(sac.actor.params(), &loss());
+        common::check_gradient(sac.actor.params(), &g, &|| tch::no_grad(|| loss().double_value(&[])), "actor loss");
     }
 }
 
@@ -244,7 +217,7 @@ fn dense_and_gathered_dispatch_agree() {
     let run = |sac: &Sac| {
         let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
         let (loss, _) = sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref());
-        (tensor_to_vec(&a), grads(sac.actor.params(), &loss))
+        (tensor_to_vec(&a), common::gradient(sac.actor.params(), &loss))
     };
     let ((a1, g1), (a2, g2)) = (run(&dense), run(&gathered));
     for (x, y) in a1.iter().zip(&a2).chain(g1.iter().zip(&g2)) {
