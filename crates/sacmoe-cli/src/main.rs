@@ -134,7 +134,7 @@ fn progress_bar(total: usize) -> ProgressBar {
     }
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps  {per_sec}  eta {eta}  {msg}")
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps  {msg}  eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
@@ -146,14 +146,14 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
     if args.threads == 0 {
         bail!("--threads must be at least 1");
     }
-    let bar_cell = std::cell::RefCell::new(None::<ProgressBar>);
+    let bar_cell = std::cell::RefCell::new(None::<(ProgressBar, std::time::Instant, usize)>);
     let mut on_progress = |p: Progress| {
-        let mut bar = bar_cell.borrow_mut();
-        let bar = bar.get_or_insert_with(|| progress_bar(p.total));
+        let mut cell = bar_cell.borrow_mut();
+        let (bar, start, first) = cell.get_or_insert_with(|| (progress_bar(p.total), std::time::Instant::now(), p.step));
         bar.set_position(p.step as u64);
-        if let Some(r) = p.recent_return {
-            bar.set_message(format!("ep_rew_mean {r:.1}"));
-        }
+        let rate = (p.step - *first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        let ret = p.recent_return.map(|r| format!("  ep_rew_mean {r:.1}")).unwrap_or_default();
+        bar.set_message(format!("{rate:.0} steps/s{ret}"));
     };
     let summary = if let Some(run) = args.resume {
         let opts =
@@ -191,7 +191,7 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
         };
         train::train(cfg, opts, &mut on_progress)?
     };
-    if let Some(bar) = bar_cell.borrow_mut().take() {
+    if let Some((bar, _, _)) = bar_cell.borrow_mut().take() {
         bar.finish_and_clear();
     }
     let ev = summary.final_eval.as_ref();
