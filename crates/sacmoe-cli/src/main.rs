@@ -149,7 +149,8 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
     let bar_cell = std::cell::RefCell::new(None::<(ProgressBar, std::time::Instant, usize)>);
     let mut on_progress = |p: Progress| {
         let mut cell = bar_cell.borrow_mut();
-        let (bar, start, first) = cell.get_or_insert_with(|| (progress_bar(p.total), std::time::Instant::now(), p.step));
+        let (bar, start, first) =
+            cell.get_or_insert_with(|| (progress_bar(p.total), std::time::Instant::now(), p.step));
         bar.set_position(p.step as u64);
         let rate = (p.step - *first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         let ret = p.recent_return.map(|r| format!("  ep_rew_mean {r:.1}")).unwrap_or_default();
