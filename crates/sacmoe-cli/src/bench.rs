@@ -173,6 +173,16 @@ fn sb3(py: &PathBuf, args: &[String]) -> Result<Value> {
     Ok(serde_json::from_str(last)?)
 }
 
+/// SB3's SAC updates/s at the given sizes (with the PyTorch MoE actor when `moe`).
+fn sb3_updates(py: &PathBuf, obs: usize, act: usize, threads: usize, n: usize, moe: bool) -> Result<f64> {
+    let mut a: Vec<String> = ["updates", "--obs", &obs.to_string(), "--act", &act.to_string()].map(String::from).into();
+    a.extend(["--threads".into(), threads.to_string(), "--n".into(), n.to_string()]);
+    if moe {
+        a.push("--moe".into());
+    }
+    Ok(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN))
+}
+
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
     let py = if args.peers {
         let py = python()?;
@@ -198,19 +208,7 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 ours.push(u);
                 gf.push(g);
                 if let Some(py) = &py {
-                    let a = [
-                        "updates",
-                        "--obs",
-                        &obs.to_string(),
-                        "--act",
-                        &act.to_string(),
-                        "--threads",
-                        &threads.to_string(),
-                        "--n",
-                        &args.updates.to_string(),
-                    ]
-                    .map(String::from);
-                    theirs.push(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN));
+                    theirs.push(sb3_updates(py, obs, act, threads, args.updates, false)?);
                 }
             }
             let (u, g) = (median(ours), median(gf));
@@ -237,20 +235,7 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 dense.push(our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense)).0);
                 gathered.push(our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered)).0);
                 if let Some(py) = &py {
-                    let a = [
-                        "updates",
-                        "--moe",
-                        "--obs",
-                        &obs.to_string(),
-                        "--act",
-                        &act.to_string(),
-                        "--threads",
-                        &threads.to_string(),
-                        "--n",
-                        &args.updates.to_string(),
-                    ]
-                    .map(String::from);
-                    sb3_moe.push(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN));
+                    sb3_moe.push(sb3_updates(py, obs, act, threads, args.updates, true)?);
                 }
             }
             for (name, ups) in [("dense", median(dense)), ("gathered", median(gathered))] {
