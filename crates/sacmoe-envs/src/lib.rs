@@ -3,6 +3,7 @@
 
 pub mod identity;
 pub mod pendulum;
+pub mod racetrack;
 
 use sacmoe_core::wrappers::standard;
 use sacmoe_core::Env;

@@ -1,0 +1,352 @@
+//! Road geometry: lanes made of straight and circular pieces, with local coordinates (arc
+//! length `s`, lateral offset `l`) and their inverse, after highway-env's `StraightLane` and
+//! `CircularLane` conventions (SPEC §6.1). highway-env's tracks have small gaps at some joints;
+//! [`Lane::closed`] closes them: straights are re-anchored to the ends of their neighbours and a
+//! gap between two arcs gets a short connecting straight, so every lane is continuous.
+
+use std::f64::consts::PI;
+
+pub type Point = [f64; 2];
+
+fn sub(a: Point, b: Point) -> Point {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+fn norm(a: Point) -> f64 {
+    a[0].hypot(a[1])
+}
+
+/// Wraps an angle to `[-pi, pi)`.
+pub fn wrap_to_pi(x: f64) -> f64 {
+    (x + PI).rem_euclid(2.0 * PI) - PI
+}
+
+/// One piece of a lane.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Piece {
+    Straight {
+        start: Point,
+        end: Point,
+    },
+    /// Phases in radians; `clockwise` in highway-env's (y down) convention: the phase grows
+    /// along the lane when clockwise, shrinks otherwise.
+    Arc {
+        center: Point,
+        radius: f64,
+        start_phase: f64,
+        end_phase: f64,
+        clockwise: bool,
+    },
+}
+
+impl Piece {
+    pub fn arc(center: Point, radius: f64, start_deg: f64, end_deg: f64, clockwise: bool) -> Self {
+        Piece::Arc { center, radius, start_phase: start_deg.to_radians(), end_phase: end_deg.to_radians(), clockwise }
+    }
+
+    fn direction(clockwise: bool) -> f64 {
+        if clockwise {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
+    pub fn length(&self) -> f64 {
+        match *self {
+            Piece::Straight { start, end } => norm(sub(end, start)),
+            Piece::Arc { radius, start_phase, end_phase, clockwise, .. } => {
+                radius * (end_phase - start_phase) * Self::direction(clockwise)
+            }
+        }
+    }
+
+    /// The world point at arc length `s` and lateral offset `l` (positive to the left of the
+    /// direction of travel in highway-env's frame).
+    pub fn position(&self, s: f64, l: f64) -> Point {
+        match *self {
+            Piece::Straight { start, end } => {
+                let len = norm(sub(end, start));
+                let d = [(end[0] - start[0]) / len, (end[1] - start[1]) / len];
+                [start[0] + s * d[0] - l * d[1], start[1] + s * d[1] + l * d[0]]
+            }
+            Piece::Arc { center, radius, start_phase, clockwise, .. } => {
+                let dir = Self::direction(clockwise);
+                let phi = start_phase + dir * s / radius;
+                let r = radius - l * dir;
+                [center[0] + r * phi.cos(), center[1] + r * phi.sin()]
+            }
+        }
+    }
+
+    /// Heading of the lane at `s` (radians).
+    pub fn heading(&self, s: f64) -> f64 {
+        match *self {
+            Piece::Straight { start, end } => (end[1] - start[1]).atan2(end[0] - start[0]),
+            Piece::Arc { radius, start_phase, clockwise, .. } => {
+                let dir = Self::direction(clockwise);
+                start_phase + dir * s / radius + PI / 2.0 * dir
+            }
+        }
+    }
+
+    /// Signed curvature (1 / radius, positive when the phase grows), 0 on straights.
+    pub fn curvature(&self) -> f64 {
+        match *self {
+            Piece::Straight { .. } => 0.0,
+            Piece::Arc { radius, clockwise, .. } => Self::direction(clockwise) / radius,
+        }
+    }
+
+    /// `(s, l)` of a world point, the inverse of [`Piece::position`].
+    pub fn local(&self, p: Point) -> (f64, f64) {
+        match *self {
+            Piece::Straight { start, end } => {
+                let len = norm(sub(end, start));
+                let d = [(end[0] - start[0]) / len, (end[1] - start[1]) / len];
+                let q = sub(p, start);
+                (q[0] * d[0] + q[1] * d[1], -q[0] * d[1] + q[1] * d[0])
+            }
+            Piece::Arc { center, radius, start_phase, clockwise, .. } => {
+                let dir = Self::direction(clockwise);
+                let q = sub(p, center);
+                let phi = start_phase + wrap_to_pi(q[1].atan2(q[0]) - start_phase);
+                (dir * (phi - start_phase) * radius, dir * (radius - norm(q)))
+            }
+        }
+    }
+}
+
+/// A closed lane: pieces end to end, arc length measured from the start of the first.
+#[derive(Debug, Clone)]
+pub struct Lane {
+    pieces: Vec<Piece>,
+    starts: Vec<f64>,
+    length: f64,
+}
+
+impl Lane {
+    /// A lane from pieces as given (gaps and all).
+    pub fn new(pieces: Vec<Piece>) -> Self {
+        let mut starts = Vec::with_capacity(pieces.len());
+        let mut total = 0.0;
+        for p in &pieces {
+            starts.push(total);
+            total += p.length();
+        }
+        Self { pieces, starts, length: total }
+    }
+
+    /// The same lane made continuous: each straight starts where the previous piece ends and
+    /// ends where the next begins, and an arc followed by an arc ends at the phase where the
+    /// next one starts (highway-env overshoots or stops short there by a degree or two).
+    pub fn closed(pieces: Vec<Piece>) -> Self {
+        let n = pieces.len();
+        let start_of = |p: &Piece| p.position(0.0, 0.0);
+        let mut arcs = pieces.clone();
+        for i in 0..n {
+            let next_start = start_of(&pieces[(i + 1) % n]);
+            if let (Piece::Arc { center, start_phase, end_phase, .. }, false) =
+                (&mut arcs[i], matches!(pieces[(i + 1) % n], Piece::Straight { .. }))
+            {
+                let q = sub(next_start, *center);
+                // The phase of the next start, taken nearest to the old end phase.
+                *end_phase += wrap_to_pi(q[1].atan2(q[0]) - *end_phase);
+                debug_assert!(*end_phase != *start_phase);
+            }
+        }
+        let end_of = |p: &Piece| p.position(p.length(), 0.0);
+        let out = (0..n)
+            .map(|i| match &arcs[i] {
+                Piece::Straight { .. } => {
+                    Piece::Straight { start: end_of(&arcs[(i + n - 1) % n]), end: start_of(&arcs[(i + 1) % n]) }
+                }
+                arc => arc.clone(),
+            })
+            .collect();
+        Self::new(out)
+    }
+
+    pub fn length(&self) -> f64 {
+        self.length
+    }
+
+    pub fn pieces(&self) -> &[Piece] {
+        &self.pieces
+    }
+
+    /// The piece holding lap arc length `s` (wrapped into `[0, length)`) and the offset in it.
+    fn locate(&self, s: f64) -> (usize, f64) {
+        let s = s.rem_euclid(self.length);
+        let i = self.starts.partition_point(|&start| start <= s).saturating_sub(1);
+        (i, s - self.starts[i])
+    }
+
+    pub fn position(&self, s: f64, l: f64) -> Point {
+        let (i, ds) = self.locate(s);
+        self.pieces[i].position(ds, l)
+    }
+
+    pub fn heading(&self, s: f64) -> f64 {
+        let (i, ds) = self.locate(s);
+        self.pieces[i].heading(ds)
+    }
+
+    pub fn curvature(&self, s: f64) -> f64 {
+        let (i, _) = self.locate(s);
+        self.pieces[i].curvature()
+    }
+
+    /// `(s, l)` of a world point: the piece whose span contains its projection with the
+    /// smallest |l| (s in `[0, length)`).
+    pub fn local(&self, p: Point) -> (f64, f64) {
+        let mut best = (f64::INFINITY, 0.0, 0.0);
+        for (i, piece) in self.pieces.iter().enumerate() {
+            let (s, l) = piece.local(p);
+            let len = piece.length();
+            // Outside the piece's span, distance to its nearest end counts too.
+            let over = if s < 0.0 {
+                -s
+            } else if s > len {
+                s - len
+            } else {
+                0.0
+            };
+            let score = l.abs() + over;
+            if score < best.0 {
+                best = (score, (self.starts[i] + s.clamp(0.0, len)).rem_euclid(self.length), l);
+            }
+        }
+        (best.1, best.2)
+    }
+
+    /// The largest distance between the end of a piece and the start of the next (wrapping).
+    pub fn max_gap(&self) -> f64 {
+        let n = self.pieces.len();
+        (0..n)
+            .map(|i| {
+                let a = &self.pieces[i];
+                norm(sub(self.pieces[(i + 1) % n].position(0.0, 0.0), a.position(a.length(), 0.0)))
+            })
+            .fold(0.0, f64::max)
+    }
+}
+
+/// A track: its lanes (lane 0 first), each `lane_width` wide.
+#[derive(Debug, Clone)]
+pub struct Track {
+    pub name: &'static str,
+    pub lanes: Vec<Lane>,
+    pub lane_width: f64,
+}
+
+/// highway-env's Track 1 pieces (`racetrack-v0`), lane by lane, before closing the gaps.
+pub fn track1_pieces() -> [Vec<Piece>; 2] {
+    let lane = |k: usize| {
+        let (w, r) = (5.0 * k as f64, |a: f64, b: f64| if k == 0 { a } else { b });
+        vec![
+            Piece::Straight { start: [42.0, w], end: [100.0, w] },
+            Piece::arc([100.0, -20.0], r(20.0, 25.0), 90.0, -1.0, false),
+            Piece::Straight { start: [120.0 + w, -20.0], end: [120.0 + w, -30.0] },
+            Piece::arc([105.0, -30.0], r(15.0, 20.0), 0.0, -181.0, false),
+            Piece::arc([70.0, -30.0], r(20.0, 15.0), 0.0, r(136.0, 137.0), true),
+            Piece::Straight {
+                start: if k == 0 { [55.7, -15.7] } else { [59.3934, -19.2] },
+                end: if k == 0 { [35.7, -35.7] } else { [39.3934, -39.2] },
+            },
+            Piece::arc([18.1, -18.1], r(25.0, 30.0), 315.0, r(170.0, 165.0), false),
+            Piece::arc([18.1, -18.1], r(25.0, 30.0), 170.0, r(56.0, 58.0), false),
+            Piece::arc([43.2, 23.4], r(23.5, 18.5), r(240.0, 238.0), r(270.0, 268.0), true),
+        ]
+    };
+    [lane(0), lane(1)]
+}
+
+/// Track 1 with continuous lanes.
+pub fn track1() -> Track {
+    let [a, b] = track1_pieces();
+    Track { name: "track1", lanes: vec![Lane::closed(a), Lane::closed(b)], lane_width: 5.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn track1_lanes_are_continuous_with_the_specified_lengths() {
+        let t = track1();
+        for lane in &t.lanes {
+            assert!(lane.max_gap() < 0.01, "joint gap {} m", lane.max_gap());
+        }
+        // The SPEC's 348.2 m / 381.9 m are the sums of highway-env's piece lengths, which
+        // overlap at four joints (a-b starts 1.2 m behind where i-a ends, d-e overshoots e-f's
+        // start by 1 degree, ...): the continuous lap a car drives is shorter.
+        let [raw0, raw1] = track1_pieces();
+        let (raw0, raw1) = (Lane::new(raw0), Lane::new(raw1));
+        assert!((raw0.length() - 348.2).abs() < 0.5, "lane 0 pieces: {}", raw0.length());
+        assert!((raw1.length() - 381.9).abs() < 0.5, "lane 1 pieces: {}", raw1.length());
+        assert!(raw0.max_gap() > 0.1, "highway-env's own pieces do have gaps");
+        // Lane 1 loses most at g-h / h-i, which overlap by 5 degrees at R 30.
+        assert!((t.lanes[0].length() - 345.30).abs() < 0.05, "lane 0: {}", t.lanes[0].length());
+        assert!((t.lanes[1].length() - 376.72).abs() < 0.05, "lane 1: {}", t.lanes[1].length());
+        // The closed lap equals the length of the finely sampled centre line.
+        for lane in &t.lanes {
+            let n = 20_000;
+            let poly: f64 = (0..n)
+                .map(|k| {
+                    let (a, b) = (
+                        lane.position(lane.length() * k as f64 / n as f64, 0.0),
+                        lane.position(lane.length() * (k + 1) as f64 / n as f64, 0.0),
+                    );
+                    norm(sub(b, a))
+                })
+                .sum();
+            assert!((poly - lane.length()).abs() < 0.01, "polyline {poly} vs {}", lane.length());
+        }
+    }
+
+    #[test]
+    fn local_and_world_coordinates_round_trip() {
+        let t = track1();
+        for lane in &t.lanes {
+            let mut s = 0.3;
+            while s < lane.length() {
+                for l in [-2.0, 0.0, 1.5] {
+                    let p = lane.position(s, l);
+                    let (s2, l2) = lane.local(p);
+                    let ds = wrap_to_pi((s2 - s) / lane.length() * 2.0 * PI) * lane.length() / (2.0 * PI);
+                    assert!(ds.abs() < 1e-6 && (l2 - l).abs() < 1e-6, "s {s} l {l}: got ({s2}, {l2})");
+                }
+                s += 1.7;
+            }
+        }
+    }
+
+    #[test]
+    fn headings_are_continuous_and_the_lap_turns_once() {
+        let lane = &track1().lanes[0];
+        let (mut total, mut prev) = (0.0, lane.heading(0.0));
+        let n = 5000;
+        for k in 1..=n {
+            let h = lane.heading(lane.length() * k as f64 / n as f64);
+            let d = wrap_to_pi(h - prev);
+            assert!(d.abs() < 0.05, "heading jumps by {d} rad near step {k}");
+            total += d;
+            prev = h;
+        }
+        assert!((total.abs() - 2.0 * PI).abs() < 0.05, "the lap turns by {total} rad");
+    }
+
+    #[test]
+    fn pieces_follow_highway_env_conventions() {
+        // a-b starts at (42, 0) heading +x; lateral +l is +y.
+        let a = Piece::Straight { start: [42.0, 0.0], end: [100.0, 0.0] };
+        assert_eq!(a.position(8.0, 2.0), [50.0, 2.0]);
+        // b-c: counter-clockwise from phase 90 deg, R 20 around (100, -20): starts at (100, 0).
+        let b = Piece::arc([100.0, -20.0], 20.0, 90.0, -1.0, false);
+        let p = b.position(0.0, 0.0);
+        assert!((p[0] - 100.0).abs() < 1e-9 && p[1].abs() < 1e-9);
+        assert!((b.length() - 20.0 * 91f64.to_radians()).abs() < 1e-9);
+        assert!(wrap_to_pi(b.heading(0.0) - a.heading(58.0)).abs() < 1e-9, "tangent at the joint");
+    }
+}
