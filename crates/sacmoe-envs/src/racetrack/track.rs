@@ -137,22 +137,29 @@ impl Lane {
         Self { pieces, starts, length: total }
     }
 
-    /// The same lane made continuous: each straight starts where the previous piece ends and
-    /// ends where the next begins, and an arc followed by an arc ends at the phase where the
-    /// next one starts (highway-env overshoots or stops short there by a degree or two).
+    /// The same lane made continuous: an arc ends at the phase where the next piece starts
+    /// when the next is an arc, or a straight laid out tangent to it (highway-env overshoots or
+    /// stops short there by a degree or a few); then each straight is re-anchored to start where
+    /// the previous piece ends and end where the next begins.
     pub fn closed(pieces: Vec<Piece>) -> Self {
         let n = pieces.len();
         let start_of = |p: &Piece| p.position(0.0, 0.0);
         let mut arcs = pieces.clone();
         for i in 0..n {
-            let next_start = start_of(&pieces[(i + 1) % n]);
-            if let (Piece::Arc { center, start_phase, end_phase, .. }, false) =
-                (&mut arcs[i], matches!(pieces[(i + 1) % n], Piece::Straight { .. }))
-            {
+            let next = &pieces[(i + 1) % n];
+            let next_start = start_of(next);
+            if let Piece::Arc { center, end_phase, clockwise, .. } = &mut arcs[i] {
                 let q = sub(next_start, *center);
                 // The phase of the next start, taken nearest to the old end phase.
-                *end_phase += wrap_to_pi(q[1].atan2(q[0]) - *end_phase);
-                debug_assert!(*end_phase != *start_phase);
+                let phase = *end_phase + wrap_to_pi(q[1].atan2(q[0]) - *end_phase);
+                let tangent = phase + PI / 2.0 * Piece::direction(*clockwise);
+                let follows = match next {
+                    Piece::Straight { .. } => wrap_to_pi(next.heading(0.0) - tangent).abs() < 1f64.to_radians(),
+                    Piece::Arc { .. } => true,
+                };
+                if follows {
+                    *end_phase = phase;
+                }
             }
         }
         let end_of = |p: &Piece| p.position(p.length(), 0.0);
@@ -262,6 +269,43 @@ pub fn track1_pieces() -> [Vec<Piece>; 2] {
     [lane(0), lane(1)]
 }
 
+/// highway-env's Track 2 pieces (`racetrack-large-v0`, three lanes), before closing the gaps.
+pub fn track2_pieces() -> [Vec<Piece>; 3] {
+    let lane = |k: usize| {
+        let kf = k as f64;
+        let w = 5.0 * kf;
+        let pick = |a: f64, b: f64, c: f64| [a, b, c][k];
+        // The slant f-g: lane 1 offset by (3.6934, -3.5), lane 2 by twice that.
+        let (fx, fy) = (155.7 + 3.6934 * kf, -45.7 - 3.5 * kf);
+        let gh_center = [88.1, -78.1];
+        let gh_radius = 25.0 + w;
+        let h_start = [
+            gh_center[0] + gh_radius * 205f64.to_radians().cos(),
+            gh_center[1] + gh_radius * 205f64.to_radians().sin(),
+        ];
+        let r9 = 15.0 + w;
+        let h_end = [42.0 - r9 * 30f64.to_radians().cos(), -15.0 - r9 * 30f64.to_radians().sin()];
+        vec![
+            Piece::Straight { start: [42.0, w], end: [200.0, w] },
+            Piece::arc([200.0, -20.0], 20.0 + w, 90.0, -1.0, false),
+            Piece::Straight { start: [220.0 + w, -20.0], end: [220.0 + w, -61.0] },
+            Piece::arc([205.0, -60.0], 15.0 + w, 0.0, -181.0, false),
+            Piece::arc([170.0, -60.0], pick(20.0, 15.0, 10.0), 0.0, pick(136.0, 137.0, 137.0), true),
+            Piece::Straight { start: [fx, fy], end: [fx - 50.0, fy - 50.0] },
+            Piece::arc(gh_center, gh_radius, 317.0, pick(202.0, 205.0, 205.0), false),
+            Piece::Straight { start: h_start, end: h_end },
+            Piece::arc([42.0, -15.0], r9, pick(210.0, 210.0, 212.0), pick(88.0, 90.0, 88.0), false),
+        ]
+    };
+    [lane(0), lane(1), lane(2)]
+}
+
+/// Track 2 with continuous lanes.
+pub fn track2() -> Track {
+    let [a, b, c] = track2_pieces();
+    Track { name: "track2", lanes: vec![Lane::closed(a), Lane::closed(b), Lane::closed(c)], lane_width: 5.0 }
+}
+
 /// Track 1 with continuous lanes.
 pub fn track1() -> Track {
     let [a, b] = track1_pieces();
@@ -306,16 +350,33 @@ mod tests {
     }
 
     #[test]
-    fn local_and_world_coordinates_round_trip() {
-        let t = track1();
+    fn track2_lanes_are_continuous() {
+        let t = track2();
+        let [raw0, _, _] = track2_pieces();
+        let raw0 = Lane::new(raw0);
+        assert!((raw0.length() - 554.0).abs() < 1.0, "lane 0 pieces: {}", raw0.length());
+        let lengths: Vec<f64> = t.lanes.iter().map(Lane::length).collect();
         for lane in &t.lanes {
+            assert!(lane.max_gap() < 0.01, "joint gap {} m", lane.max_gap());
+        }
+        assert!(lengths[0] < lengths[1] && lengths[1] < lengths[2], "outer lanes are longer: {lengths:?}");
+        assert!((lengths[0] - 549.33).abs() < 0.05, "lane 0: {}", lengths[0]);
+    }
+
+    #[test]
+    fn local_and_world_coordinates_round_trip() {
+        let (t1, t2) = (track1(), track2());
+        for lane in t1.lanes.iter().chain(&t2.lanes) {
             let mut s = 0.3;
             while s < lane.length() {
                 for l in [-2.0, 0.0, 1.5] {
                     let p = lane.position(s, l);
                     let (s2, l2) = lane.local(p);
+                    // Exact in the world; in (s, l) exact except within centimetres of the
+                    // reference's small kinks, where two pieces both contain the point.
+                    assert!(norm(sub(lane.position(s2, l2), p)) < 1e-6, "s {s} l {l}: got ({s2}, {l2})");
                     let ds = wrap_to_pi((s2 - s) / lane.length() * 2.0 * PI) * lane.length() / (2.0 * PI);
-                    assert!(ds.abs() < 1e-6 && (l2 - l).abs() < 1e-6, "s {s} l {l}: got ({s2}, {l2})");
+                    assert!(ds.abs() < 0.1 && (l2 - l).abs() < 0.01, "s {s} l {l}: got ({s2}, {l2})");
                 }
                 s += 1.7;
             }
@@ -324,13 +385,21 @@ mod tests {
 
     #[test]
     fn headings_are_continuous_and_the_lap_turns_once() {
-        let lane = &track1().lanes[0];
+        let (t1, t2) = (track1(), track2());
+        for lane in t1.lanes.iter().chain(&t2.lanes) {
+            heading_turns_once(lane);
+        }
+    }
+
+    fn heading_turns_once(lane: &Lane) {
         let (mut total, mut prev) = (0.0, lane.heading(0.0));
         let n = 5000;
         for k in 1..=n {
             let h = lane.heading(lane.length() * k as f64 / n as f64);
             let d = wrap_to_pi(h - prev);
-            assert!(d.abs() < 0.05, "heading jumps by {d} rad near step {k}");
+            // highway-env's joints are not all tangent: up to 2.2 degrees on Track 1 and 7 on
+            // Track 2 (g-h into the slant h-i), kept as they are.
+            assert!(d.abs() < 0.13, "heading jumps by {d} rad near step {k}");
             total += d;
             prev = h;
         }
