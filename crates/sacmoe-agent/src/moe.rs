@@ -206,10 +206,7 @@ impl MoeActor {
     pub fn macs(&self, dense: bool) -> usize {
         let (t, d, e, h, k) =
             (self.cfg.tokens, self.cfg.token_dim, self.cfg.experts, self.cfg.expert_hidden, self.cfg.top_k);
-        let enc: usize = {
-            let p = &self.params;
-            self.encoder.macs(p)
-        };
+        let enc = self.encoder.macs(&self.params);
         let per_expert = 2 * d * h;
         enc + t * (d * e + if dense { e } else { k } * per_expert) + t * d * 2 * self.act_dim
     }

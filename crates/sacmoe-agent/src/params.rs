@@ -45,18 +45,7 @@ impl ParamBuilder {
 
     /// A linear layer `in -> out` (weight `[out, in]`, bias `[out]`) with PyTorch's default init.
     pub fn linear(&mut self, name: &str, inp: usize, out: usize, rng: &mut Rng) -> (ParamId, ParamId) {
-        let bound = 1.0 / (inp as f32).sqrt();
-        let w = self.add(
-            format!("{name}.weight"),
-            vec![out as i64, inp as i64],
-            (0..inp * out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>(),
-        );
-        let b = self.add(
-            format!("{name}.bias"),
-            vec![out as i64],
-            (0..out).map(|_| rng.random_range(-bound..bound)).collect::<Vec<_>>(),
-        );
-        (w, b)
+        self.stacked_linear(name, 1, inp, out, rng, false)
     }
 
     /// `n` linear layers `inp -> out` side by side, each with PyTorch's default init. With
