@@ -141,8 +141,7 @@ pub struct TrainSummary {
 
 /// Builds the environment of a config.
 pub fn make_env(cfg: &RawConfig) -> Result<Box<dyn Env>, TrainError> {
-    let limit = (cfg.env.max_episode_steps > 0).then_some(cfg.env.max_episode_steps);
-    Ok(sacmoe_envs::make(&cfg.env.name, limit)?)
+    Ok(sacmoe_envs::make_env(&cfg.env)?)
 }
 
 /// Seed of the first evaluation episode; evaluation episode `i` uses `base + i`.
@@ -384,16 +383,16 @@ impl Trainer {
             self.buffer.push(&self.st.obs, &action, step.reward as f32, &step.obs, step.terminated, step.truncated)?;
             self.st.steps += 1;
             if step.done() {
-                let ep = step.info.episode.unwrap_or(sacmoe_core::env::EpisodeSummary { ret: f64::NAN, len: 0 });
+                let ep = step.info.episode.as_ref().map_or((f64::NAN, 0), |e| (e.ret, e.len));
                 self.st.episodes += 1;
-                self.st.recent.push_back((ep.ret, ep.len));
+                self.st.recent.push_back(ep);
                 if self.st.recent.len() > 100 {
                     self.st.recent.pop_front();
                 }
                 let t = unix_now() - self.t_start;
                 self.logs
                     .monitor
-                    .row(&[Some(round6(ep.ret)), Some(ep.len as f64), Some(round6(t))])
+                    .row(&[Some(round6(ep.0)), Some(ep.1 as f64), Some(round6(t))])
                     .map_err(io(self.logs.monitor.path()))?;
                 self.st.monitor_lines = self.logs.monitor.lines();
                 self.st.obs = self.env.reset(None, &options)?.0;

@@ -115,11 +115,62 @@ pub struct EnvConfig {
     pub name: String,
     /// Overrides the environment's own episode limit (0 keeps the environment's).
     pub max_episode_steps: usize,
+    /// Options of the racetrack environments (`racetrack-track1`, `racetrack-track2`).
+    pub racetrack: RacetrackOptions,
 }
 
 impl Default for EnvConfig {
     fn default() -> Self {
-        Self { name: "pendulum".into(), max_episode_steps: 0 }
+        Self { name: "pendulum".into(), max_episode_steps: 0, racetrack: RacetrackOptions::default() }
+    }
+}
+
+/// What the racetrack's policy observes (SPEC §6.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RacetrackObservation {
+    /// The (2, 12, 12) ego-aligned occupancy grid, then the ego state (SPEC §6.1).
+    GridState,
+    /// The occupancy grid alone (the paper's observation).
+    Grid,
+    /// The ego state and a preview of the road (offset, heading error, curvature ahead): small
+    /// and fast, for quick experiments.
+    State,
+}
+
+/// The racetrack's options; the defaults are SPEC §6.1's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RacetrackOptions {
+    pub observation: RacetrackObservation,
+    /// Contexts drawn (uniformly, from the environment's stream) at a reset that names none:
+    /// a named set (`track1-train`, `track1-eval:LM`, `uniform:0.3`, ...) or a layout file
+    /// (`path/to/layout.toml`); empty takes the track's default (`track1-train`,
+    /// `track2-eval:LMH`).
+    pub contexts: String,
+    /// Reference speed of the progress term: driving `v_ref` m/s along the lap earns 1 per step.
+    pub v_ref: f64,
+    /// Weight of the lane-centering term `1 / (1 + 4 d^2)` (d: distance to the nearest lane centre).
+    pub centering_weight: f64,
+    /// Weight of the action-change penalty `|a_t - a_{t-1}|^2` (actions in [-1, 1]).
+    pub action_change_weight: f64,
+    /// Reward of leaving the road (the episode terminates).
+    pub crash_reward: f64,
+    /// Integration sub-steps per 0.2 s policy step (12: 60 Hz).
+    pub substeps: usize,
+}
+
+impl Default for RacetrackOptions {
+    fn default() -> Self {
+        Self {
+            observation: RacetrackObservation::GridState,
+            contexts: String::new(),
+            v_ref: 10.0,
+            centering_weight: 0.1,
+            action_change_weight: 0.05,
+            crash_reward: -1.0,
+            substeps: 12,
+        }
     }
 }
 
@@ -306,6 +357,24 @@ impl RawConfig {
         }
         if self.env.name.trim().is_empty() {
             return bad("env.name", &"\"\"", "must name an environment");
+        }
+        let rt = &self.env.racetrack;
+        if !(rt.v_ref > 0.0 && rt.v_ref.is_finite()) {
+            return bad("env.racetrack.v_ref", &rt.v_ref, "must be a positive speed in m/s");
+        }
+        for (key, w) in [
+            ("env.racetrack.centering_weight", rt.centering_weight),
+            ("env.racetrack.action_change_weight", rt.action_change_weight),
+        ] {
+            if !(w >= 0.0 && w.is_finite()) {
+                return bad(key, &w, "must be finite and >= 0");
+            }
+        }
+        if !rt.crash_reward.is_finite() {
+            return bad("env.racetrack.crash_reward", &rt.crash_reward, "must be finite");
+        }
+        if !(1..=1000).contains(&rt.substeps) {
+            return bad("env.racetrack.substeps", &rt.substeps, "must be in 1..=1000 (12 integrates at 60 Hz)");
         }
         let t = &self.train;
         if t.steps == 0 {

@@ -49,10 +49,19 @@ pub struct ResetOptions {
 }
 
 /// A finished episode's statistics, filled in by the episode-statistics wrapper on the last step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeSummary {
     pub ret: f64,
     pub len: usize,
+    /// The environment's own per-episode metrics ([`Env::episode_metrics`]), e.g. laps.
+    #[serde(default)]
+    pub metrics: Vec<(String, f64)>,
+}
+
+impl EpisodeSummary {
+    pub fn metric(&self, name: &str) -> Option<f64> {
+        self.metrics.iter().find(|(n, _)| n == name).map(|&(_, v)| v)
+    }
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -96,6 +105,11 @@ pub trait Env {
     fn max_episode_steps(&self) -> Option<usize> {
         None
     }
+    /// Metrics of the episode so far (laps, distance, ...), reported on its last step by
+    /// [`crate::wrappers::EpisodeStats`].
+    fn episode_metrics(&self) -> Vec<(String, f64)> {
+        Vec::new()
+    }
     /// The complete state (dynamics, generator, step counters) as JSON, for exact resume.
     fn save_state(&self) -> serde_json::Value;
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError>;
@@ -119,6 +133,9 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn max_episode_steps(&self) -> Option<usize> {
         (**self).max_episode_steps()
+    }
+    fn episode_metrics(&self) -> Vec<(String, f64)> {
+        (**self).episode_metrics()
     }
     fn save_state(&self) -> serde_json::Value {
         (**self).save_state()

@@ -31,6 +31,9 @@ macro_rules! delegate_spaces {
         fn reward_terms(&self) -> &[&'static str] {
             self.env.reward_terms()
         }
+        fn episode_metrics(&self) -> Vec<(String, f64)> {
+            self.env.episode_metrics()
+        }
     };
 }
 
@@ -206,7 +209,8 @@ impl<E: Env> Env for EpisodeStats<E> {
         self.ret += step.reward;
         self.len += 1;
         if step.done() {
-            step.info.episode = Some(EpisodeSummary { ret: self.ret, len: self.len });
+            step.info.episode =
+                Some(EpisodeSummary { ret: self.ret, len: self.len, metrics: self.env.episode_metrics() });
         }
         Ok(step)
     }
@@ -295,7 +299,7 @@ mod tests {
         assert!(!env.step(&[0.0]).unwrap().truncated);
         let last = env.step(&[0.0]).unwrap();
         assert!(last.truncated && !last.terminated);
-        assert_eq!(last.info.episode, Some(EpisodeSummary { ret: 4.5, len: 3 }));
+        assert_eq!(last.info.episode, Some(EpisodeSummary { ret: 4.5, len: 3, metrics: vec![] }));
         assert!(matches!(env.step(&[0.0]), Err(EnvError::StepAfterDone)));
         assert!(matches!(env.step(&[0.0, 1.0]), Err(EnvError::StepAfterDone)));
         env.reset(None, &ResetOptions::default()).unwrap();

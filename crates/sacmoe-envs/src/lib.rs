@@ -1,30 +1,60 @@
 //! The environments of sacmoe, behind one registry: [`make`] builds a wrapped environment by
 //! name, [`NAMES`] lists them.
 
+pub mod contexts;
 pub mod identity;
 pub mod pendulum;
 pub mod racetrack;
 
+use sacmoe_core::config::{EnvConfig, RacetrackOptions};
 use sacmoe_core::wrappers::standard;
 use sacmoe_core::Env;
 use thiserror::Error;
+
+use crate::racetrack::{Racetrack, TrackId};
 
 #[derive(Debug, Error)]
 pub enum MakeError {
     #[error("unknown environment {name:?}; known: {}", NAMES.join(", "))]
     Unknown { name: String },
+    #[error("env.racetrack.contexts: {0}")]
+    Contexts(#[from] contexts::ContextError),
 }
 
 /// Environment names accepted by [`make`].
-pub const NAMES: &[&str] = &["pendulum", "identity"];
+pub const NAMES: &[&str] = &["pendulum", "identity", "racetrack-track1", "racetrack-track2"];
 
-/// Builds the environment `name` wrapped with order enforcing, the finiteness check, the time
-/// limit (the env's own, or `max_episode_steps` when given) and episode statistics.
-pub fn make(name: &str, max_episode_steps: Option<usize>) -> Result<Box<dyn Env>, MakeError> {
+/// The racetrack's track for an environment name, if it is one.
+pub fn racetrack_id(name: &str) -> Option<TrackId> {
     match name {
-        "pendulum" | "Pendulum-v1" => Ok(standard(pendulum::Pendulum::new(), max_episode_steps)),
-        "identity" => Ok(standard(identity::Identity::new(1), max_episode_steps)),
-        _ => Err(MakeError::Unknown { name: name.to_string() }),
+        "racetrack-track1" | "racetrack" => Some(TrackId::Track1),
+        "racetrack-track2" => Some(TrackId::Track2),
+        _ => None,
+    }
+}
+
+/// Builds the environment `name` with its default options, wrapped with order enforcing, the
+/// finiteness check, the time limit (the env's own, or `max_episode_steps` when given) and
+/// episode statistics.
+pub fn make(name: &str, max_episode_steps: Option<usize>) -> Result<Box<dyn Env>, MakeError> {
+    let cfg = EnvConfig {
+        name: name.to_string(),
+        max_episode_steps: max_episode_steps.unwrap_or(0),
+        racetrack: RacetrackOptions::default(),
+    };
+    make_env(&cfg)
+}
+
+/// Builds the environment a run's `[env]` table describes, wrapped as [`make`] does.
+pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, MakeError> {
+    let limit = (cfg.max_episode_steps > 0).then_some(cfg.max_episode_steps);
+    if let Some(id) = racetrack_id(&cfg.name) {
+        return Ok(standard(Racetrack::new(id, &cfg.racetrack)?, limit));
+    }
+    match cfg.name.as_str() {
+        "pendulum" | "Pendulum-v1" => Ok(standard(pendulum::Pendulum::new(), limit)),
+        "identity" => Ok(standard(identity::Identity::new(1), limit)),
+        _ => Err(MakeError::Unknown { name: cfg.name.clone() }),
     }
 }
 

@@ -1,6 +1,12 @@
-//! The racetrack HcMDP (SPEC §6.1). So far: the road geometry ([`track`]) and the vehicle
-//! ([`vehicle`]); friction contexts, the observation, the environment, the reference driver
-//! and rendering follow (issue 4).
+//! The racetrack HcMDP (SPEC §6.1): the road geometry ([`track`]), the vehicle ([`vehicle`]),
+//! the named friction contexts ([`regions`]), the occupancy grid ([`grid`]), the environment
+//! ([`env`]) and the reference driver ([`driver`]).
 
+pub mod driver;
+pub mod env;
+pub mod grid;
+pub mod regions;
 pub mod track;
 pub mod vehicle;
+
+pub use env::{Racetrack, TrackId};

@@ -117,6 +117,9 @@ impl Piece {
     }
 }
 
+/// How far from a piece [`Lane::local_near`] still trusts it (m): more than a road's width.
+const NEAR_M: f64 = 12.0;
+
 /// A closed lane: pieces end to end, arc length measured from the start of the first.
 #[derive(Debug, Clone)]
 pub struct Lane {
@@ -182,6 +185,11 @@ impl Lane {
         &self.pieces
     }
 
+    /// Lap arc length where piece `i` starts.
+    pub fn piece_start(&self, i: usize) -> f64 {
+        self.starts[i]
+    }
+
     /// The piece holding lap arc length `s` (wrapped into `[0, length)`) and the offset in it.
     fn locate(&self, s: f64) -> (usize, f64) {
         let s = s.rem_euclid(self.length);
@@ -225,6 +233,24 @@ impl Lane {
             }
         }
         (best.1, best.2)
+    }
+
+    /// [`Lane::local`] for a point near the last one: tries the piece `hint` and its
+    /// neighbours first (a car moves continuously), then all pieces; updates `hint`.
+    pub fn local_near(&self, p: Point, hint: &mut usize) -> (f64, f64) {
+        let n = self.pieces.len();
+        let h = *hint % n;
+        for k in [h, (h + 1) % n, (h + n - 1) % n] {
+            let piece = &self.pieces[k];
+            let (s, l) = piece.local(p);
+            if (0.0..=piece.length()).contains(&s) && l.abs() < NEAR_M {
+                *hint = k;
+                return ((self.starts[k] + s).rem_euclid(self.length), l);
+            }
+        }
+        let (s, l) = self.local(p);
+        *hint = self.locate(s).0;
+        (s, l)
     }
 
     /// The largest distance between the end of a piece and the start of the next (wrapping).
@@ -381,6 +407,27 @@ mod tests {
                 s += 1.7;
             }
         }
+    }
+
+    #[test]
+    fn local_near_agrees_with_local_along_a_drive() {
+        let t = track1();
+        let lane = &t.lanes[0];
+        let mut hint = 0;
+        let mut s = 0.0;
+        while s < 2.0 * lane.length() {
+            let p = lane.position(s, 3.0);
+            let (a, b) = (lane.local_near(p, &mut hint), lane.local(p));
+            let ds = (a.0 - b.0).abs();
+            // Within centimetres of a kink (up to 2.2 degrees here) both pieces hold the point.
+            assert!(ds.min(lane.length() - ds) < 0.2 && (a.1 - b.1).abs() < 0.02, "s {s}: {a:?} vs {b:?}");
+            s += 0.7;
+        }
+        // A stale hint still finds the right place.
+        let mut far = 5;
+        let p = lane.position(10.0, 0.0);
+        assert!((lane.local_near(p, &mut far).0 - 10.0).abs() < 1e-9);
+        assert_eq!(far, 0);
     }
 
     #[test]

@@ -16,10 +16,17 @@ pub struct VehicleParams {
     pub lr_m: f64,
     pub yaw_inertia_kgm2: f64,
     pub cg_height_m: f64,
-    /// Simplified Pacejka coefficients.
-    pub pacejka_b: f64,
+    /// Simplified Pacejka coefficients, front and rear axle. The rear is stiffer (B) and the
+    /// front peaks a little lower (D), so the car understeers, in the linear range and at the
+    /// limit, as road cars are set up: at the same friction a neutral car's yaw diverges as
+    /// soon as both axles near saturation.
+    pub pacejka_b: [f64; 2],
     pub pacejka_c: f64,
-    pub pacejka_d: f64,
+    pub pacejka_d: [f64; 2],
+    /// Share of the peak lateral force a tyre keeps past the peak slip angle. The simplified
+    /// curve alone falls to `sin(C pi / 2)` (0.16 for C = 1.9) at 90 degrees of slip, which
+    /// would let a spinning car slide sideways for ever; real tyres keep most of it.
+    pub slide_share: f64,
     /// Commanded acceleration at action +1 (m/s^2).
     pub max_accel: f64,
     /// Commanded deceleration at action -1 (m/s^2); above g, so braking is friction limited.
@@ -42,9 +49,10 @@ impl Default for VehicleParams {
             lr_m: 1.42,
             yaw_inertia_kgm2: 1800.0,
             cg_height_m: 0.58,
-            pacejka_b: 10.0,
+            pacejka_b: [10.0, 12.0],
             pacejka_c: 1.9,
-            pacejka_d: 1.0,
+            pacejka_d: [0.95, 1.0],
+            slide_share: 0.8,
             max_accel: 5.0,
             max_brake: 12.0,
             max_steer: std::f64::consts::FRAC_PI_4,
@@ -107,25 +115,27 @@ impl VehicleParams {
         let fz_f = (m * G * lr - m * s.ax * self.cg_height_m) / l;
         let fz_r = (m * G * lf + m * s.ax * self.cg_height_m) / l;
         let (fz_f, fz_r) = (fz_f.max(0.0), fz_r.max(0.0));
-        // Longitudinal force: rear drive; braking split by load. Each axle inside mu F_z.
-        let fx = m * accel;
-        let (mut fx_f, mut fx_r) =
-            if fx >= 0.0 { (0.0, fx) } else { (fx * fz_f / (fz_f + fz_r), fx * fz_r / (fz_f + fz_r)) };
-        fx_f = fx_f.clamp(-mu * fz_f, mu * fz_f);
-        fx_r = fx_r.clamp(-mu * fz_r, mu * fz_r);
-
-        // Dynamic model.
+        // Lateral forces first: the simplified Pacejka curve, at most mu F_z per axle.
         let vx = s.vx.max(0.1);
         let alpha_f = delta - (s.vy + lf * s.yaw_rate).atan2(vx);
         let alpha_r = -(s.vy - lr * s.yaw_rate).atan2(vx);
-        let lateral = |alpha: f64, fz: f64, fx: f64| {
-            let fy = mu * fz * self.pacejka_d * (self.pacejka_c * (self.pacejka_b * alpha).atan()).sin();
-            // Friction circle: what the longitudinal force leaves.
-            let room = ((mu * fz).powi(2) - fx * fx).max(0.0).sqrt();
-            fy.clamp(-room, room)
+        let lateral = |alpha: f64, fz: f64, axle: usize| {
+            let b = self.pacejka_b[axle];
+            let peak_slip = (std::f64::consts::FRAC_PI_2 / self.pacejka_c).tan() / b;
+            let shape = (self.pacejka_c * (b * alpha).atan()).sin();
+            let shape = if alpha.abs() > peak_slip { shape.abs().max(self.slide_share).copysign(alpha) } else { shape };
+            (mu * fz * self.pacejka_d[axle] * shape).clamp(-mu * fz, mu * fz)
         };
-        let fy_f = lateral(alpha_f, fz_f, fx_f);
-        let fy_r = lateral(alpha_r, fz_r, fx_r);
+        let fy_f = lateral(alpha_f, fz_f, 0);
+        let fy_r = lateral(alpha_r, fz_r, 1);
+        // Longitudinal force: rear drive; braking split by load; each axle limited to what the
+        // friction circle mu F_z leaves beside its lateral force (SPEC §6.1).
+        let fx = m * accel;
+        let (fx_f, fx_r) = if fx >= 0.0 { (0.0, fx) } else { (fx * fz_f / (fz_f + fz_r), fx * fz_r / (fz_f + fz_r)) };
+        let room = |fz: f64, fy: f64| ((mu * fz).powi(2) - fy * fy).max(0.0).sqrt();
+        let (room_f, room_r) = (room(fz_f, fy_f), room(fz_r, fy_r));
+        let fx_f = fx_f.clamp(-room_f, room_f);
+        let fx_r = fx_r.clamp(-room_r, room_r);
         let (sd, cd) = delta.sin_cos();
         let dyn_vx = (fx_r + fx_f * cd - fy_f * sd) / m + s.vy * s.yaw_rate;
         let dyn_vy = (fy_r + fx_f * sd + fy_f * cd) / m - s.vx * s.yaw_rate;
@@ -145,6 +155,9 @@ impl VehicleParams {
         let mix = |d: f64, k: f64| w * d + (1.0 - w) * k;
         let (cy, sy) = (s.yaw.cos(), s.yaw.sin());
         let d_vx = mix(dyn_vx, kin_vx);
+        // What an accelerometer reads along the body (the force over the mass, without the
+        // vy * yaw_rate of the rotating frame) drives the load transfer.
+        let accel_x = mix((fx_r + fx_f * cd - fy_f * sd) / m, kin_vx);
         Deriv {
             x: s.vx * cy - s.vy * sy,
             y: s.vx * sy + s.vy * cy,
@@ -152,7 +165,7 @@ impl VehicleParams {
             vx: d_vx,
             vy: mix(dyn_vy, kin_vy),
             yaw_rate: mix(dyn_r, kin_r),
-            ax: d_vx,
+            ax: accel_x,
         }
     }
 

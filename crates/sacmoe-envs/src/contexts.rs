@@ -1,0 +1,441 @@
+//! Friction contexts along a one-dimensional coordinate (arc length along a lap, x along a
+//! floor): a lap cut into regions, each with a friction value or a surface type to draw one
+//! from (SPEC §6.1). A [`ContextSet`] is what trainers and evaluators name: a finite list of
+//! templates (the training sets; a curriculum picks among them) or a surface-set sampler
+//! (the evaluation sets: every region draws a surface type from the set, each type at least
+//! once, then a value from the type's range). Sets are built in ([`crate::racetrack::regions`])
+//! or read from a TOML layout file, validated against the lap length.
+
+use rand::seq::SliceRandom;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use sacmoe_core::env::{Context, Segment};
+use serde::Deserialize;
+use thiserror::Error;
+
+#[derive(Debug, Error, PartialEq)]
+pub enum ContextError {
+    #[error("unknown context set {name:?}; known: {known}, uniform:MU, or a layout file path ending in .toml")]
+    Unknown { name: String, known: String },
+    #[error("context layout {source_name}: {message}")]
+    Layout { source_name: String, message: String },
+}
+
+/// Surface types of the evaluation sets and their friction ranges (SPEC §6.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum Surface {
+    #[serde(rename = "L")]
+    Low,
+    #[serde(rename = "M")]
+    Medium,
+    #[serde(rename = "H")]
+    High,
+}
+
+impl Surface {
+    pub fn range(self) -> (f64, f64) {
+        match self {
+            Surface::Low => (0.25, 0.35),
+            Surface::Medium => (0.45, 0.60),
+            Surface::High => (0.80, 1.00),
+        }
+    }
+
+    pub fn letter(self) -> char {
+        match self {
+            Surface::Low => 'L',
+            Surface::Medium => 'M',
+            Surface::High => 'H',
+        }
+    }
+
+    pub fn from_letter(c: char) -> Option<Self> {
+        match c {
+            'L' => Some(Surface::Low),
+            'M' => Some(Surface::Medium),
+            'H' => Some(Surface::High),
+            _ => None,
+        }
+    }
+
+    /// `"LM"` -> `[Low, Medium]`; each letter once, in the order L, M, H.
+    pub fn parse_set(text: &str) -> Option<Vec<Surface>> {
+        let mut out: Vec<Surface> = Vec::new();
+        for c in text.chars() {
+            let s = Surface::from_letter(c)?;
+            if out.contains(&s) {
+                return None;
+            }
+            out.push(s);
+        }
+        out.sort_by_key(|s| match s {
+            Surface::Low => 0,
+            Surface::Medium => 1,
+            Surface::High => 2,
+        });
+        (!out.is_empty()).then_some(out)
+    }
+}
+
+/// The friction of one region: fixed, or drawn uniformly from a range at every reset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Friction {
+    Fixed(f64),
+    Uniform(f64, f64),
+}
+
+impl Friction {
+    fn draw(self, rng: &mut ChaCha8Rng) -> f64 {
+        match self {
+            Friction::Fixed(mu) => mu,
+            Friction::Uniform(lo, hi) if hi > lo => rng.random_range(lo..hi),
+            Friction::Uniform(lo, _) => lo,
+        }
+    }
+}
+
+/// A stretch `[start, end)` of the coordinate; `start > end` wraps across the start line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Region {
+    pub start: f64,
+    pub end: f64,
+}
+
+/// The regions of a lap given by their start points (sorted, the first region starting at
+/// `cuts[0]`, the last wrapping to it).
+pub fn regions_from_cuts(cuts: &[f64]) -> Vec<Region> {
+    let n = cuts.len();
+    (0..n).map(|i| Region { start: cuts[i], end: cuts[(i + 1) % n] }).collect()
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum ContextSet {
+    /// A finite set: context `k` is template `k` (ranges are drawn at every reset).
+    Templates { name: String, templates: Vec<Vec<(Region, Friction)>> },
+    /// Every region draws a surface type from `surfaces` (each at least once), then a value.
+    Surfaces { name: String, regions: Vec<Region>, surfaces: Vec<Surface> },
+}
+
+impl ContextSet {
+    pub fn name(&self) -> &str {
+        match self {
+            ContextSet::Templates { name, .. } | ContextSet::Surfaces { name, .. } => name,
+        }
+    }
+
+    /// The number of contexts of a finite set (what a curriculum chooses among); `None` for
+    /// a sampler.
+    pub fn len(&self) -> Option<usize> {
+        match self {
+            ContextSet::Templates { templates, .. } => Some(templates.len()),
+            ContextSet::Surfaces { .. } => None,
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == Some(0)
+    }
+
+    /// Draws a context: template `k` of a finite set (uniformly chosen when `None`), or a fresh
+    /// sample of a surface set (`k` is then only recorded as the id).
+    pub fn draw(&self, k: Option<usize>, rng: &mut ChaCha8Rng) -> Context {
+        match self {
+            ContextSet::Templates { templates, .. } => {
+                let k = k.unwrap_or_else(|| rng.random_range(0..templates.len())) % templates.len();
+                let segments = templates[k]
+                    .iter()
+                    .map(|&(r, f)| Segment { start: r.start, end: r.end, mode: f.draw(rng) })
+                    .collect();
+                Context { id: k, segments }
+            }
+            ContextSet::Surfaces { regions, surfaces, .. } => {
+                let mut types = surfaces.clone();
+                while types.len() < regions.len() {
+                    types.push(surfaces[rng.random_range(0..surfaces.len())]);
+                }
+                types.shuffle(rng);
+                let segments = regions
+                    .iter()
+                    .zip(&types)
+                    .map(|(r, t)| {
+                        let (lo, hi) = t.range();
+                        Segment { start: r.start, end: r.end, mode: Friction::Uniform(lo, hi).draw(rng) }
+                    })
+                    .collect();
+                Context { id: k.unwrap_or(0), segments }
+            }
+        }
+    }
+
+    /// Reads a layout file (see [`Layout`]) for a lap of length `lap`.
+    pub fn from_toml(text: &str, source_name: &str, lap: f64) -> Result<Self, ContextError> {
+        let err = |message: String| ContextError::Layout { source_name: source_name.into(), message };
+        let layout: Layout = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        let name = source_name.to_string();
+        match (layout.context.is_empty(), layout.sampler) {
+            (false, None) => {
+                let mut templates = Vec::new();
+                for (k, c) in layout.context.iter().enumerate() {
+                    let mut regions = Vec::new();
+                    for (i, r) in c.regions.iter().enumerate() {
+                        let f = r.friction().map_err(|m| err(format!("context {k}, region {i}: {m}")))?;
+                        regions.push((Region { start: r.start, end: r.end }, f));
+                    }
+                    let only: Vec<Region> = regions.iter().map(|r| r.0).collect();
+                    check_cover(&only, lap).map_err(|m| err(format!("context {k}: {m}")))?;
+                    templates.push(regions);
+                }
+                Ok(ContextSet::Templates { name, templates })
+            }
+            (true, Some(s)) => {
+                let surfaces = Surface::parse_set(&s.surfaces).ok_or_else(|| {
+                    err(format!("sampler.surfaces = {:?}: use letters L, M, H, each once", s.surfaces))
+                })?;
+                let mut cuts = s.cuts.clone();
+                cuts.sort_by(f64::total_cmp);
+                let regions = regions_from_cuts(&cuts);
+                if regions.len() < surfaces.len() {
+                    return Err(err(format!(
+                        "sampler: {} regions cannot hold all {} surface types",
+                        regions.len(),
+                        surfaces.len()
+                    )));
+                }
+                check_cover(&regions, lap).map_err(|m| err(format!("sampler: {m}")))?;
+                Ok(ContextSet::Surfaces { name, regions, surfaces })
+            }
+            (false, Some(_)) => Err(err("give either [[context]] tables or one [sampler], not both".into())),
+            (true, None) => Err(err("no contexts: add [[context]] tables with regions, or a [sampler]".into())),
+        }
+    }
+}
+
+/// Checks that `regions` cover `[0, lap)` exactly once (wrapping regions allowed).
+pub fn check_cover(regions: &[Region], lap: f64) -> Result<(), String> {
+    if regions.is_empty() {
+        return Err("no regions".into());
+    }
+    let tol = 1e-6;
+    for r in regions {
+        for v in [r.start, r.end] {
+            if !(v.is_finite() && (-tol..=lap + tol).contains(&v)) {
+                return Err(format!("region [{}, {}) is outside the lap [0, {lap:.2})", r.start, r.end));
+            }
+        }
+        if (r.end - r.start).abs() < tol && regions.len() > 1 {
+            return Err(format!("region [{}, {}) is empty", r.start, r.end));
+        }
+    }
+    // Unroll into pieces within [0, lap), sort, and walk.
+    let mut pieces: Vec<(f64, f64)> = Vec::new();
+    for r in regions {
+        let end = if r.end <= tol { lap } else { r.end };
+        if r.start < end - tol {
+            pieces.push((r.start, end));
+        } else {
+            pieces.push((r.start, lap));
+            pieces.push((0.0, r.end));
+        }
+    }
+    pieces.retain(|p| p.1 - p.0 > tol);
+    pieces.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut at = 0.0;
+    for &(a, b) in &pieces {
+        if a > at + tol {
+            return Err(format!("[{at:.3}, {a:.3}) is not covered by any region"));
+        }
+        if a < at - tol {
+            return Err(format!("regions overlap on [{a:.3}, {:.3})", at.min(b)));
+        }
+        at = b;
+    }
+    if at < lap - tol {
+        return Err(format!("[{at:.3}, {lap:.3}) is not covered by any region (the lap is {lap:.3} m)"));
+    }
+    Ok(())
+}
+
+/// Whether `s` lies in the segment (wrapping when `start > end`).
+pub fn segment_contains(seg: &Segment, s: f64) -> bool {
+    if seg.start <= seg.end {
+        s >= seg.start && s < seg.end
+    } else {
+        s >= seg.start || s < seg.end
+    }
+}
+
+/// The mode at `s`; the first segment's where none contains it (only at the lap's end point).
+pub fn mode_at(segments: &[Segment], s: f64) -> f64 {
+    segments.iter().find(|seg| segment_contains(seg, s)).or(segments.first()).map_or(1.0, |seg| seg.mode)
+}
+
+/// A context layout file:
+///
+/// ```toml
+/// # A finite set: one [[context]] per context, each cutting the lap into regions. A region
+/// # gives exactly one of: mu (fixed), surface ("L", "M" or "H": drawn from its range at each
+/// # reset), or range = [lo, hi].
+/// [[context]]
+/// regions = [
+///   { start = 0.0, end = 56.8, mu = 1.0 },
+///   { start = 56.8, end = 0.0, surface = "L" },   # start > end wraps across the line
+/// ]
+///
+/// # Or a sampler, as the evaluation sets: regions start at the cuts; each draws a type.
+/// # [sampler]
+/// # cuts = [0.0, 56.8, 120.0]
+/// # surfaces = "LM"
+/// ```
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Layout {
+    #[serde(default)]
+    context: Vec<LayoutContext>,
+    sampler: Option<LayoutSampler>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LayoutContext {
+    regions: Vec<LayoutRegion>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LayoutSampler {
+    cuts: Vec<f64>,
+    surfaces: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LayoutRegion {
+    start: f64,
+    end: f64,
+    mu: Option<f64>,
+    surface: Option<Surface>,
+    range: Option<[f64; 2]>,
+}
+
+impl LayoutRegion {
+    fn friction(&self) -> Result<Friction, String> {
+        let positive = |mu: f64| {
+            if mu > 0.0 && mu.is_finite() {
+                Ok(mu)
+            } else {
+                Err(format!("friction {mu} must be a positive number (dry asphalt is about 1.0, ice 0.1)"))
+            }
+        };
+        match (self.mu, self.surface, self.range) {
+            (Some(mu), None, None) => Ok(Friction::Fixed(positive(mu)?)),
+            (None, Some(s), None) => {
+                let (lo, hi) = s.range();
+                Ok(Friction::Uniform(lo, hi))
+            }
+            (None, None, Some([lo, hi])) => {
+                positive(lo)?;
+                positive(hi)?;
+                if lo > hi {
+                    return Err(format!("range [{lo}, {hi}] is inverted"));
+                }
+                Ok(Friction::Uniform(lo, hi))
+            }
+            _ => Err("give exactly one of mu, surface, range".into()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn cover_accepts_a_partition_with_a_wrapping_region() {
+        let regions = regions_from_cuts(&[10.0, 40.0, 70.0]);
+        assert_eq!(check_cover(&regions, 100.0), Ok(()));
+        assert_eq!(check_cover(&[Region { start: 0.0, end: 100.0 }], 100.0), Ok(()));
+        assert_eq!(check_cover(&[Region { start: 0.0, end: 0.0 }], 100.0), Ok(()));
+    }
+
+    #[test]
+    fn cover_names_gaps_overlaps_and_strays() {
+        let gap = [Region { start: 0.0, end: 40.0 }, Region { start: 50.0, end: 100.0 }];
+        assert!(check_cover(&gap, 100.0).unwrap_err().contains("[40.000, 50.000) is not covered"));
+        let overlap = [Region { start: 0.0, end: 60.0 }, Region { start: 50.0, end: 0.0 }];
+        assert!(check_cover(&overlap, 100.0).unwrap_err().contains("overlap"));
+        let short = [Region { start: 0.0, end: 90.0 }];
+        assert!(check_cover(&short, 100.0).unwrap_err().contains("not covered"));
+        let stray = [Region { start: 0.0, end: 120.0 }];
+        assert!(check_cover(&stray, 100.0).unwrap_err().contains("outside the lap"));
+    }
+
+    #[test]
+    fn surface_sets_contain_every_type_and_values_in_range() {
+        let set = ContextSet::Surfaces {
+            name: "t".into(),
+            regions: regions_from_cuts(&[0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0]),
+            surfaces: vec![Surface::Low, Surface::Medium, Surface::High],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..500 {
+            let c = set.draw(None, &mut rng);
+            assert_eq!(c.segments.len(), 8);
+            for s in [Surface::Low, Surface::Medium, Surface::High] {
+                let (lo, hi) = s.range();
+                assert!(c.segments.iter().any(|g| (lo..hi).contains(&g.mode)), "{s:?} missing in {c:?}");
+            }
+            assert!(c.segments.iter().all(|g| (0.25..=1.0).contains(&g.mode)));
+        }
+        // The same generator state gives the same context.
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(9), ChaCha8Rng::seed_from_u64(9));
+        assert_eq!(set.draw(None, &mut a), set.draw(None, &mut b));
+    }
+
+    #[test]
+    fn layout_files_parse_and_bad_ones_name_the_problem() {
+        let ok = r#"
+            [[context]]
+            regions = [{ start = 0.0, end = 50.0, mu = 1.0 }, { start = 50.0, end = 0.0, surface = "L" }]
+            [[context]]
+            regions = [{ start = 0.0, end = 100.0, range = [0.2, 0.4] }]
+        "#;
+        let set = ContextSet::from_toml(ok, "ok.toml", 100.0).unwrap();
+        assert_eq!(set.len(), Some(2));
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let c = set.draw(Some(0), &mut rng);
+        assert_eq!(c.segments[0].mode, 1.0);
+        assert!((0.25..0.35).contains(&c.segments[1].mode));
+        assert_eq!(mode_at(&c.segments, 75.0), c.segments[1].mode);
+        assert_eq!(mode_at(&c.segments, 10.0), 1.0);
+
+        let cases = [
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 0.0 }]", "must be a positive number"),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = -1.0 }]", "must be a positive number"),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 1.0, surface = \"L\" }]", "exactly one of"),
+            (
+                "[[context]]\nregions = [{ start = 0.0, end = 60.0, mu = 1.0 }, { start = 50.0, end = 0.0, mu = 1.0 }]",
+                "overlap",
+            ),
+            (
+                "[[context]]\nregions = [{ start = 0.0, end = 40.0, mu = 1.0 }, { start = 50.0, end = 0.0, mu = 1.0 }]",
+                "not covered",
+            ),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, friction = 1.0 }]", "unknown field `friction`"),
+            ("[sampler]\ncuts = [0.0, 50.0]\nsurfaces = \"LMH\"", "cannot hold all 3"),
+            ("[sampler]\ncuts = [0.0, 50.0]\nsurfaces = \"LX\"", "letters L, M, H"),
+            ("", "no contexts"),
+        ];
+        for (text, want) in cases {
+            let e = ContextSet::from_toml(text, "bad.toml", 100.0).unwrap_err().to_string();
+            assert!(e.contains("bad.toml") && e.contains(want), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn surface_set_letters() {
+        assert_eq!(Surface::parse_set("HL"), Some(vec![Surface::Low, Surface::High]));
+        assert_eq!(Surface::parse_set("LL"), None);
+        assert_eq!(Surface::parse_set(""), None);
+    }
+}

@@ -1,0 +1,169 @@
+//! A non-learning reference driver: pure pursuit on the centre line of the lane the car starts
+//! in, and a speed profile from the curvature for an *assumed* friction: in a corner of radius
+//! R the target is `sqrt(safety mu g R)`, and the car brakes early enough, at a fraction of
+//! `mu g`, to be at that speed on entry. It sees the true state of the car (not the policy's
+//! observation), so it validates the physics and is a model-based baseline: right about the
+//! friction it laps safely, wrong about it (ice taken for asphalt) it slides off.
+
+use sacmoe_core::env::{Context, Env, EnvError, ResetOptions};
+use serde::Serialize;
+
+use crate::racetrack::env::{Racetrack, DT};
+use crate::racetrack::track::{wrap_to_pi, Lane};
+use crate::racetrack::vehicle::G;
+
+/// Share of the assumed friction a corner may use laterally.
+pub const LATERAL_SAFETY: f64 = 0.75;
+/// Share of the assumed friction used to brake before a corner.
+pub const BRAKE_SHARE: f64 = 0.5;
+/// Top speed of the profile (m/s).
+pub const TOP_SPEED: f64 = 20.0;
+const PROFILE_STEP: f64 = 0.5;
+
+#[derive(Debug, Clone)]
+pub struct Driver {
+    pub assumed_mu: f64,
+    /// Hold this speed instead of following the profile (for physics tests).
+    pub fixed_speed: Option<f64>,
+    lane: Option<usize>,
+    hint: usize,
+    /// Per lane: target speed every `PROFILE_STEP` m of its arc length.
+    profiles: Vec<Vec<f64>>,
+}
+
+fn profile(lane: &Lane, mu: f64) -> Vec<f64> {
+    let n = (lane.length() / PROFILE_STEP).ceil() as usize;
+    let ds = lane.length() / n as f64;
+    let mut v: Vec<f64> = (0..n)
+        .map(|i| {
+            let k = lane.curvature(i as f64 * ds).abs();
+            if k > 0.0 {
+                (LATERAL_SAFETY * mu * G / k).sqrt().min(TOP_SPEED)
+            } else {
+                TOP_SPEED
+            }
+        })
+        .collect();
+    // Backward pass (twice round the closed lap): reachable by braking at BRAKE_SHARE mu g.
+    let decel = BRAKE_SHARE * mu * G;
+    for j in (0..2 * n).rev() {
+        let (i, next) = (j % n, (j + 1) % n);
+        v[i] = v[i].min((v[next] * v[next] + 2.0 * decel * ds).sqrt());
+    }
+    v
+}
+
+impl Driver {
+    pub fn new(env: &Racetrack, assumed_mu: f64) -> Self {
+        let profiles = env.track().lanes.iter().map(|lane| profile(lane, assumed_mu)).collect();
+        Self { assumed_mu, fixed_speed: None, lane: None, hint: 0, profiles }
+    }
+
+    /// Forgets the lane (call at every reset).
+    pub fn reset(&mut self) {
+        self.lane = None;
+    }
+
+    /// The action `[accel, steer]` in `[-1, 1]` for the current state of `env`.
+    pub fn act(&mut self, env: &Racetrack) -> [f32; 2] {
+        let Some(st) = env.state() else { return [0.0; 2] };
+        let car = &st.car;
+        let track = env.track();
+        let p = [car.x, car.y];
+        let lane_index = *self.lane.get_or_insert_with(|| {
+            (0..track.lanes.len())
+                .min_by(|&a, &b| track.lanes[a].local(p).1.abs().total_cmp(&track.lanes[b].local(p).1.abs()))
+                .unwrap_or(0)
+        });
+        let lane = &track.lanes[lane_index];
+        let (s, _) = lane.local_near(p, &mut self.hint);
+        let v = car.speed();
+
+        // Pure pursuit: steer onto the arc through a point on the centre line ahead.
+        let lookahead = (0.8 * v).max(5.0);
+        let target = lane.position(s + lookahead, 0.0);
+        let (dx, dy) = (target[0] - p[0], target[1] - p[1]);
+        let alpha = wrap_to_pi(dy.atan2(dx) - car.yaw);
+        let params = env.params();
+        let wheelbase = params.lf_m + params.lr_m;
+        let delta = (2.0 * wheelbase * alpha.sin() / lookahead).atan();
+        let steer = (delta / params.max_steer).clamp(-1.0, 1.0);
+
+        // Speed: the profile a little ahead (the car reacts within a step).
+        let v_target = self.fixed_speed.unwrap_or_else(|| {
+            let prof = &self.profiles[lane_index];
+            let ahead = s + v * DT;
+            let i = ((ahead.rem_euclid(lane.length())) / lane.length() * prof.len() as f64) as usize;
+            prof[i.min(prof.len() - 1)]
+        });
+        // Longitudinal demand capped at the share of the assumed friction the profile plans
+        // with: the friction circle gives the tyres' lateral grip only what braking leaves.
+        // In a corner, only what the lateral demand leaves of the friction circle.
+        let mu_g = self.assumed_mu * G;
+        let lateral = v * v * lane.curvature(s).abs();
+        let left = ((0.85 * mu_g).powi(2) - lateral * lateral).max((0.1 * mu_g).powi(2)).sqrt();
+        let cap = (BRAKE_SHARE * mu_g).min(left);
+        let accel = (2.0 * (v_target - v)).clamp(-cap, cap);
+        let a = if accel >= 0.0 { accel / params.max_accel } else { accel / params.max_brake };
+        [a.clamp(-1.0, 1.0) as f32, steer as f32]
+    }
+}
+
+/// One episode's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct DriveEpisode {
+    pub context_id: usize,
+    pub ret: f64,
+    pub steps: usize,
+    pub laps: usize,
+    pub progress_laps: f64,
+    pub lap_times: Vec<f64>,
+    pub crashed: bool,
+    /// The car's position after every step (for rendering).
+    #[serde(skip)]
+    pub path: Vec<[f64; 2]>,
+    /// The friction under the car after every step.
+    #[serde(skip)]
+    pub mu: Vec<f64>,
+}
+
+/// Drives one episode from `seed` in `context` (or one the env draws) to its end.
+pub fn drive_episode(
+    env: &mut Racetrack,
+    driver: &mut Driver,
+    seed: u64,
+    context: Option<Context>,
+) -> Result<DriveEpisode, EnvError> {
+    let (_, info) = env.reset(Some(seed), &ResetOptions { context })?;
+    driver.reset();
+    let limit = env.max_episode_steps().unwrap_or(usize::MAX);
+    let start = env.state().map(|s| [s.car.x, s.car.y]).unwrap_or_default();
+    let (mut path, mut mu) = (vec![start], vec![info.mode.unwrap_or(f64::NAN)]);
+    let mut ret = 0.0;
+    let mut steps = 0;
+    loop {
+        let a = driver.act(env);
+        let step = env.step(&a)?;
+        ret += step.reward;
+        steps += 1;
+        if let Some(st) = env.state() {
+            path.push([st.car.x, st.car.y]);
+        }
+        mu.push(step.info.mode.unwrap_or(f64::NAN));
+        if step.terminated || steps >= limit {
+            break;
+        }
+    }
+    let st = env.state().ok_or(EnvError::StepBeforeReset)?;
+    Ok(DriveEpisode {
+        context_id: st.context.id,
+        ret,
+        steps,
+        laps: st.lap_times.len(),
+        progress_laps: st.progress / env.track().lanes[0].length(),
+        lap_times: st.lap_times.clone(),
+        crashed: st.crashed,
+        path,
+        mu,
+    })
+}
