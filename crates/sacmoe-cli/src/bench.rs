@@ -53,7 +53,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Peak resident memory of this process (VmHWM), in MiB.
-fn peak_rss_mib() -> Option<f64> {
+pub(crate) fn peak_rss_mib() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
@@ -142,22 +142,27 @@ fn tempfile_dir() -> Result<PathBuf> {
     Ok(d)
 }
 
-fn python() -> Result<PathBuf> {
+pub(crate) fn python() -> Result<PathBuf> {
     let venv = std::env::var("SACMOE_VENV")
         .context("SACMOE_VENV is not set: run the benchmark through ./sacmoe, which sets up the project's venv")?;
     Ok(PathBuf::from(venv).join("bin/python"))
 }
 
 fn ensure_sb3(py: &PathBuf) -> Result<()> {
-    let ok = Command::new(py).args(["-c", "import stable_baselines3, gymnasium"]).output().map(|o| o.status.success());
+    ensure_python_packages(py, "stable_baselines3, gymnasium", SB3_PIN)
+}
+
+/// Installs the pinned `pins` into the project's venv unless `modules` already import.
+pub(crate) fn ensure_python_packages(py: &PathBuf, modules: &str, pins: &[&str]) -> Result<()> {
+    let ok = Command::new(py).args(["-c", &format!("import {modules}")]).output().map(|o| o.status.success());
     if ok.unwrap_or(false) {
         return Ok(());
     }
-    eprintln!("bench: installing {} into the project's venv (one time)", SB3_PIN.join(" "));
+    eprintln!("bench: installing {} into the project's venv (one time)", pins.join(" "));
     let st =
-        Command::new(py).args(["-m", "pip", "install", "-q", "--disable-pip-version-check"]).args(SB3_PIN).status()?;
+        Command::new(py).args(["-m", "pip", "install", "-q", "--disable-pip-version-check"]).args(pins).status()?;
     if !st.success() {
-        bail!("installing stable-baselines3 failed; check that PyPI is reachable");
+        bail!("installing {} failed; check that PyPI is reachable", pins.join(" "));
     }
     Ok(())
 }

@@ -2,6 +2,8 @@
 //! the library crates; every error is printed as its chain and exits with code 2.
 
 mod bench;
+mod race;
+mod render;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -45,12 +47,21 @@ enum Command {
     Eval(EvalArgs),
     /// Check that an environment keeps the API's promises (spaces, seeding, reward terms, limits).
     CheckEnv {
-        /// Environment name (pendulum, identity).
+        /// Environment name (pendulum, identity, racetrack-track1, racetrack-track2).
         #[arg(long)]
         env: String,
     },
     /// Benchmark training speed (and, with --peers, stable-baselines3's in the same run).
     Bench(bench::BenchArgs),
+    /// Drive the racetrack with the reference driver (pure pursuit, speeds planned for an
+    /// assumed friction) over a context set; laps, lap time, crash rate with 95% CIs.
+    Drive(race::DriveArgs),
+    /// Draw a racetrack, its friction regions and one episode's trajectory (PNG, and a GIF
+    /// with --gif), driven by the reference driver or a trained policy.
+    Render(race::RenderArgs),
+    /// Environment steps per second of the racetrack in each observation mode (and
+    /// highway-env's racetrack-v0 with --peers).
+    BenchEnv(race::BenchEnvArgs),
 }
 
 #[derive(clap::Args)]
@@ -121,6 +132,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Eval(args) => cmd_eval(args),
         Command::CheckEnv { env } => cmd_check_env(&env),
         Command::Bench(args) => bench::run(args),
+        Command::Drive(args) => race::cmd_drive(args).map(|()| ExitCode::SUCCESS),
+        Command::Render(args) => race::cmd_render(args).map(|()| ExitCode::SUCCESS),
+        Command::BenchEnv(args) => race::cmd_bench_env(args).map(|()| ExitCode::SUCCESS),
     }
 }
 

@@ -11,6 +11,7 @@ pub mod logs;
 pub mod replay;
 pub mod seed;
 pub mod space;
+pub mod stats;
 pub mod wrappers;
 
 pub use env::{Context, Env, EnvError, Info, ResetOptions, Segment, Step};

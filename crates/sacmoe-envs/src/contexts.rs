@@ -167,6 +167,19 @@ impl ContextSet {
         }
     }
 
+    /// The context of evaluation episode `episode` under `seed`: template `episode mod n` of
+    /// a finite set (so every context is met equally often), a fresh sample of a surface set;
+    /// from its own generator, so every policy evaluated with the same seed meets the same
+    /// contexts whatever it does.
+    pub fn episode_context(&self, seed: u64, episode: usize) -> Context {
+        let mut rng = sacmoe_core::seed::stream(seed.wrapping_add(episode as u64), "eval-contexts");
+        let mut c = self.draw(Some(episode), &mut rng);
+        if self.len().is_none() {
+            c.id = episode;
+        }
+        c
+    }
+
     /// Reads a layout file (see [`Layout`]) for a lap of length `lap`.
     pub fn from_toml(text: &str, source_name: &str, lap: f64) -> Result<Self, ContextError> {
         let err = |message: String| ContextError::Layout { source_name: source_name.into(), message };

@@ -125,31 +125,48 @@ pub struct DriveEpisode {
     /// The friction under the car after every step.
     #[serde(skip)]
     pub mu: Vec<f64>,
+    /// The car's heading after every step.
+    #[serde(skip)]
+    pub yaw: Vec<f64>,
 }
 
-/// Drives one episode from `seed` in `context` (or one the env draws) to its end.
+/// Drives one episode from `seed` in `context` (or one the env draws) with the reference
+/// driver.
 pub fn drive_episode(
     env: &mut Racetrack,
     driver: &mut Driver,
     seed: u64,
     context: Option<Context>,
 ) -> Result<DriveEpisode, EnvError> {
-    let (_, info) = env.reset(Some(seed), &ResetOptions { context })?;
     driver.reset();
+    run_episode(env, seed, context, &mut |env, _| driver.act(env))
+}
+
+/// Runs one episode from `seed` in `context` (or one the env draws) to its end, asking
+/// `act(env, obs)` for every action (the driver reads `env`, a policy `obs`).
+pub fn run_episode(
+    env: &mut Racetrack,
+    seed: u64,
+    context: Option<Context>,
+    act: &mut dyn FnMut(&Racetrack, &[f32]) -> [f32; 2],
+) -> Result<DriveEpisode, EnvError> {
+    let (mut obs, info) = env.reset(Some(seed), &ResetOptions { context })?;
     let limit = env.max_episode_steps().unwrap_or(usize::MAX);
-    let start = env.state().map(|s| [s.car.x, s.car.y]).unwrap_or_default();
-    let (mut path, mut mu) = (vec![start], vec![info.mode.unwrap_or(f64::NAN)]);
+    let car = env.state().map(|s| s.car).unwrap_or_default();
+    let (mut path, mut mu, mut yaw) = (vec![[car.x, car.y]], vec![info.mode.unwrap_or(f64::NAN)], vec![car.yaw]);
     let mut ret = 0.0;
     let mut steps = 0;
     loop {
-        let a = driver.act(env);
+        let a = act(env, &obs);
         let step = env.step(&a)?;
         ret += step.reward;
         steps += 1;
         if let Some(st) = env.state() {
             path.push([st.car.x, st.car.y]);
+            yaw.push(st.car.yaw);
         }
         mu.push(step.info.mode.unwrap_or(f64::NAN));
+        obs = step.obs;
         if step.terminated || steps >= limit {
             break;
         }
@@ -165,5 +182,6 @@ pub fn drive_episode(
         crashed: st.crashed,
         path,
         mu,
+        yaw,
     })
 }

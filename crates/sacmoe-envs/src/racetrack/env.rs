@@ -316,7 +316,7 @@ impl Env for Racetrack {
         let before = st.progress;
         st.s = s_new;
         st.progress += ds;
-        st.distance += (st.car.x - x0).hypot(st.car.y - y0);
+        st.distance += ((st.car.x - x0).powi(2) + (st.car.y - y0).powi(2)).sqrt();
         let t0 = st.time;
         st.time += DT;
         st.steps += 1;

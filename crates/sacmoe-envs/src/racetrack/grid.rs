@@ -13,8 +13,33 @@ pub const CELL_M: f64 = 3.0;
 pub const HALF_EXTENT_M: f64 = CELLS as f64 * CELL_M / 2.0;
 pub const GRID_LEN: usize = 2 * CELLS * CELLS;
 /// Spacing of the road samples along each lane (m).
-pub const SAMPLE_STEP: f64 = 1.0;
-const BUCKET_M: f64 = 6.0;
+pub const SAMPLE_STEP: f64 = 1.5;
+const BUCKET_M: f64 = 3.0;
+
+/// Lateral offsets sampled on lane `k`: its centre and left edge, and on lane 0 also its right
+/// edge (a lane's right edge is the left edge of the lane before it).
+fn offsets(k: usize, half: f64) -> &'static [f64] {
+    match (k, half) {
+        (0, _) => &[-1.0, 0.0, 1.0],
+        _ => &[0.0, 1.0],
+    }
+}
+
+/// Every road sample of `track` in world coordinates.
+fn samples(track: &Track) -> Vec<[f64; 2]> {
+    let half = track.lane_width / 2.0;
+    let mut raw = Vec::new();
+    for (k, lane) in track.lanes.iter().enumerate() {
+        let n = (lane.length() / SAMPLE_STEP).ceil() as usize;
+        for i in 0..n {
+            let s = lane.length() * i as f64 / n as f64;
+            for &l in offsets(k, half) {
+                raw.push(lane.position(s, l * half));
+            }
+        }
+    }
+    raw
+}
 
 /// Road samples of a track in world coordinates, bucketed for range queries.
 #[derive(Debug, Clone)]
@@ -29,17 +54,7 @@ pub struct RoadSamples {
 
 impl RoadSamples {
     pub fn new(track: &Track) -> Self {
-        let half = track.lane_width / 2.0;
-        let mut raw = Vec::new();
-        for lane in &track.lanes {
-            let n = (lane.length() / SAMPLE_STEP).ceil() as usize;
-            for k in 0..n {
-                let s = lane.length() * k as f64 / n as f64;
-                for l in [-half, 0.0, half] {
-                    raw.push(lane.position(s, l));
-                }
-            }
-        }
+        let raw = samples(track);
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
         for p in &raw {
             for d in 0..2 {
@@ -87,7 +102,8 @@ impl RoadSamples {
         out.fill(0.0);
         let c = CELLS / 2;
         out[c * CELLS + c] = 1.0;
-        let road = &mut out[CELLS * CELLS..];
+        // One spare cell takes the samples outside the grid, so the loop has no branch.
+        let mut road = [0.0f32; CELLS * CELLS + 1];
         let (sy, cy) = yaw.sin_cos();
         // Every point of the grid lies within the circumscribed radius.
         let reach = HALF_EXTENT_M * std::f64::consts::SQRT_2;
@@ -95,17 +111,35 @@ impl RoadSamples {
         let row_range = self.bucket_range(pos[1] - reach, pos[1] + reach, self.origin[1], self.rows);
         let Some(((c0, c1), (r0, r1))) = col_range.zip(row_range) else { return };
         for r in r0..=r1 {
-            let (b0, b1) = (r * self.cols + c0, r * self.cols + c1);
+            // Only the buckets of this row that reach into the circle around the car.
+            let y_lo = self.origin[1] + r as f64 * BUCKET_M;
+            let dy = (pos[1] - (y_lo + BUCKET_M).min(pos[1])).max(y_lo - pos[1]).max(0.0);
+            if dy > reach {
+                continue;
+            }
+            let half_chord = (reach * reach - dy * dy).sqrt();
+            let Some((a, b)) = self.bucket_range(pos[0] - half_chord, pos[0] + half_chord, self.origin[0], self.cols)
+            else {
+                continue;
+            };
+            let (a, b) = (a.max(c0), b.min(c1));
+            if a > b {
+                continue;
+            }
+            let (b0, b1) = (r * self.cols + a, r * self.cols + b);
             for p in &self.points[self.offsets[b0]..self.offsets[b1 + 1]] {
                 let (dx, dy) = (p[0] - pos[0], p[1] - pos[1]);
-                let fx = dx * cy + dy * sy + HALF_EXTENT_M;
-                let fy = -dx * sy + dy * cy + HALF_EXTENT_M;
-                if (0.0..2.0 * HALF_EXTENT_M).contains(&fx) && (0.0..2.0 * HALF_EXTENT_M).contains(&fy) {
-                    let (ix, iy) = ((fx / CELL_M) as usize, (fy / CELL_M) as usize);
-                    road[ix * CELLS + iy] = 1.0;
-                }
+                let fx = (dx * cy + dy * sy + HALF_EXTENT_M) * (1.0 / CELL_M);
+                let fy = (-dx * sy + dy * cy + HALF_EXTENT_M) * (1.0 / CELL_M);
+                // floor() without a libm call: the samples lie within a few cells of the grid
+                // (fx, fy > -16), where truncation after a shift by 16 is the floor.
+                let (ix, iy) = (((fx + 16.0) as i64 - 16) as u64, ((fy + 16.0) as i64 - 16) as u64);
+                let inside = ix < CELLS as u64 && iy < CELLS as u64;
+                let cell = if inside { ix as usize * CELLS + iy as usize } else { CELLS * CELLS };
+                road[cell] = 1.0;
             }
         }
+        out[CELLS * CELLS..].copy_from_slice(&road[..CELLS * CELLS]);
     }
 
     fn bucket_range(&self, lo: f64, hi: f64, origin: f64, n: usize) -> Option<(usize, usize)> {
@@ -127,19 +161,12 @@ mod tests {
     fn brute(track: &Track, pos: [f64; 2], yaw: f64) -> Vec<f32> {
         let mut out = vec![0.0; GRID_LEN];
         out[(CELLS / 2) * CELLS + CELLS / 2] = 1.0;
-        let half = track.lane_width / 2.0;
-        for lane in &track.lanes {
-            let n = (lane.length() / SAMPLE_STEP).ceil() as usize;
-            for k in 0..n {
-                for l in [-half, 0.0, half] {
-                    let p = lane.position(lane.length() * k as f64 / n as f64, l);
-                    let (dx, dy) = (p[0] - pos[0], p[1] - pos[1]);
-                    let fx = dx * yaw.cos() + dy * yaw.sin() + HALF_EXTENT_M;
-                    let fy = -dx * yaw.sin() + dy * yaw.cos() + HALF_EXTENT_M;
-                    if (0.0..36.0).contains(&fx) && (0.0..36.0).contains(&fy) {
-                        out[CELLS * CELLS + (fx / 3.0) as usize * CELLS + (fy / 3.0) as usize] = 1.0;
-                    }
-                }
+        for p in samples(track) {
+            let (dx, dy) = (p[0] - pos[0], p[1] - pos[1]);
+            let fx = dx * yaw.cos() + dy * yaw.sin() + HALF_EXTENT_M;
+            let fy = -dx * yaw.sin() + dy * yaw.cos() + HALF_EXTENT_M;
+            if (0.0..36.0).contains(&fx) && (0.0..36.0).contains(&fy) {
+                out[CELLS * CELLS + (fx / 3.0) as usize * CELLS + (fy / 3.0) as usize] = 1.0;
             }
         }
         out

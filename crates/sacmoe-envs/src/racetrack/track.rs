@@ -13,7 +13,8 @@ fn sub(a: Point, b: Point) -> Point {
 }
 
 fn norm(a: Point) -> f64 {
-    a[0].hypot(a[1])
+    // Not hypot: it guards against overflow we cannot meet here, at several times the cost.
+    (a[0] * a[0] + a[1] * a[1]).sqrt()
 }
 
 /// Wraps an angle to `[-pi, pi)`.

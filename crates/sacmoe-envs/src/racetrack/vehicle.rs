@@ -4,7 +4,7 @@
 //! stays inside the friction circle `mu F_z` (an ideal ABS / traction control), load transfer
 //! from the longitudinal acceleration, and a blend into the kinematic bicycle below about
 //! 2 m/s, where slip angles are ill-defined. Integrated with RK2 (midpoint) sub-steps; friction
-//! is looked up at every sub-step from the position of the car.
+//! is looked up at the start of every sub-step from the position of the car.
 
 use serde::{Deserialize, Serialize};
 
@@ -83,8 +83,15 @@ pub struct VehicleState {
 
 impl VehicleState {
     pub fn speed(&self) -> f64 {
-        self.vx.hypot(self.vy)
+        (self.vx * self.vx + self.vy * self.vy).sqrt()
     }
+}
+
+/// The steering angle's trigonometry, fixed within a sub-step.
+struct SteerTrig {
+    sin: f64,
+    cos: f64,
+    tan: f64,
 }
 
 #[derive(Clone, Copy)]
@@ -103,9 +110,15 @@ impl VehicleParams {
         self.lf_m + self.lr_m
     }
 
+    /// Slip angle (rad) of each axle's peak lateral force: where `C atan(B alpha)` is pi/2.
+    fn peak_slips(&self) -> [f64; 2] {
+        let t = (std::f64::consts::FRAC_PI_2 / self.pacejka_c).tan();
+        [t / self.pacejka_b[0], t / self.pacejka_b[1]]
+    }
+
     /// Time derivative of the state for commanded acceleration `accel` (m/s^2) at the current
-    /// steering angle, on friction `mu`.
-    fn deriv(&self, s: &VehicleState, accel: f64, mu: f64) -> Deriv {
+    /// steering angle (`steer`: its tangent, sine and cosine), on friction `mu`.
+    fn deriv(&self, s: &VehicleState, accel: f64, mu: f64, steer: &SteerTrig, peak_slip: [f64; 2]) -> Deriv {
         let (m, lf, lr, l) = (self.mass_kg, self.lf_m, self.lr_m, self.wheelbase());
         let delta = s.steer;
         // Drive force tapers with speed; braking never pushes the car backwards.
@@ -117,13 +130,13 @@ impl VehicleParams {
         let (fz_f, fz_r) = (fz_f.max(0.0), fz_r.max(0.0));
         // Lateral forces first: the simplified Pacejka curve, at most mu F_z per axle.
         let vx = s.vx.max(0.1);
-        let alpha_f = delta - (s.vy + lf * s.yaw_rate).atan2(vx);
-        let alpha_r = -(s.vy - lr * s.yaw_rate).atan2(vx);
+        // atan2(y, vx) for vx > 0, as atan (cheaper).
+        let alpha_f = delta - ((s.vy + lf * s.yaw_rate) / vx).atan();
+        let alpha_r = -((s.vy - lr * s.yaw_rate) / vx).atan();
         let lateral = |alpha: f64, fz: f64, axle: usize| {
-            let b = self.pacejka_b[axle];
-            let peak_slip = (std::f64::consts::FRAC_PI_2 / self.pacejka_c).tan() / b;
-            let shape = (self.pacejka_c * (b * alpha).atan()).sin();
-            let shape = if alpha.abs() > peak_slip { shape.abs().max(self.slide_share).copysign(alpha) } else { shape };
+            let shape = (self.pacejka_c * (self.pacejka_b[axle] * alpha).atan()).sin();
+            let shape =
+                if alpha.abs() > peak_slip[axle] { shape.abs().max(self.slide_share).copysign(alpha) } else { shape };
             (mu * fz * self.pacejka_d[axle] * shape).clamp(-mu * fz, mu * fz)
         };
         let fy_f = lateral(alpha_f, fz_f, 0);
@@ -136,16 +149,17 @@ impl VehicleParams {
         let (room_f, room_r) = (room(fz_f, fy_f), room(fz_r, fy_r));
         let fx_f = fx_f.clamp(-room_f, room_f);
         let fx_r = fx_r.clamp(-room_r, room_r);
-        let (sd, cd) = delta.sin_cos();
+        let (sd, cd, tan_d) = (steer.sin, steer.cos, steer.tan);
         let dyn_vx = (fx_r + fx_f * cd - fy_f * sd) / m + s.vy * s.yaw_rate;
         let dyn_vy = (fy_r + fx_f * sd + fy_f * cd) / m - s.vx * s.yaw_rate;
         let dyn_r = (lf * (fy_f * cd + fx_f * sd) - lr * fy_r) / self.yaw_inertia_kgm2;
 
         // Kinematic model (no slip): the same longitudinal force, the geometric yaw rate.
         let kin_vx = (fx_f + fx_r) / m;
-        let beta = (lr * delta.tan() / l).atan();
-        let kin_r_target = s.vx * delta.tan() / l;
-        let kin_vy_target = s.vx * beta.tan();
+        // tan(beta) of the kinematic slip angle beta = atan(lr tan(delta) / l).
+        let tan_beta = lr * tan_d / l;
+        let kin_r_target = s.vx * tan_d / l;
+        let kin_vy_target = s.vx * tan_beta;
         // Relax lateral velocity and yaw rate towards the kinematic values quickly.
         let tau = 0.05;
         let kin_vy = (kin_vy_target - s.vy) / tau;
@@ -176,13 +190,17 @@ impl VehicleParams {
         let accel = if a >= 0.0 { a * self.max_accel } else { a * self.max_brake };
         let steer_target = action[1].clamp(-1.0, 1.0) * self.max_steer;
         let h = dt / substeps as f64;
+        let peaks = self.peak_slips();
         for _ in 0..substeps {
             let max_delta = self.max_steer_rate * h;
             s.steer += (steer_target - s.steer).clamp(-max_delta, max_delta);
+            let (sin, cos) = s.steer.sin_cos();
+            let trig = SteerTrig { sin, cos, tan: sin / cos };
+            // The friction under the car at the start of the sub-step holds for all of it.
             let m = mu(s.x, s.y);
-            let k1 = self.deriv(s, accel, m);
+            let k1 = self.deriv(s, accel, m, &trig, peaks);
             let mid = advance(s, &k1, 0.5 * h);
-            let k2 = self.deriv(&mid, accel, mu(mid.x, mid.y));
+            let k2 = self.deriv(&mid, accel, m, &trig, peaks);
             let ax = k2.ax;
             *s = advance(s, &k2, h);
             s.ax = ax;

@@ -1,0 +1,357 @@
+//! The racetrack commands: `drive` (the reference driver over a context set), `render` (a PNG
+//! of the track, its friction and a driven trajectory; a GIF of the episode) and `bench-env`
+//! (environment steps per second, with highway-env's in the same run under `--peers`).
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context as _, Result};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use sacmoe_agent::device::set_threads;
+use sacmoe_agent::train::{eval_seed_base, load_agent};
+use sacmoe_core::config::{EnvConfig, RacetrackObservation, RacetrackOptions};
+use sacmoe_core::stats::MeanCi;
+use sacmoe_core::Env;
+use sacmoe_envs::contexts::ContextSet;
+use sacmoe_envs::racetrack::driver::{run_episode, DriveEpisode, Driver};
+use sacmoe_envs::racetrack::{Racetrack, TrackId};
+
+use crate::bench::{ensure_python_packages, peak_rss_mib, python};
+use crate::render::{episode_gif, track_png, Trace};
+
+const HIGHWAY_PIN: &[&str] = &["highway-env==1.12.1", "gymnasium==1.2.2"];
+
+fn track_id(env: &str) -> Result<TrackId> {
+    sacmoe_envs::racetrack_id(env)
+        .with_context(|| format!("--env {env:?} is not a racetrack; use racetrack-track1 or racetrack-track2"))
+}
+
+fn racetrack(env: &str, opts: &RacetrackOptions, contexts: Option<&str>) -> Result<Racetrack> {
+    let mut opts = opts.clone();
+    if let Some(c) = contexts {
+        opts.contexts = c.to_string();
+    }
+    let key = if contexts.is_some() { "--context" } else { "env.racetrack.contexts" };
+    Racetrack::new(track_id(env)?, &opts).with_context(|| format!("{key}: cannot use it"))
+}
+
+#[derive(clap::Args)]
+pub struct DriveArgs {
+    /// racetrack-track1 or racetrack-track2.
+    #[arg(long, default_value = "racetrack-track1")]
+    env: String,
+    /// Context set: track1-train, track1-eval:L|M|H|LM|LH|MH|LMH, track2-eval:..., uniform:MU,
+    /// or a layout file (.toml). Default: the track's own set.
+    #[arg(long)]
+    context: Option<String>,
+    /// The friction the driver plans its speeds for.
+    #[arg(long, default_value_t = 1.0)]
+    assumed_mu: f64,
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Evaluation seed: episode i meets the same context and start for every policy.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object (summary and episodes) instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What `drive` and `eval` report for a context set.
+#[derive(Debug, Clone, Serialize)]
+pub struct RaceSummary {
+    pub episodes: usize,
+    pub laps: MeanCi,
+    pub progress_laps: MeanCi,
+    /// Mean lap time of the episodes that completed a lap (their own mean lap time each).
+    pub lap_time: MeanCi,
+    pub crash_rate: MeanCi,
+    pub ret: MeanCi,
+}
+
+impl RaceSummary {
+    pub fn of(eps: &[DriveEpisode]) -> Self {
+        let col = |f: &dyn Fn(&DriveEpisode) -> f64| eps.iter().map(f).collect::<Vec<_>>();
+        let lap_times: Vec<f64> = eps
+            .iter()
+            .filter(|e| !e.lap_times.is_empty())
+            .map(|e| e.lap_times.iter().sum::<f64>() / e.lap_times.len() as f64)
+            .collect();
+        Self {
+            episodes: eps.len(),
+            laps: MeanCi::of(&col(&|e| e.laps as f64)),
+            progress_laps: MeanCi::of(&col(&|e| e.progress_laps)),
+            lap_time: MeanCi::of(&lap_times),
+            crash_rate: MeanCi::of(&col(&|e| if e.crashed { 1.0 } else { 0.0 })),
+            ret: MeanCi::of(&col(&|e| e.ret)),
+        }
+    }
+
+    pub fn line(&self) -> String {
+        format!(
+            "laps {:.2} | lap time {:.1} s | crash rate {:.2} | progress {:.2} laps | return {:.1}",
+            self.laps, self.lap_time, self.crash_rate, self.progress_laps, self.ret
+        )
+    }
+}
+
+/// Episodes `0..n` of `set` under evaluation seed `seed`, each with `act`.
+fn run_set(
+    env: &mut Racetrack,
+    set: &ContextSet,
+    n: usize,
+    seed: u64,
+    act: &mut dyn FnMut(&Racetrack, &[f32]) -> [f32; 2],
+    on_start: &mut dyn FnMut(),
+) -> Result<Vec<DriveEpisode>> {
+    let base = eval_seed_base(seed);
+    (0..n)
+        .map(|i| {
+            on_start();
+            Ok(run_episode(env, base.wrapping_add(i as u64), Some(set.episode_context(base, i)), act)?)
+        })
+        .collect()
+}
+
+pub fn cmd_drive(a: DriveArgs) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if !(a.assumed_mu > 0.0 && a.assumed_mu.is_finite()) {
+        bail!("--assumed-mu {} must be a positive friction (1.0 dry asphalt, 0.3 wet ice)", a.assumed_mu);
+    }
+    let mut env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
+    let set = env.contexts().clone();
+    let driver = std::cell::RefCell::new(Driver::new(&env, a.assumed_mu));
+    let eps = run_set(&mut env, &set, a.episodes, a.seed, &mut |e, _| driver.borrow_mut().act(e), &mut || {
+        driver.borrow_mut().reset()
+    })?;
+    let summary = RaceSummary::of(&eps);
+    if a.json {
+        let out = json!({
+            "env": a.env, "contexts": set.name(), "assumed_mu": a.assumed_mu, "seed": a.seed,
+            "summary": summary, "episodes": eps,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "{} on {}, reference driver assuming mu {}, {} episodes:\n  {}",
+            a.env,
+            set.name(),
+            a.assumed_mu,
+            a.episodes,
+            summary.line()
+        );
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    /// racetrack-track1 or racetrack-track2.
+    #[arg(long, default_value = "racetrack-track1")]
+    env: String,
+    /// Context set to draw the episode's context from (see `drive --help`).
+    #[arg(long)]
+    context: Option<String>,
+    /// A run folder: drive with its policy (deterministic actions) instead of the reference driver.
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// The reference driver's assumed friction (without --policy).
+    #[arg(long, default_value_t = 1.0)]
+    assumed_mu: f64,
+    /// Evaluation seed and episode index: the same as `drive`'s / `eval`'s episode.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// PNG to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write the episode as an animated GIF here.
+    #[arg(long)]
+    gif: Option<PathBuf>,
+}
+
+pub fn cmd_render(a: RenderArgs) -> Result<()> {
+    let (mut env, mut act, who): (Racetrack, Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>, String) = match &a.policy {
+        Some(run) => {
+            set_threads(1);
+            let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
+            let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
+            let space = env.action_space().clone();
+            let act = move |_: &Racetrack, obs: &[f32]| {
+                let u = space.unscale(&sac.act(obs, None));
+                [u[0], u[1]]
+            };
+            (env, Box::new(act), format!("policy {}", run.display()))
+        }
+        None => {
+            let env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
+            let mut driver = Driver::new(&env, a.assumed_mu);
+            (env, Box::new(move |e: &Racetrack, _: &[f32]| driver.act(e)), format!("driver (mu {})", a.assumed_mu))
+        }
+    };
+    let set = env.contexts().clone();
+    let base = eval_seed_base(a.seed);
+    let ctx = set.episode_context(base, a.episode);
+    let ep = run_episode(&mut env, base.wrapping_add(a.episode as u64), Some(ctx.clone()), &mut *act)?;
+    let summary = format!(
+        "{} laps, {}{}",
+        ep.laps,
+        if ep.crashed { "crashed" } else { "no crash" },
+        ep.lap_times.first().map(|t| format!(", lap {t:.1} s")).unwrap_or_default()
+    );
+    let title = format!("{} · {} · episode {} · {who}: {summary}", a.env, set.name(), a.episode);
+    let trace = Trace {
+        path: &ep.path,
+        color: plotters::style::RGBColor(200, 20, 20),
+        label: who.clone(),
+        crashed: ep.crashed,
+    };
+    track_png(&a.out, env.track(), &ctx.segments, &title, &[trace])?;
+    println!("wrote {} ({summary})", a.out.display());
+    if let Some(gif) = &a.gif {
+        let short = format!("{} · {}", set.name(), who);
+        episode_gif(gif, env.track(), &ctx.segments, &short, &ep.path, &ep.yaw, 100)?;
+        println!("wrote {} ({} frames)", gif.display(), ep.path.len());
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct BenchEnvArgs {
+    /// racetrack-track1 or racetrack-track2.
+    #[arg(long, default_value = "racetrack-track1")]
+    env: String,
+    /// Environment steps per measurement.
+    #[arg(long, default_value_t = 200_000)]
+    steps: usize,
+    /// One observation mode (grid-state, grid, state); default: all three.
+    #[arg(long)]
+    observation: Option<String>,
+    /// Also time highway-env's racetrack-v0 (installed into the project's venv) in this run.
+    #[arg(long)]
+    peers: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_observation(s: &str) -> Result<RacetrackObservation> {
+    Ok(match s {
+        "grid-state" => RacetrackObservation::GridState,
+        "grid" => RacetrackObservation::Grid,
+        "state" => RacetrackObservation::State,
+        _ => bail!("--observation {s:?}: use grid-state, grid or state"),
+    })
+}
+
+/// Steps per second through the standard wrappers, uniform random actions, resets included.
+fn time_env(name: &str, observation: RacetrackObservation, steps: usize) -> Result<Value> {
+    let cfg = EnvConfig {
+        name: name.into(),
+        max_episode_steps: 0,
+        racetrack: RacetrackOptions { observation, ..Default::default() },
+    };
+    let mut env = sacmoe_envs::make_env(&cfg)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    env.reset(Some(0), &Default::default())?;
+    let (mut episodes, mut checksum) = (0usize, 0.0f64);
+    let t = Instant::now();
+    for _ in 0..steps {
+        let a = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
+        let step = env.step(&a)?;
+        checksum += step.reward;
+        if step.done() {
+            episodes += 1;
+            env.reset(None, &Default::default())?;
+        }
+    }
+    let secs = t.elapsed().as_secs_f64();
+    let mode = match observation {
+        RacetrackObservation::GridState => "grid-state",
+        RacetrackObservation::Grid => "grid",
+        RacetrackObservation::State => "state",
+    };
+    Ok(json!({
+        "observation": mode, "obs_dim": env.observation_space().dim(), "steps": steps,
+        "episodes": episodes, "steps_per_s": steps as f64 / secs, "checksum": checksum,
+    }))
+}
+
+fn highway(steps: usize) -> Result<Value> {
+    let py = python()?;
+    ensure_python_packages(&py, "highway_env, gymnasium", HIGHWAY_PIN)?;
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/highway_bench.py");
+    let out = Command::new(&py).arg(script).args(["--steps", &steps.to_string()]).output()?;
+    if !out.status.success() {
+        bail!("benches/highway_bench.py failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    Ok(serde_json::from_str(text.lines().last().unwrap_or("{}"))?)
+}
+
+pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
+    track_id(&a.env)?;
+    let modes = match &a.observation {
+        Some(m) => vec![parse_observation(m)?],
+        None => vec![RacetrackObservation::GridState, RacetrackObservation::Grid, RacetrackObservation::State],
+    };
+    // Three rounds, the modes alternating (the VM drifts), the median round per mode.
+    for &m in &modes {
+        time_env(&a.env, m, a.steps / 20 + 1)?;
+    }
+    let mut rounds: Vec<Vec<Value>> = vec![Vec::new(); modes.len()];
+    for _ in 0..3 {
+        for (i, &m) in modes.iter().enumerate() {
+            rounds[i].push(time_env(&a.env, m, a.steps)?);
+        }
+    }
+    let mut ours = Vec::new();
+    for mut r in rounds {
+        r.sort_by(|x, y| x["steps_per_s"].as_f64().unwrap_or(0.0).total_cmp(&y["steps_per_s"].as_f64().unwrap_or(0.0)));
+        let (lo, hi) = (r[0]["steps_per_s"].clone(), r[2]["steps_per_s"].clone());
+        let mut med = r[1].clone();
+        med["steps_per_s_min"] = lo;
+        med["steps_per_s_max"] = hi;
+        if !a.json {
+            println!(
+                "{} {:>10} (obs {:>3}): {:>9.0} steps/s (median of 3 rounds; {:.0} to {:.0})",
+                a.env,
+                med["observation"].as_str().unwrap_or(""),
+                med["obs_dim"],
+                med["steps_per_s"].as_f64().unwrap_or(0.0),
+                med["steps_per_s_min"].as_f64().unwrap_or(0.0),
+                med["steps_per_s_max"].as_f64().unwrap_or(0.0),
+            );
+        }
+        ours.push(med);
+    }
+    let peer = if a.peers { Some(highway(300)?) } else { None };
+    if let (false, Some(p)) = (a.json, &peer) {
+        let theirs = p["steps_per_s"].as_f64().unwrap_or(f64::NAN);
+        let ratios: Vec<String> = ours
+            .iter()
+            .map(|r| {
+                let x = r["steps_per_s"].as_f64().unwrap_or(0.0) / theirs;
+                format!("{} {x:.0}x", r["observation"].as_str().unwrap_or(""))
+            })
+            .collect();
+        println!(
+            "highway-env {} racetrack-v0: {theirs:.1} steps/s (ours: {})",
+            p["version"].as_str().unwrap_or("?"),
+            ratios.join(", ")
+        );
+    }
+    if let (false, Some(mib)) = (a.json, peak_rss_mib()) {
+        println!("peak memory (this process): {mib:.0} MiB");
+    }
+    if a.json {
+        println!("{}", json!({ "env": a.env, "ours": ours, "highway_env": peer, "peak_rss_mib": peak_rss_mib() }));
+    }
+    Ok(())
+}
