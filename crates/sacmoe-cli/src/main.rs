@@ -116,6 +116,13 @@ struct EvalArgs {
 }
 
 fn main() -> ExitCode {
+    // Die quietly on a closed pipe (`sacmoe drive | head`) as Unix tools do, instead of
+    // panicking inside println!.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    #[cfg(unix)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

@@ -158,13 +158,14 @@ pub struct RenderArgs {
     /// Context set to draw the episode's context from (see `drive --help`).
     #[arg(long)]
     context: Option<String>,
-    /// A run folder: drive with its policy (deterministic actions) instead of the reference driver.
+    /// A run folder: drive with its policy (deterministic actions).
     #[arg(long)]
     policy: Option<PathBuf>,
-    /// The reference driver's assumed friction (without --policy).
-    #[arg(long, default_value_t = 1.0)]
-    assumed_mu: f64,
-    /// Evaluation seed and episode index: the same as `drive`'s / `eval`'s episode.
+    /// Also (or, without --policy, instead: default 1.0) drive with the reference driver
+    /// assuming this friction; repeat for several trajectories in one picture.
+    #[arg(long)]
+    assumed_mu: Vec<f64>,
+    /// Evaluation seed and episode index: the same episode (context, start) as `drive`'s / `eval`'s.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, default_value_t = 0)]
@@ -172,13 +173,23 @@ pub struct RenderArgs {
     /// PNG to write.
     #[arg(long)]
     out: PathBuf,
-    /// Also write the episode as an animated GIF here.
+    /// Also write the first trajectory's episode as an animated GIF here.
     #[arg(long)]
     gif: Option<PathBuf>,
 }
 
+type Actor = Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>;
+
 pub fn cmd_render(a: RenderArgs) -> Result<()> {
-    let (mut env, mut act, who): (Racetrack, Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>, String) = match &a.policy {
+    let mut drivers = a.assumed_mu.clone();
+    if drivers.is_empty() && a.policy.is_none() {
+        drivers.push(1.0);
+    }
+    if let Some(mu) = drivers.iter().find(|mu| !(**mu > 0.0 && mu.is_finite())) {
+        bail!("--assumed-mu {mu} must be a positive friction (1.0 dry asphalt, 0.3 wet ice)");
+    }
+    // The environment: the policy's observation options when there is one.
+    let (mut env, mut actors): (Racetrack, Vec<(Actor, String)>) = match &a.policy {
         Some(run) => {
             set_threads(1);
             let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
@@ -188,36 +199,52 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
                 let u = space.unscale(&sac.act(obs, None));
                 [u[0], u[1]]
             };
-            (env, Box::new(act), format!("policy {}", run.display()))
+            let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
+            (env, vec![(Box::new(act) as Actor, format!("{} ({})", cfg.algo.name(), name))])
         }
-        None => {
-            let env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
-            let mut driver = Driver::new(&env, a.assumed_mu);
-            (env, Box::new(move |e: &Racetrack, _: &[f32]| driver.act(e)), format!("driver (mu {})", a.assumed_mu))
-        }
+        None => (racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?, Vec::new()),
     };
+    for mu in drivers {
+        let mut driver = Driver::new(&env, mu);
+        actors.push((Box::new(move |e: &Racetrack, _: &[f32]| driver.act(e)), format!("driver assuming mu {mu}")));
+    }
     let set = env.contexts().clone();
     let base = eval_seed_base(a.seed);
     let ctx = set.episode_context(base, a.episode);
-    let ep = run_episode(&mut env, base.wrapping_add(a.episode as u64), Some(ctx.clone()), &mut *act)?;
-    let summary = format!(
-        "{} laps, {}{}",
-        ep.laps,
-        if ep.crashed { "crashed" } else { "no crash" },
-        ep.lap_times.first().map(|t| format!(", lap {t:.1} s")).unwrap_or_default()
-    );
-    let title = format!("{} · {} · episode {} · {who}: {summary}", a.env, set.name(), a.episode);
-    let trace = Trace {
-        path: &ep.path,
-        color: plotters::style::RGBColor(200, 20, 20),
-        label: who.clone(),
-        crashed: ep.crashed,
-    };
-    track_png(&a.out, env.track(), &ctx.segments, &title, &[trace])?;
-    println!("wrote {} ({summary})", a.out.display());
-    if let Some(gif) = &a.gif {
-        let short = format!("{} · {}", set.name(), who);
-        episode_gif(gif, env.track(), &ctx.segments, &short, &ep.path, &ep.yaw, 100)?;
+    let mut episodes = Vec::new();
+    for (act, who) in &mut actors {
+        let ep = run_episode(&mut env, base.wrapping_add(a.episode as u64), Some(ctx.clone()), &mut **act)?;
+        let summary = format!(
+            "{} lap{}{}, {}",
+            ep.laps,
+            if ep.laps == 1 { "" } else { "s" },
+            ep.lap_times.first().map(|t| format!(" ({t:.1} s)")).unwrap_or_default(),
+            if ep.crashed { "crashed" } else { "no crash" }
+        );
+        println!("{who}: {summary}");
+        episodes.push((ep, format!("{who}: {summary}")));
+    }
+    let palette = [
+        plotters::style::RGBColor(200, 20, 20),
+        plotters::style::RGBColor(0, 150, 60),
+        plotters::style::RGBColor(140, 30, 170),
+        plotters::style::RGBColor(20, 20, 20),
+    ];
+    let traces: Vec<Trace<'_>> = episodes
+        .iter()
+        .enumerate()
+        .map(|(i, (ep, label))| Trace {
+            path: &ep.path,
+            color: palette[i % palette.len()],
+            label: label.clone(),
+            crashed: ep.crashed,
+        })
+        .collect();
+    let title = format!("{} · {} · episode {}", a.env, set.name(), a.episode);
+    track_png(&a.out, env.track(), &ctx.segments, &title, &traces)?;
+    println!("wrote {}", a.out.display());
+    if let (Some(gif), Some((ep, label))) = (&a.gif, episodes.first()) {
+        episode_gif(gif, env.track(), &ctx.segments, &format!("{} · {label}", set.name()), &ep.path, &ep.yaw, 100)?;
         println!("wrote {} ({} frames)", gif.display(), ep.path.len());
     }
     Ok(())

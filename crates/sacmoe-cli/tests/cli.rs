@@ -117,3 +117,103 @@ fn check_env_reports_every_check() {
     assert!(out.contains("pendulum: all checks passed"), "{out}");
     assert!(!out.contains("FAIL"));
 }
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A PNG's signature and IHDR size.
+fn png_size(path: &Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    (be(16), be(20))
+}
+
+#[test]
+fn drive_reports_laps_and_crashes_as_json() {
+    let o = sacmoe(&["drive", "--context", "track1-eval:H", "--assumed-mu", "1.0", "--episodes", "3", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(v["contexts"], "track1-eval:H");
+    assert_eq!(v["episodes"].as_array().unwrap().len(), 3);
+    assert!(v["summary"]["laps"]["mean"].as_f64().unwrap() >= 1.0);
+    assert_eq!(v["summary"]["crash_rate"]["mean"].as_f64().unwrap(), 0.0);
+    // The same seed gives the same episodes.
+    let again = sacmoe(&["drive", "--context", "track1-eval:H", "--assumed-mu", "1.0", "--episodes", "3", "--json"]);
+    assert_eq!(stdout(&o), stdout(&again));
+}
+
+#[test]
+fn racetrack_bad_input_is_a_clear_error() {
+    assert_clean_error(&sacmoe(&["drive", "--context", "track1-eval:Q"]), &["track1-eval:LMH", "track1-train"]);
+    assert_clean_error(&sacmoe(&["drive", "--env", "pendulum"]), &["not a racetrack"]);
+    assert_clean_error(&sacmoe(&["drive", "--assumed-mu", "0"]), &["--assumed-mu"]);
+    let dir = tempfile::tempdir().unwrap();
+    let layout = dir.path().join("bad.toml");
+    std::fs::write(&layout, "[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 1.0 }]\n").unwrap();
+    assert_clean_error(&sacmoe(&["drive", "--context", layout.to_str().unwrap()]), &["bad.toml", "not covered"]);
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "racetrack-track1",
+        "--steps",
+        "10",
+        "--out",
+        dir.path().join("r").to_str().unwrap(),
+        "--set",
+        "env.racetrack.observation=\"pixels\"",
+    ]);
+    assert_clean_error(&o, &["observation"]);
+    assert!(!dir.path().join("r").exists(), "no run folder for a bad config");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "racetrack-track1",
+        "--steps",
+        "10",
+        "--out",
+        dir.path().join("r").to_str().unwrap(),
+        "--set",
+        "env.racetrack.contexts=\"track1-eval:X\"",
+    ]);
+    assert_clean_error(&o, &["env.racetrack.contexts", "track1-eval:LMH"]);
+    assert!(!dir.path().join("r").exists(), "no run folder for unknown contexts");
+}
+
+#[test]
+fn render_writes_a_png_and_a_gif() {
+    let dir = tempfile::tempdir().unwrap();
+    let (png, gif) = (dir.path().join("t1.png"), dir.path().join("t1.gif"));
+    // Asphalt assumed on low friction: a short episode ending in a crash (a short GIF).
+    let o = sacmoe(&[
+        "render",
+        "--context",
+        "track1-eval:L",
+        "--assumed-mu",
+        "1.0",
+        "--out",
+        png.to_str().unwrap(),
+        "--gif",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (w, h) = png_size(&png);
+    assert!(w >= 800 && h >= 400, "{w} x {h}");
+    let g = std::fs::read(&gif).unwrap();
+    assert_eq!(&g[..6], b"GIF89a");
+    assert!(stdout(&o).contains("crashed") && stdout(&o).contains("frames"), "{}", stdout(&o));
+    let o =
+        sacmoe(&["render", "--env", "racetrack-track2", "--context", "track2-eval:LM", "--out", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(png_size(&png).0 >= 800);
+}
+
+#[test]
+fn check_env_passes_on_both_racetracks() {
+    for env in ["racetrack-track1", "racetrack-track2"] {
+        let o = sacmoe(&["check-env", "--env", env]);
+        assert!(o.status.success(), "{env}: {}{}", stdout(&o), stderr(&o));
+        assert!(stdout(&o).contains("all checks passed"));
+    }
+}

@@ -24,3 +24,12 @@ fn shipped_configs_are_valid() {
         "the file documents the defaults"
     );
 }
+
+#[test]
+fn the_racetrack_config_documents_the_racetrack_defaults() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
+    let text = std::fs::read_to_string(format!("{dir}/sac-moe-racetrack.toml")).unwrap();
+    let cfg = RawConfig::from_toml(&text, "sac-moe-racetrack.toml").unwrap();
+    assert_eq!(cfg.env.racetrack, sacmoe_core::config::RacetrackOptions::default());
+    assert_eq!(cfg.moe, sacmoe_core::config::MoeConfig::default());
+}

@@ -226,3 +226,28 @@ fn a_context_with_bad_friction_is_refused() {
     let err = Racetrack::new(TrackId::Track1, &opts(RacetrackObservation::Grid, "track1-eval:Q")).err().unwrap();
     assert!(err.to_string().contains("track1-eval:LMH"), "{err}");
 }
+
+#[test]
+fn the_shipped_layout_example_is_valid_for_track1() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/contexts/track1-example.toml");
+    let e = env(TrackId::Track1, path);
+    assert_eq!(e.contexts().len(), Some(2));
+    let c = e.contexts().episode_context(0, 0);
+    assert_eq!(mode_at(&c.segments, 120.0), 0.2);
+    assert_eq!(mode_at(&c.segments, 10.0), 1.0);
+}
+
+#[test]
+fn a_reused_driver_drives_each_episode_as_a_fresh_one() {
+    // Regression: the driver's piece hint from the end of one episode once matched another
+    // stretch of the track at the start of the next.
+    let mut e = env(TrackId::Track1, "track1-eval:H");
+    let mut reused = Driver::new(&e, 0.5);
+    for k in 0..12 {
+        let ctx = e.contexts().episode_context(7, k);
+        let a = drive_episode(&mut e, &mut reused, 50 + k as u64, Some(ctx.clone())).unwrap();
+        let mut fresh = Driver::new(&e, 0.5);
+        let b = drive_episode(&mut e, &mut fresh, 50 + k as u64, Some(ctx)).unwrap();
+        assert_eq!((a.steps, a.crashed, &a.path), (b.steps, b.crashed, &b.path), "episode {k}");
+    }
+}

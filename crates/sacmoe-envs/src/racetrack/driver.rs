@@ -70,11 +70,18 @@ impl Driver {
         let car = &st.car;
         let track = env.track();
         let p = [car.x, car.y];
-        let lane_index = *self.lane.get_or_insert_with(|| {
-            (0..track.lanes.len())
-                .min_by(|&a, &b| track.lanes[a].local(p).1.abs().total_cmp(&track.lanes[b].local(p).1.abs()))
-                .unwrap_or(0)
-        });
+        let lane_index = match self.lane {
+            Some(k) => k,
+            None => {
+                // A new episode: the nearest lane, and a fresh hint for it.
+                let k = (0..track.lanes.len())
+                    .min_by(|&a, &b| track.lanes[a].local(p).1.abs().total_cmp(&track.lanes[b].local(p).1.abs()))
+                    .unwrap_or(0);
+                self.hint = track.lanes[k].local_piece(p).2;
+                self.lane = Some(k);
+                k
+            }
+        };
         let lane = &track.lanes[lane_index];
         let (s, _) = lane.local_near(p, &mut self.hint);
         let v = car.speed();

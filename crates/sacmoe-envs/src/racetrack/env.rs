@@ -170,8 +170,8 @@ impl Racetrack {
     pub fn place(&mut self, car: VehicleState) {
         let lane0 = &self.track.lanes[0];
         if let Some(st) = self.st.as_mut() {
-            let mut hint = 0;
-            st.s = lane0.local_near([car.x, car.y], &mut hint).0;
+            let (s, _, hint) = lane0.local_piece([car.x, car.y]);
+            st.s = s;
             st.hint = hint;
             st.car = car;
             st.progress = 0.0;
@@ -268,8 +268,7 @@ impl Env for Racetrack {
         let lane = &self.track.lanes[lane_index];
         let p = lane.position(offset, 0.0);
         let car = VehicleState { x: p[0], y: p[1], yaw: lane.heading(offset), vx: START_SPEED, ..Default::default() };
-        let mut hint = 0;
-        let s = self.track.lanes[0].local_near(p, &mut hint).0;
+        let (s, _, hint) = self.track.lanes[0].local_piece(p);
         let st = RaceState {
             car,
             context,

@@ -119,7 +119,7 @@ impl Piece {
 }
 
 /// How far from a piece [`Lane::local_near`] still trusts it (m): more than a road's width.
-const NEAR_M: f64 = 12.0;
+pub const NEAR_M: f64 = 12.0;
 
 /// A closed lane: pieces end to end, arc length measured from the start of the first.
 #[derive(Debug, Clone)]
@@ -236,8 +236,16 @@ impl Lane {
         (best.1, best.2)
     }
 
+    /// [`Lane::local`] and the index of the piece it found (to start a [`Lane::local_near`] chain).
+    pub fn local_piece(&self, p: Point) -> (f64, f64, usize) {
+        let (s, l) = self.local(p);
+        (s, l, self.locate(s).0)
+    }
+
     /// [`Lane::local`] for a point near the last one: tries the piece `hint` and its
-    /// neighbours first (a car moves continuously), then all pieces; updates `hint`.
+    /// neighbours first (a car moves continuously), then all pieces; updates `hint`. The hint
+    /// must come from a point within a few metres (a previous call, or [`Lane::local_piece`]):
+    /// a stale one can match another stretch of the track less than [`NEAR_M`] away.
     pub fn local_near(&self, p: Point, hint: &mut usize) -> (f64, f64) {
         let n = self.pieces.len();
         let h = *hint % n;
