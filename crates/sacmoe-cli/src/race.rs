@@ -35,7 +35,7 @@ fn racetrack(env: &str, opts: &RacetrackOptions, contexts: Option<&str>) -> Resu
     if let Some(c) = contexts {
         opts.contexts = c.to_string();
     }
-    let key = if contexts.is_some() { "--context" } else { "env.racetrack.contexts" };
+    let key = if contexts.is_some() { "--contexts" } else { "env.racetrack.contexts" };
     Racetrack::new(track_id(env)?, &opts).with_context(|| format!("{key}: cannot use it"))
 }
 
@@ -46,7 +46,7 @@ pub struct DriveArgs {
     env: String,
     /// Context set: track1-train, track1-eval:L|M|H|LM|LH|MH|LMH, track2-eval:..., uniform:MU,
     /// or a layout file (.toml). Default: the track's own set.
-    #[arg(long)]
+    #[arg(long = "contexts", visible_alias = "context")]
     context: Option<String>,
     /// The friction the driver plans its speeds for.
     #[arg(long, default_value_t = 1.0)]
@@ -156,7 +156,7 @@ pub struct RenderArgs {
     #[arg(long, default_value = "racetrack-track1")]
     env: String,
     /// Context set to draw the episode's context from (see `drive --help`).
-    #[arg(long)]
+    #[arg(long = "contexts", visible_alias = "context")]
     context: Option<String>,
     /// A run folder: drive with its policy (deterministic actions).
     #[arg(long)]

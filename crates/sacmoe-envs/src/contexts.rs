@@ -282,6 +282,24 @@ pub fn mode_at(segments: &[Segment], s: f64) -> f64 {
     segments.iter().find(|seg| segment_contains(seg, s)).or(segments.first()).map_or(1.0, |seg| seg.mode)
 }
 
+/// Distance along a lap of length `lap` from `s` to the nearest point where the mode changes
+/// (infinite when it never does).
+pub fn boundary_distance(segments: &[Segment], s: f64, lap: f64) -> f64 {
+    let n = segments.len();
+    let mut best = f64::INFINITY;
+    for (i, g) in segments.iter().enumerate() {
+        // The mode changes at g.start unless the segment ending there has the same mode.
+        let changes =
+            segments.iter().enumerate().any(|(j, h)| j != i && h.mode != g.mode && (h.end - g.start).abs() < 1e-9)
+                || (n > 1 && segments.iter().all(|h| (h.end - g.start).abs() >= 1e-9));
+        if changes {
+            let d = (s - g.start).rem_euclid(lap);
+            best = best.min(d.min(lap - d));
+        }
+    }
+    best
+}
+
 /// A context layout file:
 ///
 /// ```toml
@@ -443,6 +461,22 @@ mod tests {
             let e = ContextSet::from_toml(text, "bad.toml", 100.0).unwrap_err().to_string();
             assert!(e.contains("bad.toml") && e.contains(want), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn boundary_distance_counts_only_mode_changes() {
+        let seg = |start, end, mode| Segment { start, end, mode };
+        let lap = 100.0;
+        let two = [seg(10.0, 40.0, 0.3), seg(40.0, 10.0, 1.0)];
+        assert_eq!(boundary_distance(&two, 20.0, lap), 10.0);
+        assert_eq!(boundary_distance(&two, 38.0, lap), 2.0);
+        assert_eq!(boundary_distance(&two, 95.0, lap), 15.0, "across the line");
+        // Equal neighbours are no boundary.
+        let same = [seg(10.0, 40.0, 1.0), seg(40.0, 10.0, 1.0)];
+        assert_eq!(boundary_distance(&same, 20.0, lap), f64::INFINITY);
+        assert_eq!(boundary_distance(&[seg(0.0, 0.0, 0.5)], 20.0, lap), f64::INFINITY);
+        let three = [seg(0.0, 30.0, 1.0), seg(30.0, 60.0, 1.0), seg(60.0, 0.0, 0.5)];
+        assert_eq!(boundary_distance(&three, 31.0, lap), 29.0);
     }
 
     #[test]

@@ -2,6 +2,8 @@
 //! the R 15 m hairpin, the reference driver against the friction it assumes, lap counting,
 //! contexts and the reward terms.
 
+#![allow(clippy::unwrap_used)]
+
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sacmoe_core::check::{check_env, Outcome};

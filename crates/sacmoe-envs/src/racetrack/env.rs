@@ -15,7 +15,7 @@ use sacmoe_core::env::{state_from_json, state_to_json, Context, Env, EnvError, I
 use sacmoe_core::space::BoxSpace;
 use serde::{Deserialize, Serialize};
 
-use crate::contexts::{mode_at, ContextError, ContextSet};
+use crate::contexts::{boundary_distance, mode_at, ContextError, ContextSet};
 use crate::racetrack::grid::{RoadSamples, GRID_LEN};
 use crate::racetrack::regions;
 use crate::racetrack::track::{track1, track2, wrap_to_pi, Track};
@@ -186,9 +186,16 @@ impl Racetrack {
         (-w / 2.0, (self.track.lanes.len() as f64 - 0.5) * w)
     }
 
-    /// Whether a body corner of `car` is off the road; `hint` as for [`crate::racetrack::track::Lane::local_near`].
-    fn off_road(&self, car: &VehicleState, hint: usize) -> bool {
+    /// Whether a body corner of `car` is off the road; `hint` as for
+    /// [`crate::racetrack::track::Lane::local_near`], `l` the lateral offset of the centre.
+    fn off_road(&self, car: &VehicleState, hint: usize, l: f64) -> bool {
         let (lo, hi) = self.road_bounds();
+        // The lateral offset changes by at most the distance moved: with the centre more than
+        // the half diagonal inside, every corner is on the road.
+        let reach = (BODY[0] * BODY[0] + BODY[1] * BODY[1]).sqrt() / 2.0;
+        if l - reach > lo && l + reach < hi {
+            return false;
+        }
         let (sy, cy) = car.yaw.sin_cos();
         let (hl, hw) = (BODY[0] / 2.0, BODY[1] / 2.0);
         [(hl, hw), (hl, -hw), (-hl, hw), (-hl, -hw)].iter().any(|&(bx, by)| {
@@ -298,9 +305,16 @@ impl Env for Racetrack {
         let lane0 = &self.track.lanes[0];
         let lap = lane0.length();
         let (x0, y0) = (st.car.x, st.car.y);
-        {
+        let segments = &st.context.segments;
+        // The lap coordinate advances at most 3 (v + 1 m/s per step of throttle) m/s: 3 bounds
+        // R / (R - l) inside the tightest arc. Farther than that from a region boundary, the
+        // friction is the same for the whole step and need not be looked up per sub-step.
+        let reach = 3.0 * (st.car.speed() + self.params.max_accel * DT) * DT + 2.0;
+        if boundary_distance(segments, st.s, lap) > reach {
+            let m = mode_at(segments, st.s);
+            self.params.step(&mut st.car, a, DT, self.opts.substeps, &|_, _| m);
+        } else {
             let hint = Cell::new(st.hint);
-            let segments = &st.context.segments;
             let mu = |x: f64, y: f64| {
                 let mut h = hint.get();
                 let s = lane0.local_near([x, y], &mut h).0;
@@ -333,7 +347,7 @@ impl Env for Racetrack {
         let nearest = (l / w).round().clamp(0.0, (self.track.lanes.len() - 1) as f64) * w;
         let d = l - nearest;
         let change = (a[0] - st.prev_action[0]).powi(2) + (a[1] - st.prev_action[1]).powi(2);
-        let crashed = self.off_road(&st.car, st.hint);
+        let crashed = self.off_road(&st.car, st.hint, l);
         st.crashed = crashed;
         let terms = vec![
             ds / (o.v_ref * DT),
