@@ -82,7 +82,9 @@ impl Sac {
     ) -> Self {
         let cfg = &raw.sac;
         match raw.algo {
-            Algo::Sac => Self::with_kind(obs_dim, act_dim, cfg, init_rng, device, kind),
+            Algo::Sac | Algo::SacUptrue | Algo::SacSm | Algo::SacSw => {
+                Self::with_kind(obs_dim, act_dim, cfg, init_rng, device, kind)
+            }
             Algo::SacMoe => {
                 let range = (cfg.log_std_min, cfg.log_std_max);
                 let actor = Policy::Moe(MoeActor::new(obs_dim, act_dim, &raw.moe, range, init_rng, device, kind));

@@ -18,7 +18,8 @@ use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::eval::{evaluate, EvalResult};
 use crate::sac::Sac;
 use crate::update::{DeviceBatch, UpdateStats, UpdateValues};
-use sacmoe_core::config::{Config, ConfigError, RawConfig};
+use sacmoe_core::config::{Algo, Config, ConfigError, RawConfig};
+use sacmoe_core::curriculum::Curriculum;
 use sacmoe_core::logs::CsvLog;
 use sacmoe_core::replay::{Batch, ReplayBuffer, ReplayError};
 use sacmoe_core::seed::{self, streams, Rng};
@@ -48,13 +49,61 @@ pub fn moe_columns(experts: usize) -> Vec<String> {
     c
 }
 
-/// All columns of progress.csv for a config.
+/// All columns of progress.csv for a config: with a curriculum, `curriculum/context` (the
+/// current episode's context id) and `curriculum/g_<id>` (each context's statistic G).
 pub fn progress_columns(cfg: &RawConfig) -> Vec<String> {
     let mut c: Vec<String> = PROGRESS_COLUMNS.iter().map(|s| s.to_string()).collect();
-    if cfg.algo == sacmoe_core::config::Algo::SacMoe {
+    if cfg.algo.is_moe() {
         c.extend(moe_columns(cfg.moe.experts));
     }
+    if let Ok(Some(tc)) = train_contexts(cfg) {
+        c.push("curriculum/context".into());
+        c.extend(tc.ids.iter().map(|k| format!("curriculum/g_{k}")));
+    }
     c
+}
+
+/// The contexts a run trains on: the environment's finite set and the ids of the templates
+/// the curriculum picks among (all, `env.racetrack.context_ids`, or for `sac-sm` the
+/// single-mode ones).
+#[derive(Debug, Clone)]
+pub struct TrainContexts {
+    pub set: sacmoe_envs::contexts::ContextSet,
+    pub ids: Vec<usize>,
+}
+
+pub fn train_contexts(cfg: &RawConfig) -> Result<Option<TrainContexts>, TrainError> {
+    let Some(set) = sacmoe_envs::finite_contexts(&cfg.env)? else {
+        if cfg.algo == Algo::SacSm || cfg.algo == Algo::SacSw {
+            return Err(TrainError::Resume(format!(
+                "{} needs a finite context set with single-mode contexts (e.g. env.racetrack.contexts = \"track1-train\"); {} has none",
+                cfg.algo.name(),
+                cfg.env.name
+            )));
+        }
+        return Ok(None);
+    };
+    let n = set.len().unwrap_or(0);
+    let chosen = &cfg.env.racetrack.context_ids;
+    if let Some(bad) = chosen.iter().find(|&&k| k >= n) {
+        return Err(TrainError::Config(ConfigError::Invalid {
+            key: "env.racetrack.context_ids".into(),
+            value: bad.to_string(),
+            message: format!("{} has contexts 0..{n}", set.name()),
+        }));
+    }
+    let mut ids: Vec<usize> = if chosen.is_empty() { (0..n).collect() } else { chosen.clone() };
+    if cfg.algo == Algo::SacSm || cfg.algo == Algo::SacSw {
+        ids.retain(|&k| set.single_mode(k).is_some());
+        if ids.is_empty() {
+            return Err(TrainError::Resume(format!(
+                "{}: {} has no single-mode contexts to train on",
+                cfg.algo.name(),
+                set.name()
+            )));
+        }
+    }
+    Ok(Some(TrainContexts { set, ids }))
 }
 
 /// Columns of progress.csv that depend on wall time (excluded from determinism comparisons).
@@ -128,6 +177,14 @@ struct LoopState {
     replay_file: Option<String>,
     /// The last update's logged values.
     last_losses: Option<UpdateValues>,
+    /// The curriculum over the training contexts, the current episode's index into them, and
+    /// the stream that draws friction values within a context's ranges.
+    #[serde(default)]
+    curriculum: Option<Curriculum>,
+    #[serde(default)]
+    context: Option<usize>,
+    #[serde(default)]
+    contexts_rng: Option<Rng>,
 }
 
 /// The result of a training run.
@@ -139,9 +196,10 @@ pub struct TrainSummary {
     pub elapsed_s: f64,
 }
 
-/// Builds the environment of a config.
+/// Builds the environment of a config (for `sac-uptrue`, observing the active mode too).
 pub fn make_env(cfg: &RawConfig) -> Result<Box<dyn Env>, TrainError> {
-    Ok(sacmoe_envs::make_env(&cfg.env)?)
+    let env = sacmoe_envs::make_env(&cfg.env)?;
+    Ok(if cfg.algo == Algo::SacUptrue { Box::new(sacmoe_core::wrappers::ModeObservation::new(env)) } else { env })
 }
 
 /// Seed of the first evaluation episode; evaluation episode `i` uses `base + i`.
@@ -163,6 +221,7 @@ struct Trainer {
     started: Instant,
     steps_at_start: usize,
     t_start: f64,
+    contexts: Option<TrainContexts>,
 }
 
 /// The three log files of a run.
@@ -216,8 +275,14 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
     let sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(opts.seed, streams::INIT), opts.device);
     let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
 
+    let contexts = train_contexts(&cfg)?;
+    let mut curriculum = contexts
+        .as_ref()
+        .map(|tc| Curriculum::new(cfg.train.curriculum, tc.ids.len(), seed::stream(opts.seed, streams::CURRICULUM)));
+    let mut contexts_rng = contexts.as_ref().map(|_| seed::stream(opts.seed, streams::CONTEXTS));
+    let (options, context) = next_context(contexts.as_ref(), curriculum.as_mut(), contexts_rng.as_mut());
     let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
-    let (obs, _) = env.reset(Some(first_seed), &ResetOptions::default())?;
+    let (obs, _) = env.reset(Some(first_seed), &options)?;
 
     write_run_files(&cfg, &opts)?;
     let t_start = unix_now();
@@ -238,6 +303,9 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         eval_lines: logs.eval.lines(),
         replay_file: None,
         last_losses: None,
+        curriculum,
+        context,
+        contexts_rng,
     };
     let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, t_start);
     trainer.run(on_progress)
@@ -313,6 +381,23 @@ pub fn resume(
     trainer.run(on_progress)
 }
 
+/// The reset options of the next episode: a context picked by the curriculum (values drawn
+/// from `rng`) when the run has training contexts, else the environment's own choice.
+fn next_context(
+    contexts: Option<&TrainContexts>,
+    curriculum: Option<&mut Curriculum>,
+    rng: Option<&mut Rng>,
+) -> (ResetOptions, Option<usize>) {
+    match (contexts, curriculum, rng) {
+        (Some(tc), Some(cur), Some(rng)) => {
+            let c = cur.pick();
+            let context = tc.set.draw(Some(tc.ids[c]), rng);
+            (ResetOptions { context: Some(context) }, Some(c))
+        }
+        _ => (ResetOptions::default(), None),
+    }
+}
+
 fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
     let out = &opts.out;
     let put = |name: &str, text: String| -> Result<(), TrainError> {
@@ -347,7 +432,9 @@ impl Trainer {
         t_start: f64,
     ) -> Self {
         let steps_at_start = st.steps;
+        let contexts = train_contexts(&cfg).ok().flatten();
         Self {
+            contexts,
             cfg,
             opts,
             env,
@@ -368,7 +455,6 @@ impl Trainer {
         let total = self.cfg.train.steps;
         let sac_cfg = self.cfg.sac.clone();
         let tcfg = self.cfg.train.clone();
-        let options = ResetOptions::default();
         let mut final_eval = None;
         while self.st.steps < total {
             // Uniform random actions before learning starts (SB3: `num_timesteps < learning_starts`).
@@ -395,6 +481,12 @@ impl Trainer {
                     .row(&[Some(round6(ep.0)), Some(ep.1 as f64), Some(round6(t))])
                     .map_err(io(self.logs.monitor.path()))?;
                 self.st.monitor_lines = self.logs.monitor.lines();
+                if let (Some(cur), Some(c)) = (self.st.curriculum.as_mut(), self.st.context) {
+                    cur.update(c, ep.0, ep.1);
+                }
+                let (options, context) =
+                    next_context(self.contexts.as_ref(), self.st.curriculum.as_mut(), self.st.contexts_rng.as_mut());
+                self.st.context = context;
                 self.st.obs = self.env.reset(None, &options)?.0;
             } else {
                 self.st.obs = step.obs;
@@ -480,6 +572,10 @@ impl Trainer {
             row.push(moe.map(|m| m.0));
             row.extend((0..experts).map(|e| moe.map(|m| m.1[e])));
             row.push(moe.map(|m| m.2));
+        }
+        if let (Some(tc), Some(cur)) = (&self.contexts, &self.st.curriculum) {
+            row.push(self.st.context.map(|c| tc.ids[c] as f64));
+            row.extend((0..cur.len()).map(|c| Some(cur.g(c)).filter(|g| !g.is_nan())));
         }
         self.logs.progress.row(&row).map_err(io(self.logs.progress.path()))
     }

@@ -237,3 +237,49 @@ fn sac_moe_learns_identity_within_1000_steps() {
     let r = learns_identity("sac-moe");
     assert!(r > 0.95, "identity not solved: mean return {r}");
 }
+
+fn racetrack(steps: usize, algo: &str, curriculum: &str) -> Config {
+    let mut raw = small_algo(steps, algo).raw;
+    raw.env.name = "racetrack-track1".into();
+    raw.env.racetrack.observation = sacmoe_core::config::RacetrackObservation::State;
+    raw.train.curriculum = serde_json::from_value(serde_json::json!(curriculum)).unwrap();
+    raw.validate().unwrap()
+}
+
+#[test]
+fn curriculum_runs_are_deterministic_resumable_and_logged() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b, split) = (d.path().join("a"), d.path().join("b"), d.path().join("split"));
+    train::train(racetrack(600, "sac", "C"), opts(&a, 3), &mut |_| {}).unwrap();
+    train::train(racetrack(600, "sac", "C"), opts(&b, 3), &mut |_| {}).unwrap();
+    assert_eq!(progress(&a), progress(&b));
+    let (cols, rows) = read_csv(&a.join("progress.csv")).unwrap();
+    let ctx = cols.iter().position(|c| c == "curriculum/context").unwrap();
+    assert!(cols.iter().any(|c| c == "curriculum/g_8"), "{cols:?}");
+    assert!(rows.iter().all(|r| r[ctx].is_some_and(|c| (0.0..9.0).contains(&c))));
+    // Resumed mid-run, the curriculum continues where it was.
+    train::train(racetrack(250, "sac", "C"), opts(&split, 3), &mut |_| {}).unwrap();
+    train::resume(opts(&split, 0), Some(600), &mut |_| {}).unwrap();
+    assert_eq!(progress(&a), progress(&split));
+    assert_eq!(monitor_rl(&a), monitor_rl(&split));
+}
+
+#[test]
+fn sac_sm_trains_on_single_mode_contexts_only_and_uptrue_observes_the_friction() {
+    let d = tempfile::tempdir().unwrap();
+    let sm = d.path().join("sm");
+    train::train(racetrack(400, "sac-sm", "B"), opts(&sm, 1), &mut |_| {}).unwrap();
+    let (cols, rows) = read_csv(&sm.join("progress.csv")).unwrap();
+    let g: Vec<&String> = cols.iter().filter(|c| c.starts_with("curriculum/g_")).collect();
+    assert_eq!(g, ["curriculum/g_0", "curriculum/g_1", "curriculum/g_2"], "the single-mode ids of track1-train");
+    let ctx = cols.iter().position(|c| c == "curriculum/context").unwrap();
+    assert!(rows.iter().all(|r| r[ctx].is_some_and(|c| c < 3.0)));
+    let cfg = racetrack(10, "sac-uptrue", "A");
+    let mut env = train::make_env(&cfg).unwrap();
+    let base = train::make_env(&racetrack(10, "sac", "A")).unwrap();
+    assert_eq!(env.observation_space().dim(), base.observation_space().dim() + 1);
+    let (obs, info) = env.reset(Some(0), &Default::default()).unwrap();
+    assert_eq!(f64::from(*obs.last().unwrap()), info.mode.unwrap() as f32 as f64);
+    let step = env.step(&[0.5, 0.0]).unwrap();
+    assert_eq!(*step.obs.last().unwrap(), step.info.mode.unwrap() as f32);
+}

@@ -69,7 +69,7 @@ struct TrainArgs {
     /// Environment name (pendulum, identity); overrides env.name of the config.
     #[arg(long)]
     env: Option<String>,
-    /// Algorithm (sac, sac-moe); overrides algo of the config.
+    /// Algorithm (sac, sac-moe, sac-uptrue, sac-sm, sac-sw); overrides algo of the config.
     #[arg(long)]
     algo: Option<String>,
     /// TOML config file; every key is optional (see configs/).

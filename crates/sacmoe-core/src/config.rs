@@ -26,14 +26,33 @@ pub enum Algo {
     Sac,
     /// SAC with the Mixture-of-Experts actor (SPEC §3).
     SacMoe,
+    /// SAC whose observation is extended by the active mode's value (the true friction under
+    /// the vehicle), in training and evaluation (SPEC §5).
+    #[serde(rename = "sac-uptrue")]
+    SacUptrue,
+    /// SAC trained only on the single-mode contexts of the training set (SPEC §5).
+    SacSm,
+    /// One SAC per single-mode context; deployed, the policy of the mode closest to the oracle
+    /// friction acts (SPEC §5).
+    SacSw,
 }
 
 impl Algo {
+    pub const ALL: [Algo; 5] = [Algo::Sac, Algo::SacMoe, Algo::SacUptrue, Algo::SacSm, Algo::SacSw];
+
     pub fn name(self) -> &'static str {
         match self {
             Algo::Sac => "sac",
             Algo::SacMoe => "sac-moe",
+            Algo::SacUptrue => "sac-uptrue",
+            Algo::SacSm => "sac-sm",
+            Algo::SacSw => "sac-sw",
         }
+    }
+
+    /// Whether the actor is the MoE actor (the others use SAC's MLP actor).
+    pub fn is_moe(self) -> bool {
+        self == Algo::SacMoe
     }
 }
 
@@ -148,6 +167,9 @@ pub struct RacetrackOptions {
     /// (`path/to/layout.toml`); empty takes the track's default (`track1-train`,
     /// `track2-eval:LMH`).
     pub contexts: String,
+    /// Train only on these contexts of the set (ids as in the set; empty: all). `sac-sm` sets
+    /// the single-mode ones itself.
+    pub context_ids: Vec<usize>,
     /// Reference speed of the progress term: driving `v_ref` m/s along the lap earns 1 per step.
     pub v_ref: f64,
     /// Weight of the lane-centering term `1 / (1 + 4 d^2)` (d: distance to the nearest lane centre).
@@ -165,6 +187,7 @@ impl Default for RacetrackOptions {
         Self {
             observation: RacetrackObservation::GridState,
             contexts: String::new(),
+            context_ids: Vec::new(),
             v_ref: 10.0,
             centering_weight: 0.1,
             action_change_weight: 0.05,
@@ -236,6 +259,9 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Save the replay buffer beside the checkpoint (needed for an exact resume).
     pub save_replay: bool,
+    /// How episodes pick their context from a finite context set (the racetrack's
+    /// `env.racetrack.contexts`): "A" uniform, "B" step balancing, "C" performance aware (SPEC §4).
+    pub curriculum: crate::curriculum::CurriculumKind,
 }
 
 impl Default for TrainConfig {
@@ -247,6 +273,7 @@ impl Default for TrainConfig {
             log_every: 1_000,
             checkpoint_every: 0,
             save_replay: true,
+            curriculum: crate::curriculum::CurriculumKind::Uniform,
         }
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod check;
 pub mod config;
+pub mod curriculum;
 pub mod env;
 pub mod logs;
 pub mod replay;

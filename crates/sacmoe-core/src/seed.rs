@@ -19,6 +19,8 @@ pub mod streams {
     pub const ENV: &str = "env";
     pub const EVAL: &str = "eval";
     pub const CURRICULUM: &str = "curriculum";
+    /// Values of a context's friction ranges, drawn when the trainer picks a context.
+    pub const CONTEXTS: &str = "contexts";
 }
 
 /// FNV-1a, 64 bit: a fixed, portable hash of a stream name.

@@ -91,6 +91,67 @@ impl<E: Env> Env for OrderEnforcing<E> {
     }
 }
 
+/// Appends the active mode's value from the info (the true friction) to every observation:
+/// the observation of SAC-UPTrue (SPEC §5). Errors if the environment reports no mode.
+pub struct ModeObservation<E> {
+    env: E,
+    space: BoxSpace,
+}
+
+impl<E: Env> ModeObservation<E> {
+    pub fn new(env: E) -> Self {
+        let inner = env.observation_space();
+        let mut low = inner.low().to_vec();
+        let mut high = inner.high().to_vec();
+        low.push(0.0);
+        high.push(f32::INFINITY);
+        let space = BoxSpace::new(low, high).expect("the inner space is valid and 0 <= inf");
+        Self { env, space }
+    }
+
+    fn extend(obs: &mut Vec<f32>, info: &Info) -> Result<(), EnvError> {
+        let mode = info.mode.ok_or_else(|| {
+            EnvError::Context("sac-uptrue observes the active mode, but this environment reports none".into())
+        })?;
+        obs.push(mode as f32);
+        Ok(())
+    }
+}
+
+impl<E: Env> Env for ModeObservation<E> {
+    fn observation_space(&self) -> &BoxSpace {
+        &self.space
+    }
+    fn action_space(&self) -> &BoxSpace {
+        self.env.action_space()
+    }
+    fn reward_terms(&self) -> &[&'static str] {
+        self.env.reward_terms()
+    }
+    fn episode_metrics(&self) -> Vec<(String, f64)> {
+        self.env.episode_metrics()
+    }
+    fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+        let (mut obs, info) = self.env.reset(seed, options)?;
+        Self::extend(&mut obs, &info)?;
+        Ok((obs, info))
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        let mut step = self.env.step(action)?;
+        Self::extend(&mut step.obs, &step.info)?;
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> Option<usize> {
+        self.env.max_episode_steps()
+    }
+    fn save_state(&self) -> serde_json::Value {
+        self.env.save_state()
+    }
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.env.load_state(state)
+    }
+}
+
 /// Checks that actions going in and observations and rewards coming out are finite, and says
 /// which side is to blame.
 pub struct FiniteCheck<E> {

@@ -167,6 +167,17 @@ impl ContextSet {
         }
     }
 
+    /// The friction of template `k` when it has one value everywhere (a single-mode context).
+    pub fn single_mode(&self, k: usize) -> Option<f64> {
+        let ContextSet::Templates { templates, .. } = self else { return None };
+        let mut values = templates.get(k)?.iter().map(|(_, f)| match f {
+            Friction::Fixed(mu) => Some(*mu),
+            Friction::Uniform(..) => None,
+        });
+        let first = values.next()??;
+        values.all(|v| v == Some(first)).then_some(first)
+    }
+
     /// The context of evaluation episode `episode` under `seed`: template `episode mod n` of
     /// a finite set (so every context is met equally often), a fresh sample of a surface set;
     /// from its own generator, so every policy evaluated with the same seed meets the same

@@ -45,6 +45,16 @@ pub fn make(name: &str, max_episode_steps: Option<usize>) -> Result<Box<dyn Env>
     make_env(&cfg)
 }
 
+/// The finite context set a run trains on (a curriculum picks among its contexts), or `None`
+/// when the environment has none (Pendulum) or its set is a sampler.
+pub fn finite_contexts(cfg: &EnvConfig) -> Result<Option<contexts::ContextSet>, MakeError> {
+    let Some(id) = racetrack_id(&cfg.name) else { return Ok(None) };
+    let track = id.track();
+    let spec = if cfg.racetrack.contexts.is_empty() { id.default_contexts() } else { cfg.racetrack.contexts.as_str() };
+    let set = racetrack::regions::resolve(spec, &track)?;
+    Ok(set.len().is_some().then_some(set))
+}
+
 /// Builds the environment a run's `[env]` table describes, wrapped as [`make`] does.
 pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, MakeError> {
     let limit = (cfg.max_episode_steps > 0).then_some(cfg.max_episode_steps);
