@@ -1,9 +1,13 @@
 //! Evaluation: deterministic episodes of a policy, each seeded so that every policy evaluated
 //! with the same seed meets the same initial states.
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 
-use sacmoe_core::{Env, EnvError, ResetOptions};
+use sacmoe_core::stats::MeanCi;
+use sacmoe_core::{Env, EnvError, Info, ResetOptions};
+use sacmoe_envs::contexts::ContextSet;
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct EvalResult {
@@ -53,4 +57,124 @@ pub fn evaluate(
         lengths.push(len);
     }
     Ok(EvalResult::from_episodes(returns, lengths))
+}
+
+/// One evaluation episode: its context, return, length and the environment's metrics.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EpisodeOutcome {
+    pub context_id: Option<usize>,
+    pub ret: f64,
+    pub len: usize,
+    pub metrics: Vec<(String, f64)>,
+}
+
+/// Runs `episodes` episodes; episode `i` starts from `reset(seed_base + i)` in context
+/// `contexts.episode_context(seed_base, i)` (or the environment's own draw without a set),
+/// so every policy meets the same starts and contexts. `policy(obs, info)` sees the info of
+/// the observation it acts on (the oracle mode, for SAC-Sw).
+pub fn evaluate_episodes(
+    env: &mut dyn Env,
+    policy: &mut dyn FnMut(&[f32], &Info) -> Vec<f32>,
+    episodes: usize,
+    seed_base: u64,
+    contexts: Option<&ContextSet>,
+) -> Result<Vec<EpisodeOutcome>, EnvError> {
+    let mut out = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        let options = ResetOptions { context: contexts.map(|set| set.episode_context(seed_base, i)) };
+        let (mut obs, mut info) = env.reset(Some(seed_base.wrapping_add(i as u64)), &options)?;
+        let context_id = info.context_id;
+        let (mut ret, mut len) = (0.0, 0usize);
+        loop {
+            let a = env.action_space().unscale(&policy(&obs, &info));
+            let step = env.step(&a)?;
+            ret += step.reward;
+            len += 1;
+            if step.done() {
+                let metrics = step.info.episode.map(|e| e.metrics).unwrap_or_default();
+                out.push(EpisodeOutcome { context_id, ret, len, metrics });
+                break;
+            }
+            obs = step.obs;
+            info = step.info;
+        }
+    }
+    Ok(out)
+}
+
+/// The summary of [`evaluate_episodes`]: SB3's mean/std return and mean length, then every
+/// quantity's mean with a 95% confidence interval. A metric is averaged over the episodes that
+/// report it (`lap_time` only exists for episodes that completed a lap; `crashed`'s mean is
+/// the crash rate).
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalSummary {
+    pub contexts: Option<String>,
+    pub episodes: usize,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub mean_length: f64,
+    #[serde(rename = "return")]
+    pub ret: MeanCi,
+    pub length: MeanCi,
+    pub metrics: BTreeMap<String, MeanCi>,
+    pub per_episode: Vec<EpisodeOutcome>,
+}
+
+impl EvalSummary {
+    pub fn new(contexts: Option<String>, eps: Vec<EpisodeOutcome>) -> Self {
+        let returns: Vec<f64> = eps.iter().map(|e| e.ret).collect();
+        let lengths: Vec<usize> = eps.iter().map(|e| e.len).collect();
+        let sb3 = EvalResult::from_episodes(returns.clone(), lengths.clone());
+        let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+        for e in &eps {
+            for (k, v) in &e.metrics {
+                values.entry(k.clone()).or_default().push(*v);
+            }
+        }
+        Self {
+            contexts,
+            episodes: eps.len(),
+            mean_return: sb3.mean_return,
+            std_return: sb3.std_return,
+            mean_length: sb3.mean_length,
+            ret: MeanCi::of(&returns),
+            length: MeanCi::of(&lengths.iter().map(|&l| l as f64).collect::<Vec<_>>()),
+            metrics: values.into_iter().map(|(k, v)| (k, MeanCi::of(&v))).collect(),
+            per_episode: eps,
+        }
+    }
+
+    pub fn metric(&self, name: &str) -> MeanCi {
+        self.metrics.get(name).copied().unwrap_or(MeanCi { mean: f64::NAN, ci95: f64::NAN, n: 0 })
+    }
+}
+
+/// Evaluates the run in `run` (a SAC, SAC-MoE, SAC-UPTrue, SAC-SM or SAC-Sw run folder) with
+/// deterministic actions: `episodes` episodes from evaluation seed `seed`, on the context set
+/// `contexts` when given (else the environment's own), on environment `env` when given (the
+/// run's otherwise; e.g. Track 2 for a policy trained on Track 1).
+pub fn eval_run(
+    run: &std::path::Path,
+    env: Option<&str>,
+    contexts: Option<&str>,
+    episodes: usize,
+    seed: u64,
+    device: tch::Device,
+) -> Result<EvalSummary, crate::train::TrainError> {
+    use crate::switching::{is_sw_run, SwPolicy};
+    let (mut cfg, mut policy): (sacmoe_core::config::Config, Box<dyn FnMut(&[f32], &Info) -> Vec<f32>>) =
+        if is_sw_run(run) {
+            let (cfg, sw) = SwPolicy::load(run, device)?;
+            (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)))
+        } else {
+            let (cfg, sac, _) = crate::train::load_agent(run, device)?;
+            (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)))
+        };
+    if let Some(name) = env {
+        cfg.raw.env.name = name.to_string();
+    }
+    let set = contexts.map(|spec| sacmoe_envs::resolve_contexts(&cfg.env, spec)).transpose()?;
+    let mut e = crate::train::make_env(&cfg)?;
+    let eps = evaluate_episodes(&mut *e, &mut *policy, episodes, crate::train::eval_seed_base(seed), set.as_ref())?;
+    Ok(EvalSummary::new(set.map(|s| s.name().to_string()), eps))
 }

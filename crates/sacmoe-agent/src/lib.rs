@@ -12,6 +12,7 @@ pub mod nets;
 pub mod params;
 pub mod policy;
 pub mod sac;
+pub mod switching;
 pub mod train;
 pub mod update;
 

@@ -14,10 +14,11 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use sacmoe_agent::device::{parse_device, set_threads};
-use sacmoe_agent::eval::evaluate;
-use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env, Progress, RunOptions};
+use sacmoe_agent::eval::eval_run;
+use sacmoe_agent::switching;
+use sacmoe_agent::train::{self, make_env, Progress, RunOptions};
 use sacmoe_core::check::{all_passed, check_env, Outcome};
-use sacmoe_core::config::RawConfig;
+use sacmoe_core::config::{Algo, RawConfig};
 use sacmoe_core::ResetOptions;
 
 #[derive(Parser)]
@@ -105,7 +106,16 @@ struct EvalArgs {
     run: PathBuf,
     #[arg(long, default_value_t = 10)]
     episodes: usize,
-    /// Print one JSON object (mean_return, std_return, mean_length, returns, lengths).
+    /// Evaluate on this context set (track1-eval:LM, track2-eval:LMH, track1-train, uniform:0.3,
+    /// a layout .toml); episode i meets the same context for every policy.
+    #[arg(long)]
+    contexts: Option<String>,
+    /// Evaluate on this environment instead of the run's (e.g. racetrack-track2 for a policy
+    /// trained on Track 1).
+    #[arg(long)]
+    env: Option<String>,
+    /// Print one JSON object: mean_return, std_return, mean_length, then return, length and
+    /// every metric (laps, lap_time, crashed, ...) as {mean, ci95, n}, and per_episode.
     #[arg(long)]
     json: bool,
     /// Evaluation seed (episode i starts from a seed derived from it, the same for every policy).
@@ -177,33 +187,36 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
         let ret = p.recent_return.map(|r| format!("  ep_rew_mean {r:.1}")).unwrap_or_default();
         bar.set_message(format!("{rate:.0} steps/s{ret}"));
     };
-    let summary = if let Some(run) = args.resume {
+    // SAC-Sw trains one SAC per single-mode context into member folders.
+    let mut sw_progress = |i: usize, n: usize, p: Progress| {
+        on_progress(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
+    };
+    let sw_config = |run: &PathBuf| -> Option<sacmoe_core::config::Config> {
+        let text = std::fs::read_to_string(run.join("config.toml")).ok()?;
+        let raw = RawConfig::from_toml(&text, "config.toml").ok()?;
+        (raw.algo == Algo::SacSw).then(|| raw.validate().ok()).flatten()
+    };
+    let summaries = if let Some(run) = args.resume {
         let opts =
             RunOptions { out: run.clone(), seed: 0, device, threads: args.threads, command_line: command_line() };
-        train::resume(opts, args.steps, &mut on_progress).with_context(|| format!("resuming {}", run.display()))?
-    } else {
-        let out = args.out.context("--out is required")?;
-        let mut raw = match &args.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-                RawConfig::from_toml(&text, &p.display().to_string())?
+        match sw_config(&run) {
+            Some(mut cfg) => {
+                if let Some(steps) = args.steps {
+                    cfg.raw.train.steps = steps;
+                }
+                let seed = std::fs::read_to_string(run.join("seed.txt")).ok().and_then(|t| t.trim().parse().ok());
+                let opts = RunOptions { seed: seed.unwrap_or(0), ..opts };
+                switching::train_sw(cfg, opts, &mut sw_progress)
+                    .with_context(|| format!("resuming {}", run.display()))?
             }
-            None => RawConfig::default(),
-        };
-        let mut sets = Vec::new();
-        if let Some(env) = &args.env {
-            sets.push(format!("env.name={env:?}"));
+            None => vec![train::resume(opts, args.steps, &mut on_progress)
+                .with_context(|| format!("resuming {}", run.display()))?],
         }
-        if let Some(algo) = &args.algo {
-            sets.push(format!("algo={algo:?}"));
-        }
-        if let Some(steps) = args.steps {
-            sets.push(format!("train.steps={steps}"));
-        }
-        sets.extend(args.sets.iter().cloned());
-        raw = raw.with_overrides(&sets)?;
-        let cfg = raw.validate()?;
-        make_env(&cfg)?; // fail on a bad env name before creating the run folder
+    } else {
+        let out = args.out.clone().context("--out is required")?;
+        let cfg = build_config(&args)?;
+        make_env(&cfg)?; // fail on a bad env name or context set before creating the run folder
+        train::train_contexts(&cfg)?;
         let opts = RunOptions {
             out: out.clone(),
             seed: args.seed,
@@ -211,21 +224,57 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
             threads: args.threads,
             command_line: command_line(),
         };
-        train::train(cfg, opts, &mut on_progress)?
+        if cfg.algo == Algo::SacSw {
+            if out.join(switching::SW_FILE).exists() {
+                bail!("run folder {} already holds a run; continue it with `sacmoe train --resume {0}`", out.display());
+            }
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            std::fs::write(out.join("seed.txt"), format!("{}\n", args.seed))
+                .with_context(|| format!("writing {}", out.display()))?;
+            switching::train_sw(cfg, opts, &mut sw_progress)?
+        } else {
+            vec![train::train(cfg, opts, &mut on_progress)?]
+        }
     };
     if let Some((bar, _, _)) = bar_cell.borrow_mut().take() {
         bar.finish_and_clear();
     }
-    let ev = summary.final_eval.as_ref();
-    eprintln!(
-        "trained {} steps ({} episodes) in {:.1} s ({:.0} steps/s); final evaluation: mean return {}",
-        summary.steps,
-        summary.episodes,
-        summary.elapsed_s,
-        summary.steps as f64 / summary.elapsed_s.max(1e-9),
-        ev.map(|e| format!("{:.2} +- {:.2}", e.mean_return, e.std_return)).unwrap_or_else(|| "n/a".into())
-    );
+    for summary in &summaries {
+        let ev = summary.final_eval.as_ref();
+        eprintln!(
+            "trained {} steps ({} episodes) in {:.1} s ({:.0} steps/s); final evaluation: mean return {}",
+            summary.steps,
+            summary.episodes,
+            summary.elapsed_s,
+            summary.steps as f64 / summary.elapsed_s.max(1e-9),
+            ev.map(|e| format!("{:.2} +- {:.2}", e.mean_return, e.std_return)).unwrap_or_else(|| "n/a".into())
+        );
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The config of a `train` command line: the file (or the defaults), then --env, --algo,
+/// --steps and every --set, validated.
+fn build_config(args: &TrainArgs) -> Result<sacmoe_core::config::Config> {
+    let raw = match &args.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+            RawConfig::from_toml(&text, &p.display().to_string())?
+        }
+        None => RawConfig::default(),
+    };
+    let mut sets = Vec::new();
+    if let Some(env) = &args.env {
+        sets.push(format!("env.name={env:?}"));
+    }
+    if let Some(algo) = &args.algo {
+        sets.push(format!("algo={algo:?}"));
+    }
+    if let Some(steps) = args.steps {
+        sets.push(format!("train.steps={steps}"));
+    }
+    sets.extend(args.sets.iter().cloned());
+    Ok(raw.with_overrides(&sets)?.validate()?)
 }
 
 fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> Result<ExitCode> {
@@ -249,7 +298,15 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
         threads: 1,
     })?;
     eprintln!("demo: evaluating {episodes} episodes with deterministic actions");
-    cmd_eval(EvalArgs { run: out.clone(), episodes, json: false, seed: 0, device: "cpu".into() })?;
+    cmd_eval(EvalArgs {
+        run: out.clone(),
+        episodes,
+        contexts: None,
+        env: None,
+        json: false,
+        seed: 0,
+        device: "cpu".into(),
+    })?;
     eprintln!(
         "demo: logs in {0}/progress.csv, monitor.csv, eval.csv; continue with `./sacmoe train --resume {0} --steps 15000`",
         out.display()
@@ -263,21 +320,28 @@ fn cmd_eval(args: EvalArgs) -> Result<ExitCode> {
         bail!("--episodes must be at least 1");
     }
     set_threads(1);
-    let (cfg, sac, _) = load_agent(&args.run, device)?;
-    let mut env = make_env(&cfg)?;
-    let mut policy = |obs: &[f32]| sac.act(obs, None);
-    let res = evaluate(&mut *env, &mut policy, args.episodes, eval_seed_base(args.seed), &ResetOptions::default())?;
+    let res = eval_run(&args.run, args.env.as_deref(), args.contexts.as_deref(), args.episodes, args.seed, device)?;
     if args.json {
         println!("{}", serde_json::to_string(&res)?);
     } else {
+        let on = res.contexts.as_ref().map(|c| format!(" on {c}")).unwrap_or_default();
         println!(
-            "{}: {} episodes, mean return {:.2} +- {:.2}, mean length {:.1}",
+            "{}: {} episodes{on}, mean return {:.2} +- {:.2}, mean length {:.1}",
             args.run.display(),
             args.episodes,
             res.mean_return,
             res.std_return,
             res.mean_length
         );
+        if res.metrics.contains_key("laps") {
+            println!(
+                "  laps {:.2} | lap time {:.1} s | crash rate {:.2} | progress {:.2} laps   (mean ± 95% CI)",
+                res.metric("laps"),
+                res.metric("lap_time"),
+                res.metric("crashed"),
+                res.metric("progress_laps")
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -217,3 +217,50 @@ fn check_env_passes_on_both_racetracks() {
         assert!(stdout(&o).contains("all checks passed"));
     }
 }
+
+#[test]
+fn sac_sw_trains_its_members_and_evaluates_on_a_context_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("sw");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "racetrack-track1",
+        "--algo",
+        "sac-sw",
+        "--steps",
+        "200",
+        "--out",
+        run.to_str().unwrap(),
+        "--set",
+        "env.racetrack.observation=\"state\"",
+        "--set",
+        "sac.actor_hidden=[16]",
+        "--set",
+        "sac.critic_hidden=[16]",
+        "--set",
+        "train.eval_episodes=1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for k in 0..3 {
+        assert!(run.join(format!("mode-{k}/checkpoint.ckpt")).exists(), "member {k}");
+    }
+    let o =
+        sacmoe(&["eval", "--run", run.to_str().unwrap(), "--contexts", "track1-eval:LM", "--episodes", "4", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let first = stdout(&o);
+    let v: serde_json::Value = serde_json::from_str(first.trim()).unwrap();
+    assert_eq!(v["contexts"], "track1-eval:LM");
+    assert_eq!(v["per_episode"].as_array().unwrap().len(), 4);
+    for m in ["laps", "crashed", "progress_laps"] {
+        assert!(v["metrics"][m]["mean"].is_number(), "{m}: {v}");
+    }
+    // Resuming a finished SAC-Sw run trains nothing more and succeeds.
+    let o = sacmoe(&["train", "--resume", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The same evaluation, the same episodes.
+    let again =
+        sacmoe(&["eval", "--run", run.to_str().unwrap(), "--contexts", "track1-eval:LM", "--episodes", "4", "--json"]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert_eq!(stdout(&again), first);
+}

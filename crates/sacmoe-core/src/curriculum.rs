@@ -174,12 +174,13 @@ mod tests {
     fn c_visits_every_context_first_then_picks_the_worst_95_percent_of_the_time() {
         let n = 6;
         let mut cur = Curriculum::new(CurriculumKind::Performance, n, stream(4, "curriculum"));
-        let mut first: Vec<usize> = (0..n).map(|_| {
-            let c = cur.pick();
-            cur.update(c, 10.0 * c as f64, 100);
-            c
-        })
-        .collect();
+        let mut first: Vec<usize> = (0..n)
+            .map(|_| {
+                let c = cur.pick();
+                cur.update(c, 10.0 * c as f64, 100);
+                c
+            })
+            .collect();
         first.sort_unstable();
         assert_eq!(first, (0..n).collect::<Vec<_>>(), "every context once, before any repeats");
         // Fixed returns: context 0 is the worst.

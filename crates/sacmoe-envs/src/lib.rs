@@ -55,6 +55,17 @@ pub fn finite_contexts(cfg: &EnvConfig) -> Result<Option<contexts::ContextSet>, 
     Ok(set.len().is_some().then_some(set))
 }
 
+/// Resolves a context-set spec (a named set or a layout file) for the environment of `cfg`.
+pub fn resolve_contexts(cfg: &EnvConfig, spec: &str) -> Result<contexts::ContextSet, MakeError> {
+    let id = racetrack_id(&cfg.name).ok_or_else(|| {
+        MakeError::Contexts(contexts::ContextError::Layout {
+            source_name: spec.to_string(),
+            message: format!("{} has no friction contexts (the racetracks have)", cfg.name),
+        })
+    })?;
+    Ok(racetrack::regions::resolve(spec, &id.track())?)
+}
+
 /// Builds the environment a run's `[env]` table describes, wrapped as [`make`] does.
 pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, MakeError> {
     let limit = (cfg.max_episode_steps > 0).then_some(cfg.max_episode_steps);

@@ -1,0 +1,156 @@
+//! SAC-Sw (SPEC §5): one SAC policy per single-mode training context, and at deployment the
+//! policy whose training friction is closest to the oracle's (the active mode in the info;
+//! ties go to the earlier member). A SAC-Sw run folder holds its config, `sw.json` (the
+//! members) and one ordinary SAC run folder per member (`mode-<context id>/`).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::sac::Sac;
+use crate::train::{self, load_agent, train_contexts, Progress, RunOptions, TrainError, TrainSummary};
+use sacmoe_core::config::{Algo, Config, RawConfig};
+use sacmoe_core::Info;
+
+pub const SW_FILE: &str = "sw.json";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SwMember {
+    pub context_id: usize,
+    pub mu: f64,
+    /// The member's run folder, relative to the SAC-Sw run folder.
+    pub dir: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SwManifest {
+    pub members: Vec<SwMember>,
+}
+
+/// Whether `run` is a SAC-Sw run folder.
+pub fn is_sw_run(run: &Path) -> bool {
+    run.join(SW_FILE).exists()
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.display().to_string(), source }
+}
+
+/// Trains every member (each the full `train.steps`, on its own context only, with the run
+/// seed), skipping members already trained to the end and resuming interrupted ones.
+/// `on_progress(member, members, progress)` reports as each trains.
+pub fn train_sw(
+    cfg: Config,
+    opts: RunOptions,
+    on_progress: &mut dyn FnMut(usize, usize, Progress),
+) -> Result<Vec<TrainSummary>, TrainError> {
+    let tc = train_contexts(&cfg)?
+        .ok_or_else(|| TrainError::Resume("sac-sw needs a finite context set with single-mode contexts".into()))?;
+    let out = opts.out.clone();
+    std::fs::create_dir_all(&out).map_err(io(&out))?;
+    let members: Vec<SwMember> = tc
+        .ids
+        .iter()
+        .map(|&k| SwMember { context_id: k, mu: tc.set.single_mode(k).unwrap_or(f64::NAN), dir: format!("mode-{k}") })
+        .collect();
+    let manifest = SwManifest { members: members.clone() };
+    let config_path = out.join("config.toml");
+    std::fs::write(&config_path, cfg.raw.to_toml()).map_err(io(&config_path))?;
+    let cmd = out.join("command.txt");
+    std::fs::write(&cmd, format!("{}\n", opts.command_line)).map_err(io(&cmd))?;
+    let mut summaries = Vec::new();
+    let n = members.len();
+    for (i, m) in members.iter().enumerate() {
+        let mut raw: RawConfig = cfg.raw.clone();
+        raw.algo = Algo::Sac;
+        raw.env.racetrack.context_ids = vec![m.context_id];
+        let sub = raw.validate()?;
+        let sub_opts = RunOptions { out: out.join(&m.dir), ..opts.clone() };
+        let report = &mut |p: Progress| on_progress(i, n, p);
+        let ckpt = sub_opts.out.join(train::CHECKPOINT_FILE);
+        let summary = if ckpt.exists() {
+            match train::resume(sub_opts, Some(cfg.train.steps), report) {
+                Err(TrainError::Resume(msg)) if msg.contains("already at step") => continue,
+                other => other?,
+            }
+        } else {
+            train::train(sub, sub_opts, report)?
+        };
+        summaries.push(summary);
+    }
+    // Written last: a folder with sw.json is complete.
+    let path = out.join(SW_FILE);
+    let text = serde_json::to_string_pretty(&manifest).unwrap_or_default();
+    sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))?;
+    Ok(summaries)
+}
+
+/// The index of the mode in `modes` closest to `mu`; ties (within rounding: 0.4 is as far
+/// from 0.3 as from 0.5) go to the earlier one.
+pub fn closest_mode(modes: &[f64], mu: f64) -> usize {
+    let mut best = 0;
+    for (i, m) in modes.iter().enumerate() {
+        if (m - mu).abs() < (modes[best] - mu).abs() - 1e-9 {
+            best = i;
+        }
+    }
+    best
+}
+
+/// The deployed SAC-Sw policy.
+pub struct SwPolicy {
+    pub members: Vec<(SwMember, Sac)>,
+}
+
+impl SwPolicy {
+    /// Loads a SAC-Sw run folder: its config and every member's agent.
+    pub fn load(run: &Path, device: tch::Device) -> Result<(Config, Self), TrainError> {
+        let path = run.join(SW_FILE);
+        let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+        let manifest: SwManifest = serde_json::from_str(&text)
+            .map_err(|e| TrainError::Resume(format!("{}: not a SAC-Sw manifest: {e}", path.display())))?;
+        let cfg_path = run.join("config.toml");
+        let cfg_text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
+        let cfg = RawConfig::from_toml(&cfg_text, &cfg_path.display().to_string())?.validate()?;
+        let mut members = Vec::new();
+        for m in manifest.members {
+            let dir: PathBuf = run.join(&m.dir);
+            let (_, sac, _) = load_agent(&dir, device)?;
+            members.push((m, sac));
+        }
+        if members.is_empty() {
+            return Err(TrainError::Resume(format!("{} lists no members", path.display())));
+        }
+        Ok((cfg, Self { members }))
+    }
+
+    /// The member for the active mode `mu`: the closest training friction, ties to the
+    /// earlier member.
+    pub fn choose(&self, mu: f64) -> usize {
+        let modes: Vec<f64> = self.members.iter().map(|(m, _)| m.mu).collect();
+        closest_mode(&modes, mu)
+    }
+
+    /// The deterministic action for `obs`, by the member the oracle mode in `info` selects
+    /// (the first member when the environment reports no mode).
+    pub fn act(&self, obs: &[f32], info: &Info) -> Vec<f32> {
+        let i = info.mode.map_or(0, |mu| self.choose(mu));
+        self.members[i].1.act(obs, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::closest_mode;
+
+    #[test]
+    fn the_closest_mode_acts_and_ties_go_to_the_earlier() {
+        let modes = [1.0, 0.5, 0.3];
+        assert_eq!(closest_mode(&modes, 0.95), 0);
+        assert_eq!(closest_mode(&modes, 0.55), 1);
+        assert_eq!(closest_mode(&modes, 0.25), 2);
+        assert_eq!(closest_mode(&modes, 0.75), 0, "halfway between 1.0 and 0.5");
+        assert_eq!(closest_mode(&modes, 0.4), 1, "halfway between 0.5 and 0.3");
+        assert_eq!(closest_mode(&[0.3, 0.5], 0.4), 0);
+    }
+}
