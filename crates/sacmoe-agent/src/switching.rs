@@ -68,6 +68,10 @@ pub fn train_sw(
         let sub_opts = RunOptions { out: out.join(&m.dir), ..opts.clone() };
         let report = &mut |p: Progress| on_progress(i, n, p);
         let ckpt = sub_opts.out.join(train::CHECKPOINT_FILE);
+        if !ckpt.exists() && sub_opts.out.exists() {
+            // Killed before its first checkpoint: nothing to continue from.
+            std::fs::remove_dir_all(&sub_opts.out).map_err(io(&sub_opts.out))?;
+        }
         let summary = if ckpt.exists() {
             match train::resume(sub_opts, Some(cfg.train.steps), report) {
                 Err(TrainError::Resume(msg)) if msg.contains("already at step") => continue,

@@ -4,6 +4,7 @@
 mod bench;
 mod race;
 mod render;
+mod reproduce;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -63,6 +64,9 @@ enum Command {
     /// Environment steps per second of the racetrack in each observation mode (and
     /// highway-env's racetrack-v0 with --peers).
     BenchEnv(race::BenchEnvArgs),
+    /// Train and evaluate every cell of one of the paper's tables (configs/tables/) and write
+    /// it as Markdown and CSV; rerun the same command to continue after an interruption.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 #[derive(clap::Args)]
@@ -152,6 +156,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Drive(args) => race::cmd_drive(args).map(|()| ExitCode::SUCCESS),
         Command::Render(args) => race::cmd_render(args).map(|()| ExitCode::SUCCESS),
         Command::BenchEnv(args) => race::cmd_bench_env(args).map(|()| ExitCode::SUCCESS),
+        Command::Reproduce(args) => reproduce::cmd_reproduce(args).map(|()| ExitCode::SUCCESS),
     }
 }
 

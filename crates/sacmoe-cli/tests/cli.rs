@@ -264,3 +264,64 @@ fn sac_sw_trains_its_members_and_evaluates_on_a_context_set() {
     assert!(again.status.success(), "{}", stderr(&again));
     assert_eq!(stdout(&again), first);
 }
+
+/// The numbers of a reproduced table's CSV: every (cell, set) row, its laps and crash rate.
+fn table_rows(csv: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(csv).unwrap();
+    text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+}
+
+#[test]
+fn reproduce_smoke_tables_are_complete_and_resumable() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("results");
+    let o = sacmoe(&[
+        "reproduce",
+        "--table",
+        "1",
+        "--preset",
+        "smoke",
+        "--seeds",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "--jobs",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows = table_rows(&out.join("table1.csv"));
+    assert_eq!(rows.len(), 11 * 5, "11 cells x 5 evaluation sets");
+    for r in &rows {
+        assert_eq!(r[4], "2", "seeds: {r:?}");
+        for k in [5, 9, 11] {
+            let v: f64 = r[k].parse().unwrap_or_else(|_| panic!("column {k} not a number: {r:?}"));
+            assert!(v.is_finite());
+        }
+    }
+    let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
+    for needle in ["SAC-Sw", "SAC-SM", "SAC-UPTrue", "SAC-MoE", "{L, M, H}", "{H}", "train wall time"] {
+        assert!(md.contains(needle), "{needle} missing from\n{md}");
+    }
+    assert_eq!(md.lines().filter(|l| l.starts_with("| SAC")).count(), 11);
+    // Table 2 shares the trained cells of Table 1 (same names) and only evaluates on Track 2.
+    let o = sacmoe(&["reproduce", "--table", "2", "--preset", "smoke", "--seeds", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("0 trainings to run (6 done)"), "{}", stderr(&o));
+    let rows2 = table_rows(&out.join("table2.csv"));
+    assert_eq!(rows2.len(), 3 * 7);
+    let md2 = std::fs::read_to_string(out.join("table2.md")).unwrap();
+    assert!(md2.contains("| {L, M} |") && md2.contains("SAC-MoE (C)"), "{md2}");
+    // A rerun trains and evaluates nothing and writes the same table.
+    let o = sacmoe(&["reproduce", "--table", "1", "--preset", "smoke", "--seeds", "2", "--out", out.to_str().unwrap()]);
+    assert!(stderr(&o).contains("0 trainings to run (22 done)"), "{}", stderr(&o));
+    assert_eq!(table_rows(&out.join("table1.csv")), rows);
+    // Another preset into the same folder is refused with the reason.
+    assert_clean_error(
+        &sacmoe(&["reproduce", "--table", "1", "--preset", "quick", "--seeds", "1", "--out", out.to_str().unwrap()]),
+        &["trained for 300 steps", "another --out"],
+    );
+    assert_clean_error(
+        &sacmoe(&["reproduce", "--table", "1", "--preset", "huge", "--out", out.to_str().unwrap()]),
+        &["smoke", "quick", "paper"],
+    );
+}

@@ -1,0 +1,550 @@
+//! `sacmoe reproduce --table N --preset P --seeds S --out DIR [--jobs J]`: trains every cell
+//! of a results table (the matrix lives in `configs/tables/tableN.toml`), evaluates each run
+//! on the table's context sets, and writes `tableN.md` (the paper's layout, mean over seeds ±
+//! 95% CI, the best per column in bold) and `tableN.csv`. Finished trainings and evaluations
+//! are kept (`DIR/runs/<cell>/seed_<s>/`, `DIR/evals/...`), so a killed run continues where it
+//! stopped; cells with the same name are shared between tables written to the same `DIR`.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use anyhow::{bail, Context as _, Result};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use sacmoe_agent::device::parse_device;
+use sacmoe_agent::eval::{eval_run, EvalSummary};
+use sacmoe_agent::switching;
+use sacmoe_agent::train::{self, Progress, RunOptions, TrainError};
+use sacmoe_core::config::{Algo, Config, RawConfig};
+use sacmoe_core::logs::write_atomic;
+use sacmoe_core::stats::MeanCi;
+
+/// The evaluation seed: every policy of every cell meets the same contexts and starts.
+const EVAL_SEED: u64 = 0;
+
+#[derive(clap::Args)]
+pub struct ReproduceArgs {
+    /// Table number (1, 2) or a table file (configs/tables/*.toml).
+    #[arg(long)]
+    table: String,
+    /// Budget: smoke (minutes), quick (about 90 minutes on 2 cores with 3 seeds), paper.
+    #[arg(long, default_value = "quick")]
+    preset: String,
+    /// Seeds per cell (0..N).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Output folder (runs, evaluations, tables); rerun the same command to continue.
+    #[arg(long)]
+    out: PathBuf,
+    /// Trainings and evaluations run at once (each on one thread).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TableSpec {
+    title: String,
+    base: String,
+    layout: Layout,
+    eval_env: String,
+    eval_sets: Vec<String>,
+    cell: Vec<CellSpec>,
+    preset: BTreeMap<String, Preset>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Layout {
+    /// A row per cell, a column per evaluation set (Table 1).
+    Rows,
+    /// A row per evaluation set, a column per cell (Table 2).
+    Columns,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CellSpec {
+    name: String,
+    label: String,
+    algo: String,
+    curriculum: String,
+    #[serde(default)]
+    set: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Preset {
+    steps: usize,
+    eval_episodes: usize,
+    #[serde(default)]
+    set: Vec<String>,
+}
+
+/// Written into a run folder when its training is complete.
+#[derive(Debug, Serialize, Deserialize)]
+struct Finished {
+    steps: usize,
+    wall_s: f64,
+}
+
+const FINISHED: &str = "finished.json";
+
+fn table_path(table: &str) -> PathBuf {
+    if table.ends_with(".toml") {
+        PathBuf::from(table)
+    } else {
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/tables")).join(format!("table{table}.toml"))
+    }
+}
+
+fn cell_config(spec_dir: &Path, spec: &TableSpec, cell: &CellSpec, preset: &Preset) -> Result<Config> {
+    let base = spec_dir.join(&spec.base);
+    let text = std::fs::read_to_string(&base).with_context(|| format!("reading {}", base.display()))?;
+    let raw = RawConfig::from_toml(&text, &base.display().to_string())?;
+    let mut sets = vec![
+        format!("algo={:?}", cell.algo),
+        format!("train.curriculum={:?}", cell.curriculum),
+        format!("train.steps={}", preset.steps),
+    ];
+    sets.extend(preset.set.iter().cloned());
+    sets.extend(cell.set.iter().cloned());
+    let cfg = raw.with_overrides(&sets).with_context(|| format!("cell {}", cell.name))?.validate()?;
+    Ok(cfg)
+}
+
+enum Job {
+    Train { cell: usize, seed: u64, cfg: Box<Config>, dir: PathBuf },
+    Eval { cell: usize, seed: u64, set: usize, run: PathBuf, file: PathBuf },
+}
+
+fn job_name(spec: &TableSpec, job: &Job) -> String {
+    match job {
+        Job::Train { cell, seed, .. } => format!("train {} seed {seed}", spec.cell[*cell].name),
+        Job::Eval { cell, seed, set, .. } => {
+            format!("eval {} seed {seed} on {}", spec.cell[*cell].name, spec.eval_sets[*set])
+        }
+    }
+}
+
+fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
+    let path = dir.join(FINISHED);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
+    let f: Finished = serde_json::from_str(&text).with_context(|| format!("{} is damaged", path.display()))?;
+    if f.steps != steps {
+        bail!(
+            "{} was trained for {} steps, this preset trains {steps}: use another --out for another preset",
+            dir.display(),
+            f.steps
+        );
+    }
+    Ok(Some(f))
+}
+
+fn run_train(cfg: Config, dir: &Path, seed: u64, device: tch::Device, report: &mut dyn FnMut(Progress)) -> Result<f64> {
+    let t = Instant::now();
+    let steps = cfg.train.steps;
+    let opts = RunOptions {
+        out: dir.to_path_buf(),
+        seed,
+        device,
+        threads: 1,
+        command_line: format!("sacmoe reproduce (cell {}, seed {seed})", dir.display()),
+    };
+    if cfg.algo == Algo::SacSw {
+        let mut sw = |i: usize, n: usize, p: Progress| {
+            report(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
+        };
+        switching::train_sw(cfg, opts, &mut sw)?;
+    } else if dir.join(train::CHECKPOINT_FILE).exists() {
+        match train::resume(opts, Some(steps), report) {
+            Ok(_) => {}
+            Err(TrainError::Resume(m)) if m.contains("already at step") => {}
+            Err(e) => return Err(e.into()),
+        }
+    } else {
+        // Killed before its first checkpoint: nothing to continue from.
+        if dir.exists() {
+            std::fs::remove_dir_all(dir).with_context(|| format!("clearing {}", dir.display()))?;
+        }
+        train::train(cfg, opts, report)?;
+    }
+    let wall = t.elapsed().as_secs_f64();
+    let marker = serde_json::to_string(&Finished { steps, wall_s: wall })?;
+    write_atomic(&dir.join(FINISHED), marker.as_bytes())?;
+    Ok(wall)
+}
+
+pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
+    let device = parse_device(&a.device)?;
+    if a.seeds == 0 || a.jobs == 0 {
+        bail!("--seeds and --jobs must be at least 1");
+    }
+    let path = table_path(&a.table);
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!("--table {}: cannot read {} (tables: 1, 2, or a .toml path)", a.table, path.display())
+    })?;
+    let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    let preset = spec.preset.get(&a.preset).cloned().with_context(|| {
+        format!(
+            "--preset {}: {} has {}",
+            a.preset,
+            path.display(),
+            spec.preset.keys().cloned().collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let spec_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+    let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
+    // Every cell's config, checked before anything runs.
+    let configs: Vec<Config> =
+        spec.cell.iter().map(|c| cell_config(&spec_dir, &spec, c, &preset)).collect::<Result<_>>()?;
+    for (cfg, cell) in configs.iter().zip(&spec.cell) {
+        train::make_env(cfg).with_context(|| format!("cell {}", cell.name))?;
+        train::train_contexts(cfg).with_context(|| format!("cell {}", cell.name))?;
+    }
+    let mut eval_cfg = configs[0].raw.clone();
+    eval_cfg.env.name = spec.eval_env.clone();
+    for set in &spec.eval_sets {
+        sacmoe_envs::resolve_contexts(&eval_cfg.env, set).with_context(|| format!("eval set {set}"))?;
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let run_dir = |cell: usize, seed: u64| a.out.join("runs").join(&spec.cell[cell].name).join(format!("seed_{seed}"));
+    let eval_file = |cell: usize, seed: u64, set: usize| {
+        a.out
+            .join("evals")
+            .join(&spec.eval_env)
+            .join(format!("{}-ep{}", spec.cell[cell].name, preset.eval_episodes))
+            .join(format!("seed_{seed}"))
+            .join(format!("{}.json", spec.eval_sets[set].replace(':', "_")))
+    };
+
+    // Phase 1: trainings not finished yet.
+    let mut jobs = VecDeque::new();
+    let mut walls: BTreeMap<(usize, u64), f64> = BTreeMap::new();
+    for seed in 0..a.seeds {
+        for (cell, cfg) in configs.iter().enumerate() {
+            let dir = run_dir(cell, seed);
+            match finished(&dir, preset.steps)? {
+                Some(f) => {
+                    walls.insert((cell, seed), f.wall_s);
+                }
+                None => jobs.push_back(Job::Train { cell, seed, cfg: Box::new(cfg.clone()), dir }),
+            }
+        }
+    }
+    eprintln!(
+        "reproduce {stem} --preset {} --seeds {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
+        a.preset,
+        a.seeds,
+        spec.cell.len(),
+        a.seeds,
+        jobs.len(),
+        walls.len(),
+        preset.steps
+    );
+    let trained = run_jobs(&spec, jobs, a.jobs, device, preset.eval_episodes)?;
+    walls.extend(trained);
+
+    // Phase 2: evaluations not cached yet.
+    let mut jobs = VecDeque::new();
+    for seed in 0..a.seeds {
+        for cell in 0..spec.cell.len() {
+            for set in 0..spec.eval_sets.len() {
+                let file = eval_file(cell, seed, set);
+                if !file.exists() {
+                    jobs.push_back(Job::Eval { cell, seed, set, run: run_dir(cell, seed), file });
+                }
+            }
+        }
+    }
+    if !jobs.is_empty() {
+        eprintln!("reproduce {stem}: {} evaluations of {} episodes", jobs.len(), preset.eval_episodes);
+    }
+    run_jobs(&spec, jobs, a.jobs, device, preset.eval_episodes)?;
+
+    // Phase 3: the table.
+    let mut results: Vec<Vec<Cell>> = Vec::new();
+    for cell in 0..spec.cell.len() {
+        let mut row = Vec::new();
+        for set in 0..spec.eval_sets.len() {
+            let mut per_seed = Vec::new();
+            for seed in 0..a.seeds {
+                let file = eval_file(cell, seed, set);
+                let text = std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
+                let v: serde_json::Value = serde_json::from_str(&text)?;
+                let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
+                per_seed.push([m("laps"), m("lap_time"), m("crashed"), v["mean_return"].as_f64().unwrap_or(f64::NAN)]);
+            }
+            row.push(Cell::of(&per_seed));
+        }
+        results.push(row);
+    }
+    let cell_walls: Vec<f64> = (0..spec.cell.len())
+        .map(|c| {
+            let w: Vec<f64> = (0..a.seeds).filter_map(|s| walls.get(&(c, s)).copied()).collect();
+            w.iter().sum::<f64>() / w.len().max(1) as f64
+        })
+        .collect();
+    let md = markdown(&spec, &a, &preset, &results, &cell_walls);
+    let csv = csv_table(&spec, &a, &results, &cell_walls);
+    let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
+    write_atomic(&md_path, md.as_bytes())?;
+    write_atomic(&csv_path, csv.as_bytes())?;
+    println!("{md}");
+    eprintln!("wrote {} and {}", md_path.display(), csv_path.display());
+    Ok(())
+}
+
+/// One table entry: laps, lap time, crash rate (and return) over seeds.
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    laps: MeanCi,
+    lap_time: MeanCi,
+    crash: MeanCi,
+    ret: MeanCi,
+}
+
+impl Cell {
+    fn of(per_seed: &[[f64; 4]]) -> Self {
+        let col = |i: usize| per_seed.iter().map(|r| r[i]).filter(|v| !v.is_nan()).collect::<Vec<_>>();
+        Self {
+            laps: MeanCi::of(&col(0)),
+            lap_time: MeanCi::of(&col(1)),
+            crash: MeanCi::of(&col(2)),
+            ret: MeanCi::of(&col(3)),
+        }
+    }
+}
+
+fn run_jobs(
+    spec: &TableSpec,
+    jobs: VecDeque<Job>,
+    workers: usize,
+    device: tch::Device,
+    eval_episodes: usize,
+) -> Result<BTreeMap<(usize, u64), f64>> {
+    let total = jobs.len();
+    if total == 0 {
+        return Ok(BTreeMap::new());
+    }
+    let tty = std::io::stderr().is_terminal();
+    let multi = MultiProgress::new();
+    if !tty {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let overall = multi.add(ProgressBar::new(total as u64));
+    overall.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} jobs  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let queue = Mutex::new(jobs);
+    let walls = Mutex::new(BTreeMap::new());
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let done = Mutex::new(0usize);
+    std::thread::scope(|scope| {
+        for _ in 0..workers.min(total) {
+            scope.spawn(|| {
+                sacmoe_agent::device::set_threads(1);
+                let bar = multi.add(ProgressBar::new(1));
+                bar.set_style(
+                    ProgressStyle::with_template("  {msg} [{bar:20}] {pos}/{len}")
+                        .unwrap_or_else(|_| ProgressStyle::default_bar())
+                        .progress_chars("=> "),
+                );
+                loop {
+                    if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
+                        break;
+                    }
+                    let Some(job) = queue.lock().ok().and_then(|mut q| q.pop_front()) else { break };
+                    let name = job_name(spec, &job);
+                    bar.set_message(name.clone());
+                    bar.set_position(0);
+                    let t = Instant::now();
+                    let res: Result<()> = match job {
+                        Job::Train { cell, seed, cfg, dir } => {
+                            bar.set_length(cfg.train.steps as u64);
+                            let mut report = |p: Progress| {
+                                bar.set_length(p.total as u64);
+                                bar.set_position(p.step as u64);
+                            };
+                            run_train(*cfg, &dir, seed, device, &mut report).map(|w| {
+                                if let Ok(mut m) = walls.lock() {
+                                    m.insert((cell, seed), w);
+                                }
+                            })
+                        }
+                        Job::Eval { cell, seed, set, run, file } => {
+                            let _ = (cell, seed);
+                            bar.set_length(1);
+                            eval_one(spec, &run, set, eval_episodes, device, &file)
+                        }
+                    };
+                    let n = done.lock().map(|mut d| {
+                        *d += 1;
+                        *d
+                    });
+                    match res {
+                        Ok(()) => {
+                            overall.inc(1);
+                            if !tty {
+                                eprintln!("  [{}/{total}] {name}: {:.0} s", n.unwrap_or(0), t.elapsed().as_secs_f64());
+                            }
+                        }
+                        Err(e) => {
+                            if let Ok(mut f) = failure.lock() {
+                                f.get_or_insert(e.context(name));
+                            }
+                        }
+                    }
+                }
+                bar.finish_and_clear();
+            });
+        }
+    });
+    overall.finish_and_clear();
+    if let Some(e) = failure.into_inner().ok().flatten() {
+        return Err(e);
+    }
+    Ok(walls.into_inner().unwrap_or_default())
+}
+
+fn eval_one(spec: &TableSpec, run: &Path, set: usize, episodes: usize, device: tch::Device, file: &Path) -> Result<()> {
+    let res: EvalSummary =
+        eval_run(run, Some(&spec.eval_env), Some(&spec.eval_sets[set]), episodes, EVAL_SEED, device)?;
+    let mut v = serde_json::to_value(&res)?;
+    // The per-episode list stays out of the cache: the summary is what the table needs.
+    if let Some(o) = v.as_object_mut() {
+        o.remove("per_episode");
+    }
+    if let Some(dir) = file.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    write_atomic(file, serde_json::to_string_pretty(&v)?.as_bytes())?;
+    Ok(())
+}
+
+/// `{H}` from `track1-eval:H`, `{L, M}` from `...:LM`.
+fn set_label(set: &str) -> String {
+    match set.rsplit_once(':') {
+        Some((_, letters)) if letters.chars().all(|c| "LMH".contains(c)) => {
+            format!("{{{}}}", letters.chars().map(String::from).collect::<Vec<_>>().join(", "))
+        }
+        _ => set.to_string(),
+    }
+}
+
+fn fmt(m: MeanCi, digits: usize) -> String {
+    if m.mean.is_nan() {
+        "-".into()
+    } else {
+        format!("{:.*}", digits, m.mean)
+    }
+}
+
+/// The cells of a column holding the best value (laps max, lap time and crash rate min).
+fn best(results: &[Vec<Cell>], set: usize) -> (f64, f64, f64) {
+    let col: Vec<&Cell> = results.iter().map(|r| &r[set]).collect();
+    let max =
+        |f: &dyn Fn(&Cell) -> f64| col.iter().map(|c| f(c)).filter(|v| !v.is_nan()).fold(f64::NEG_INFINITY, f64::max);
+    let min = |f: &dyn Fn(&Cell) -> f64| col.iter().map(|c| f(c)).filter(|v| !v.is_nan()).fold(f64::INFINITY, f64::min);
+    (max(&|c| c.laps.mean), min(&|c| c.lap_time.mean), min(&|c| c.crash.mean))
+}
+
+fn entry(c: &Cell, b: (f64, f64, f64)) -> String {
+    let bold = |s: String, is: bool| if is { format!("**{s}**") } else { s };
+    let laps = bold(fmt(c.laps, 2), c.laps.mean == b.0);
+    let lt = bold(fmt(c.lap_time, 1), c.lap_time.mean == b.1);
+    let cr = bold(fmt(c.crash, 2), c.crash.mean == b.2);
+    let ci = |m: MeanCi, d: usize| if m.ci95.is_nan() { "-".to_string() } else { format!("{:.*}", d, m.ci95) };
+    if [c.laps, c.lap_time, c.crash].iter().all(|m| m.ci95.is_nan()) {
+        return format!("{laps} / {lt} / {cr}");
+    }
+    format!("{laps} / {lt} / {cr} <sub>±{} / {} / {}</sub>", ci(c.laps, 2), ci(c.lap_time, 1), ci(c.crash, 2))
+}
+
+fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec<Cell>], walls: &[f64]) -> String {
+    let mut s = format!(
+        "### {}\n\nPreset `{}`: {} training steps per run, {} evaluation episodes per set (the same contexts for every \
+         policy), {} seed(s); mean over seeds, ± the 95% CI over seeds below each entry; the best per column in bold.\n\n",
+        spec.title, a.preset, preset.steps, preset.eval_episodes, a.seeds
+    );
+    let curriculum = |c: &CellSpec| c.curriculum.clone();
+    match spec.layout {
+        Layout::Rows => {
+            s.push_str("| model | curriculum |");
+            for set in &spec.eval_sets {
+                s.push_str(&format!(" {} |", set_label(set)));
+            }
+            s.push_str(" train wall time / run |\n|---|---|");
+            s.push_str(&"---|".repeat(spec.eval_sets.len() + 1));
+            s.push('\n');
+            for (i, cell) in spec.cell.iter().enumerate() {
+                s.push_str(&format!("| {} | {} |", cell.label, curriculum(cell)));
+                for set in 0..spec.eval_sets.len() {
+                    s.push_str(&format!(" {} |", entry(&results[i][set], best(results, set))));
+                }
+                s.push_str(&format!(" {:.0} s |\n", walls[i]));
+            }
+        }
+        Layout::Columns => {
+            s.push_str("| eval surfaces |");
+            for cell in &spec.cell {
+                s.push_str(&format!(" {} ({}) |", cell.label, curriculum(cell)));
+            }
+            s.push_str("\n|---|");
+            s.push_str(&"---|".repeat(spec.cell.len()));
+            s.push('\n');
+            for set in 0..spec.eval_sets.len() {
+                s.push_str(&format!("| {} |", set_label(&spec.eval_sets[set])));
+                for row in results {
+                    s.push_str(&format!(" {} |", entry(&row[set], best(results, set))));
+                }
+                s.push('\n');
+            }
+            s.push_str("| train wall time / run |");
+            for w in walls {
+                s.push_str(&format!(" {w:.0} s |"));
+            }
+            s.push('\n');
+        }
+    }
+    s
+}
+
+fn csv_table(spec: &TableSpec, a: &ReproduceArgs, results: &[Vec<Cell>], walls: &[f64]) -> String {
+    let mut s = String::from(
+        "cell,model,curriculum,eval_set,seeds,laps,laps_ci95,lap_time,lap_time_ci95,crash_rate,crash_rate_ci95,return,return_ci95,train_wall_s\n",
+    );
+    let num = |v: f64| if v.is_nan() { String::new() } else { format!("{v}") };
+    for (i, cell) in spec.cell.iter().enumerate() {
+        for (j, set) in spec.eval_sets.iter().enumerate() {
+            let c = &results[i][j];
+            s.push_str(&format!(
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                cell.name,
+                cell.label,
+                cell.curriculum,
+                set,
+                a.seeds,
+                num(c.laps.mean),
+                num(c.laps.ci95),
+                num(c.lap_time.mean),
+                num(c.lap_time.ci95),
+                num(c.crash.mean),
+                num(c.crash.ci95),
+                num(c.ret.mean),
+                num(c.ret.ci95),
+                num(walls[i])
+            ));
+        }
+    }
+    s
+}
