@@ -31,7 +31,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The quick start: a short SAC training on Pendulum, then an evaluation (about a minute).
+    /// The quick start (a few minutes): SAC-MoE on Track 1 with curriculum C over the training
+    /// contexts, evaluated on unseen contexts (track1-eval:LMH), and a picture of a lap.
     Demo {
         #[arg(long, default_value_t = 6000)]
         steps: usize,
@@ -40,7 +41,8 @@ enum Command {
         /// Run folder (default: the first free runs/demo-N).
         #[arg(long)]
         out: Option<PathBuf>,
-        #[arg(long, default_value_t = 10)]
+        /// Evaluation episodes on the unseen contexts.
+        #[arg(long, default_value_t = 20)]
         episodes: usize,
     },
     /// Train an agent; writes a run folder (config, logs, checkpoint).
@@ -289,12 +291,21 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
             .find(|p| !p.exists())
             .unwrap_or_else(|| "runs/demo".into())
     });
-    eprintln!("demo: training SAC on Pendulum-v1 for {steps} steps into {}", out.display());
+    let unseen = "track1-eval:LMH";
+    eprintln!(
+        "demo: training SAC-MoE on racetrack-track1 for {steps} steps (curriculum C over the 9 training contexts, \
+         state observation) into {}",
+        out.display()
+    );
     cmd_train(TrainArgs {
-        env: Some("pendulum".into()),
-        algo: Some("sac".into()),
+        env: Some("racetrack-track1".into()),
+        algo: Some("sac-moe".into()),
         config: None,
-        sets: vec![],
+        sets: vec![
+            "env.racetrack.observation=\"state\"".into(),
+            "train.curriculum=\"C\"".into(),
+            "train.eval_every=0".into(),
+        ],
         steps: Some(steps),
         seed,
         out: Some(out.clone()),
@@ -302,18 +313,31 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
         device: "cpu".into(),
         threads: 1,
     })?;
-    eprintln!("demo: evaluating {episodes} episodes with deterministic actions");
+    eprintln!("demo: evaluating {episodes} episodes on unseen contexts ({unseen}) with deterministic actions");
     cmd_eval(EvalArgs {
         run: out.clone(),
         episodes,
-        contexts: None,
+        contexts: Some(unseen.into()),
         env: None,
         json: false,
         seed: 0,
         device: "cpu".into(),
     })?;
+    let png = out.join("track1-eval-LMH.png");
+    race::cmd_render(race::RenderArgs {
+        env: "racetrack-track1".into(),
+        context: Some(unseen.into()),
+        policy: Some(out.clone()),
+        assumed_mu: vec![],
+        seed: 0,
+        episode: 0,
+        out: png.clone(),
+        gif: None,
+    })?;
     eprintln!(
-        "demo: logs in {0}/progress.csv, monitor.csv, eval.csv; continue with `./sacmoe train --resume {0} --steps 15000`",
+        "demo: trajectory of evaluation episode 0 in {}; logs in {1}/progress.csv, monitor.csv, eval.csv; \
+         continue with `./sacmoe train --resume {1} --steps 30000`",
+        png.display(),
         out.display()
     );
     Ok(ExitCode::SUCCESS)

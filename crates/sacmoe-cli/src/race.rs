@@ -154,28 +154,28 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
 pub struct RenderArgs {
     /// racetrack-track1 or racetrack-track2.
     #[arg(long, default_value = "racetrack-track1")]
-    env: String,
+    pub(crate) env: String,
     /// Context set to draw the episode's context from (see `drive --help`).
     #[arg(long = "contexts", visible_alias = "context")]
-    context: Option<String>,
+    pub(crate) context: Option<String>,
     /// A run folder: drive with its policy (deterministic actions).
     #[arg(long)]
-    policy: Option<PathBuf>,
+    pub(crate) policy: Option<PathBuf>,
     /// Also (or, without --policy, instead: default 1.0) drive with the reference driver
     /// assuming this friction; repeat for several trajectories in one picture.
     #[arg(long)]
-    assumed_mu: Vec<f64>,
+    pub(crate) assumed_mu: Vec<f64>,
     /// Evaluation seed and episode index: the same episode (context, start) as `drive`'s / `eval`'s.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub(crate) seed: u64,
     #[arg(long, default_value_t = 0)]
-    episode: usize,
+    pub(crate) episode: usize,
     /// PNG to write.
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Also write the first trajectory's episode as an animated GIF here.
     #[arg(long)]
-    gif: Option<PathBuf>,
+    pub(crate) gif: Option<PathBuf>,
 }
 
 type Actor = Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>;

@@ -325,3 +325,14 @@ fn reproduce_smoke_tables_are_complete_and_resumable() {
         &["smoke", "quick", "paper"],
     );
 }
+
+#[test]
+fn demo_trains_on_the_racetrack_evaluates_on_unseen_contexts_and_draws_a_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = sacmoe(&["demo", "--steps", "300", "--episodes", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("track1-eval:LMH") && stdout(&o).contains("crash rate"), "{}", stdout(&o));
+    assert!(stderr(&o).contains("track1-eval-LMH.png"), "{}", stderr(&o));
+    assert!(png_size(&out.join("track1-eval-LMH.png")).0 >= 800);
+}
