@@ -149,6 +149,9 @@ impl EvalSummary {
     }
 }
 
+/// A policy that may read the info of the observation it acts on.
+pub type InfoPolicy = dyn FnMut(&[f32], &Info) -> Vec<f32>;
+
 /// Evaluates the run in `run` (a SAC, SAC-MoE, SAC-UPTrue, SAC-SM or SAC-Sw run folder) with
 /// deterministic actions: `episodes` episodes from evaluation seed `seed`, on the context set
 /// `contexts` when given (else the environment's own), on environment `env` when given (the
@@ -162,7 +165,7 @@ pub fn eval_run(
     device: tch::Device,
 ) -> Result<EvalSummary, crate::train::TrainError> {
     use crate::switching::{is_sw_run, SwPolicy};
-    let (mut cfg, mut policy): (sacmoe_core::config::Config, Box<dyn FnMut(&[f32], &Info) -> Vec<f32>>) =
+    let (mut cfg, mut policy): (sacmoe_core::config::Config, Box<InfoPolicy>) =
         if is_sw_run(run) {
             let (cfg, sw) = SwPolicy::load(run, device)?;
             (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)))
