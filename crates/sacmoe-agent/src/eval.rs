@@ -165,14 +165,13 @@ pub fn eval_run(
     device: tch::Device,
 ) -> Result<EvalSummary, crate::train::TrainError> {
     use crate::switching::{is_sw_run, SwPolicy};
-    let (mut cfg, mut policy): (sacmoe_core::config::Config, Box<InfoPolicy>) =
-        if is_sw_run(run) {
-            let (cfg, sw) = SwPolicy::load(run, device)?;
-            (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)))
-        } else {
-            let (cfg, sac, _) = crate::train::load_agent(run, device)?;
-            (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)))
-        };
+    let (mut cfg, mut policy): (sacmoe_core::config::Config, Box<InfoPolicy>) = if is_sw_run(run) {
+        let (cfg, sw) = SwPolicy::load(run, device)?;
+        (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)))
+    } else {
+        let (cfg, sac, _) = crate::train::load_agent(run, device)?;
+        (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)))
+    };
     if let Some(name) = env {
         cfg.raw.env.name = name.to_string();
     }
