@@ -2,6 +2,7 @@
 //! the library crates; every error is printed as its chain and exits with code 2.
 
 mod bench;
+mod plot;
 mod race;
 mod render;
 mod reproduce;
@@ -69,6 +70,9 @@ enum Command {
     /// Train and evaluate every cell of one of the paper's tables (configs/tables/) and write
     /// it as Markdown and CSV; rerun the same command to continue after an interruption.
     Reproduce(reproduce::ReproduceArgs),
+    /// Learning curves of runs (mean and 95% CI over seed_* folders) from progress.csv or
+    /// eval.csv, as PNG and CSV.
+    Plot(plot::PlotArgs),
 }
 
 #[derive(clap::Args)]
@@ -159,6 +163,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Render(args) => race::cmd_render(args).map(|()| ExitCode::SUCCESS),
         Command::BenchEnv(args) => race::cmd_bench_env(args).map(|()| ExitCode::SUCCESS),
         Command::Reproduce(args) => reproduce::cmd_reproduce(args).map(|()| ExitCode::SUCCESS),
+        Command::Plot(args) => plot::cmd_plot(args).map(|()| ExitCode::SUCCESS),
     }
 }
 

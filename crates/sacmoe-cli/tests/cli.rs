@@ -336,3 +336,53 @@ fn demo_trains_on_the_racetrack_evaluates_on_unseen_contexts_and_draws_a_png() {
     assert!(stderr(&o).contains("track1-eval-LMH.png"), "{}", stderr(&o));
     assert!(png_size(&out.join("track1-eval-LMH.png")).0 >= 800);
 }
+
+#[test]
+fn plot_draws_mean_and_ci_over_seed_folders() {
+    let dir = tempfile::tempdir().unwrap();
+    let cell = dir.path().join("cell");
+    for seed in ["0", "1"] {
+        let out = cell.join(format!("seed_{seed}"));
+        let o = sacmoe(&[
+            "train",
+            "--env",
+            "identity",
+            "--steps",
+            "300",
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "sac.actor_hidden=[16]",
+            "--set",
+            "sac.critic_hidden=[16]",
+            "--set",
+            "train.log_every=100",
+            "--set",
+            "train.eval_every=100",
+            "--set",
+            "train.eval_episodes=2",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let png = dir.path().join("curves.png");
+    let o = sacmoe(&[
+        "plot",
+        cell.to_str().unwrap(),
+        cell.join("seed_0").to_str().unwrap(),
+        "--eval",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(png_size(&png).0 >= 800);
+    let csv = std::fs::read_to_string(png.with_extension("csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 6, "3 evaluations x 2 curves:\n{csv}");
+    assert!(rows[0].starts_with("cell,2,100,") && rows[0].ends_with(",2"), "{}", rows[0]);
+    assert_clean_error(
+        &sacmoe(&["plot", cell.to_str().unwrap(), "--metric", "nope", "--out", png.to_str().unwrap()]),
+        &["no column \"nope\""],
+    );
+}
