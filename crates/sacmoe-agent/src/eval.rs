@@ -113,6 +113,9 @@ pub struct EvalSummary {
     pub mean_return: f64,
     pub std_return: f64,
     pub mean_length: f64,
+    /// Every episode's return and length, in episode order (as `evaluate`'s).
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
     #[serde(rename = "return")]
     pub ret: MeanCi,
     pub length: MeanCi,
@@ -137,6 +140,8 @@ impl EvalSummary {
             mean_return: sb3.mean_return,
             std_return: sb3.std_return,
             mean_length: sb3.mean_length,
+            returns: returns.clone(),
+            lengths: lengths.clone(),
             ret: MeanCi::of(&returns),
             length: MeanCi::of(&lengths.iter().map(|&l| l as f64).collect::<Vec<_>>()),
             metrics: values.into_iter().map(|(k, v)| (k, MeanCi::of(&v))).collect(),
