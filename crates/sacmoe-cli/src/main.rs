@@ -1,6 +1,7 @@
 //! `sacmoe`: train, evaluate and check environments from the command line. A thin layer over
 //! the library crates; every error is printed as its chain and exits with code 2.
 
+mod analyze;
 mod bench;
 mod plot;
 mod race;
@@ -73,6 +74,9 @@ enum Command {
     /// Learning curves of runs (mean and 95% CI over seed_* folders) from progress.csv or
     /// eval.csv, as PNG and CSV.
     Plot(plot::PlotArgs),
+    /// Router analysis of a SAC-MoE racetrack run: expert activations per friction, traces,
+    /// the trajectory coloured by the dominant expert (PNG and CSV).
+    Analyze(analyze::AnalyzeArgs),
 }
 
 #[derive(clap::Args)]
@@ -164,6 +168,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::BenchEnv(args) => race::cmd_bench_env(args).map(|()| ExitCode::SUCCESS),
         Command::Reproduce(args) => reproduce::cmd_reproduce(args).map(|()| ExitCode::SUCCESS),
         Command::Plot(args) => plot::cmd_plot(args).map(|()| ExitCode::SUCCESS),
+        Command::Analyze(args) => analyze::cmd_analyze(args).map(|()| ExitCode::SUCCESS),
     }
 }
 

@@ -238,6 +238,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
             color: palette[i % palette.len()],
             label: label.clone(),
             crashed: ep.crashed,
+            dots: false,
         })
         .collect();
     let title = format!("{} · {} · episode {}", a.env, set.name(), a.episode);

@@ -51,6 +51,8 @@ pub struct Trace<'a> {
     pub color: RGBColor,
     pub label: String,
     pub crashed: bool,
+    /// Draw the points, not a line through them (for paths split into pieces).
+    pub dots: bool,
 }
 
 fn flip(p: [f64; 2]) -> (f64, f64) {
@@ -179,6 +181,14 @@ pub fn track_png(out: &Path, track: &Track, segments: &[Segment], title: &str, t
         for t in traces {
             let pts: Vec<(f64, f64)> = t.path.iter().map(|&p| flip(p)).collect();
             let color = t.color;
+            if t.dots {
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
+                    .map_err(err)?
+                    .label(t.label.clone())
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
+                continue;
+            }
             chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
                 .map_err(err)?

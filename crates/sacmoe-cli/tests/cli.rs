@@ -386,3 +386,86 @@ fn plot_draws_mean_and_ci_over_seed_folders() {
         &["no column \"nope\""],
     );
 }
+
+#[test]
+fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("moe");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "racetrack-track1",
+        "--algo",
+        "sac-moe",
+        "--steps",
+        "200",
+        "--out",
+        run.to_str().unwrap(),
+        "--set",
+        "env.racetrack.observation=\"state\"",
+        "--set",
+        "moe.tokens=4",
+        "--set",
+        "moe.token_dim=8",
+        "--set",
+        "moe.expert_hidden=16",
+        "--set",
+        "moe.encoder_hidden=[32]",
+        "--set",
+        "sac.critic_hidden=[32]",
+        "--set",
+        "train.eval_episodes=1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let figs = dir.path().join("figs");
+    let o = sacmoe(&[
+        "analyze",
+        "--run",
+        run.to_str().unwrap(),
+        "--contexts",
+        "track1-eval:LMH",
+        "--episodes",
+        "3",
+        "--out",
+        figs.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for png in ["expert_activation.png", "trajectory_experts.png"] {
+        assert!(png_size(&figs.join(png)).0 >= 800, "{png}");
+    }
+    let csv = std::fs::read_to_string(figs.join("expert_activation.csv")).unwrap();
+    let mut sums: std::collections::BTreeMap<String, f64> = Default::default();
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        *sums.entry(f[0].to_string()).or_default() += f[2].parse::<f64>().unwrap();
+    }
+    assert!(sums.len() >= 2, "several friction values: {sums:?}");
+    for (mu, s) in &sums {
+        assert!((s - 1.0).abs() < 1e-9, "friction {mu}: fractions sum to {s}");
+    }
+    assert!(std::fs::read_to_string(figs.join("traces.csv")).unwrap().lines().count() > 3);
+    // An MLP run has no router.
+    let sac = dir.path().join("sac");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "racetrack-track1",
+        "--steps",
+        "150",
+        "--out",
+        sac.to_str().unwrap(),
+        "--set",
+        "env.racetrack.observation=\"state\"",
+        "--set",
+        "sac.actor_hidden=[16]",
+        "--set",
+        "sac.critic_hidden=[16]",
+        "--set",
+        "train.eval_episodes=1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_clean_error(
+        &sacmoe(&["analyze", "--run", sac.to_str().unwrap(), "--out", figs.to_str().unwrap()]),
+        &["needs a SAC-MoE run"],
+    );
+}
