@@ -97,12 +97,18 @@ struct Finished {
 
 const FINISHED: &str = "finished.json";
 
+/// A table file: a path as given, or `tableN.toml` in `configs/tables/` of the current folder
+/// (the repository root, where `./sacmoe` runs) or else of the checkout the binary was built in.
 fn table_path(table: &str) -> PathBuf {
     if table.ends_with(".toml") {
-        PathBuf::from(table)
-    } else {
-        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/tables")).join(format!("table{table}.toml"))
+        return PathBuf::from(table);
     }
+    let name = format!("table{table}.toml");
+    let here = Path::new("configs/tables").join(&name);
+    if here.exists() {
+        return here;
+    }
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/tables")).join(name)
 }
 
 fn cell_config(spec_dir: &Path, spec: &TableSpec, cell: &CellSpec, preset: &Preset) -> Result<Config> {
