@@ -68,13 +68,7 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         bail!("{} is a {} run; analyze needs a SAC-MoE run (its router)", a.run.display(), cfg.algo.name());
     }
     let env_name = a.env.clone().unwrap_or_else(|| cfg.env.name.clone());
-    let id = sacmoe_envs::racetrack_id(&env_name)
-        .with_context(|| format!("analyze works on the racetracks; {env_name} is not one"))?;
-    let mut opts = cfg.env.racetrack.clone();
-    if let Some(c) = &a.contexts {
-        opts.contexts = c.clone();
-    }
-    let mut env = Racetrack::new(id, &opts).context("--contexts")?;
+    let mut env = crate::race::racetrack(&env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
     let base = eval_seed_base(a.seed);

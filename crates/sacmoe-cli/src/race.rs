@@ -30,7 +30,8 @@ fn track_id(env: &str) -> Result<TrackId> {
         .with_context(|| format!("--env {env:?} is not a racetrack; use racetrack-track1 or racetrack-track2"))
 }
 
-fn racetrack(env: &str, opts: &RacetrackOptions, contexts: Option<&str>) -> Result<Racetrack> {
+/// The racetrack `env` with `opts`, its context set replaced by `contexts` when given.
+pub(crate) fn racetrack(env: &str, opts: &RacetrackOptions, contexts: Option<&str>) -> Result<Racetrack> {
     let mut opts = opts.clone();
     if let Some(c) = contexts {
         opts.contexts = c.to_string();

@@ -61,7 +61,7 @@ fn flip(p: [f64; 2]) -> (f64, f64) {
 
 /// Plot ranges with a margin, in the flipped frame, and a pixel size of the same aspect.
 fn frame(track: &Track, width: u32) -> ((f64, f64), (f64, f64), (u32, u32)) {
-    let (lo, hi) = road_bounds(track);
+    let (lo, hi) = track.road_bounds();
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     let lane = &track.lanes[0];
     let n = lane.length().ceil() as usize;
@@ -80,11 +80,6 @@ fn frame(track: &Track, width: u32) -> ((f64, f64), (f64, f64), (u32, u32)) {
     (xr, yr, (width, height))
 }
 
-fn road_bounds(track: &Track) -> (f64, f64) {
-    let w = track.lane_width;
-    (-w / 2.0, (track.lanes.len() as f64 - 0.5) * w)
-}
-
 type Chart<'a, DB> =
     ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
 
@@ -93,7 +88,7 @@ where
     DB::ErrorType: 'static,
 {
     let lane = &track.lanes[0];
-    let (lo, hi) = road_bounds(track);
+    let (lo, hi) = track.road_bounds();
     let step = 1.0;
     let n = (lane.length() / step).ceil() as usize;
     let ds = lane.length() / n as f64;

@@ -22,7 +22,8 @@ pub enum ContextError {
 }
 
 /// Surface types of the evaluation sets and their friction ranges (SPEC §6.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+/// Ordered from low to high friction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Deserialize)]
 pub enum Surface {
     #[serde(rename = "L")]
     Low,
@@ -68,11 +69,7 @@ impl Surface {
             }
             out.push(s);
         }
-        out.sort_by_key(|s| match s {
-            Surface::Low => 0,
-            Surface::Medium => 1,
-            Surface::High => 2,
-        });
+        out.sort();
         (!out.is_empty()).then_some(out)
     }
 }
@@ -293,22 +290,30 @@ pub fn mode_at(segments: &[Segment], s: f64) -> f64 {
     segments.iter().find(|seg| segment_contains(seg, s)).or(segments.first()).map_or(1.0, |seg| seg.mode)
 }
 
+/// The points of the lap where the mode changes: segment starts, except where the segment
+/// ending there has the same mode.
+pub fn mode_changes(segments: &[Segment]) -> Vec<f64> {
+    let n = segments.len();
+    segments
+        .iter()
+        .enumerate()
+        .filter(|&(i, g)| {
+            segments.iter().enumerate().any(|(j, h)| j != i && h.mode != g.mode && (h.end - g.start).abs() < 1e-9)
+                || (n > 1 && segments.iter().all(|h| (h.end - g.start).abs() >= 1e-9))
+        })
+        .map(|(_, g)| g.start)
+        .collect()
+}
+
+/// Distance along a lap of length `lap` from `s` to the nearest of `points` (infinite for none).
+pub fn nearest_distance(points: &[f64], s: f64, lap: f64) -> f64 {
+    points.iter().map(|&p| (s - p).rem_euclid(lap)).map(|d| d.min(lap - d)).fold(f64::INFINITY, f64::min)
+}
+
 /// Distance along a lap of length `lap` from `s` to the nearest point where the mode changes
 /// (infinite when it never does).
 pub fn boundary_distance(segments: &[Segment], s: f64, lap: f64) -> f64 {
-    let n = segments.len();
-    let mut best = f64::INFINITY;
-    for (i, g) in segments.iter().enumerate() {
-        // The mode changes at g.start unless the segment ending there has the same mode.
-        let changes =
-            segments.iter().enumerate().any(|(j, h)| j != i && h.mode != g.mode && (h.end - g.start).abs() < 1e-9)
-                || (n > 1 && segments.iter().all(|h| (h.end - g.start).abs() >= 1e-9));
-        if changes {
-            let d = (s - g.start).rem_euclid(lap);
-            best = best.min(d.min(lap - d));
-        }
-    }
-    best
+    nearest_distance(&mode_changes(segments), s, lap)
 }
 
 /// A context layout file:

@@ -49,9 +49,7 @@ pub fn make(name: &str, max_episode_steps: Option<usize>) -> Result<Box<dyn Env>
 /// when the environment has none (Pendulum) or its set is a sampler.
 pub fn finite_contexts(cfg: &EnvConfig) -> Result<Option<contexts::ContextSet>, MakeError> {
     let Some(id) = racetrack_id(&cfg.name) else { return Ok(None) };
-    let track = id.track();
-    let spec = if cfg.racetrack.contexts.is_empty() { id.default_contexts() } else { cfg.racetrack.contexts.as_str() };
-    let set = racetrack::regions::resolve(spec, &track)?;
+    let set = racetrack::regions::resolve(id.context_spec(&cfg.racetrack), &id.track())?;
     Ok(set.len().is_some().then_some(set))
 }
 

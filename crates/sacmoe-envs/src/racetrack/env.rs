@@ -15,7 +15,7 @@ use sacmoe_core::env::{state_from_json, state_to_json, Context, Env, EnvError, I
 use sacmoe_core::space::BoxSpace;
 use serde::{Deserialize, Serialize};
 
-use crate::contexts::{boundary_distance, mode_at, ContextError, ContextSet};
+use crate::contexts::{mode_at, mode_changes, nearest_distance, ContextError, ContextSet};
 use crate::racetrack::grid::{RoadSamples, GRID_LEN};
 use crate::racetrack::regions;
 use crate::racetrack::track::{track1, track2, wrap_to_pi, Track};
@@ -67,6 +67,15 @@ impl TrackId {
             TrackId::Track2 => "track2-eval:LMH",
         }
     }
+
+    /// The context set `opts` names, or the track's default when it names none.
+    pub fn context_spec(self, opts: &RacetrackOptions) -> &str {
+        if opts.contexts.is_empty() {
+            self.default_contexts()
+        } else {
+            &opts.contexts
+        }
+    }
 }
 
 /// Everything that changes during an episode (saved for exact resume).
@@ -100,13 +109,14 @@ pub struct Racetrack {
     act_space: BoxSpace,
     rng: ChaCha8Rng,
     st: Option<RaceState>,
+    /// Where the current context's mode changes (derived from `st.context` at reset and load).
+    changes: Vec<f64>,
 }
 
 impl Racetrack {
     pub fn new(id: TrackId, opts: &RacetrackOptions) -> Result<Self, ContextError> {
         let track = id.track();
-        let spec = if opts.contexts.is_empty() { id.default_contexts() } else { opts.contexts.as_str() };
-        let contexts = regions::resolve(spec, &track)?;
+        let contexts = regions::resolve(id.context_spec(opts), &track)?;
         let (mut low, mut high) = (Vec::new(), Vec::new());
         if opts.observation != RacetrackObservation::State {
             low.extend([0.0; GRID_LEN]);
@@ -136,6 +146,7 @@ impl Racetrack {
             act_space,
             rng: ChaCha8Rng::seed_from_u64(0),
             st: None,
+            changes: Vec::new(),
         })
     }
 
@@ -160,7 +171,8 @@ impl Racetrack {
         self.st.as_ref()
     }
 
-    /// The episode's state, to script situations in tests and tools.
+    /// The episode's state, to script situations in tests and tools (the context stays the
+    /// one of the last reset: change it through `reset`).
     pub fn state_mut(&mut self) -> Option<&mut RaceState> {
         self.st.as_mut()
     }
@@ -180,16 +192,10 @@ impl Racetrack {
         }
     }
 
-    /// Width of the road measured from lane 0's centre: `[-w/2, (n - 1) w + w/2]`.
-    pub fn road_bounds(&self) -> (f64, f64) {
-        let w = self.track.lane_width;
-        (-w / 2.0, (self.track.lanes.len() as f64 - 0.5) * w)
-    }
-
     /// Whether a body corner of `car` is off the road; `hint` as for
     /// [`crate::racetrack::track::Lane::local_near`], `l` the lateral offset of the centre.
     fn off_road(&self, car: &VehicleState, hint: usize, l: f64) -> bool {
-        let (lo, hi) = self.road_bounds();
+        let (lo, hi) = self.track.road_bounds();
         // The lateral offset changes by at most the distance moved: with the centre more than
         // the half diagonal inside, every corner is on the road.
         let reach = (BODY[0] * BODY[0] + BODY[1] * BODY[1]).sqrt() / 2.0;
@@ -227,7 +233,7 @@ impl Racetrack {
             let lane0 = &self.track.lanes[0];
             let mut hint = st.hint;
             let (s, l) = lane0.local_near([car.x, car.y], &mut hint);
-            let (lo, hi) = self.road_bounds();
+            let (lo, hi) = self.track.road_bounds();
             let herr = wrap_to_pi(car.yaw - lane0.heading(s));
             out.push(((l - 0.5 * (lo + hi)) / (0.5 * (hi - lo))) as f32);
             out.push(herr.sin() as f32);
@@ -292,6 +298,7 @@ impl Env for Racetrack {
         };
         let obs = self.observe(&st);
         let info = self.info(&st, vec![0.0; REWARD_TERMS.len()]);
+        self.changes = mode_changes(&st.context.segments);
         self.st = Some(st);
         Ok((obs, info))
     }
@@ -310,7 +317,7 @@ impl Env for Racetrack {
         // R / (R - l) inside the tightest arc. Farther than that from a region boundary, the
         // friction is the same for the whole step and need not be looked up per sub-step.
         let reach = 3.0 * (st.car.speed() + self.params.max_accel * DT) * DT + 2.0;
-        if boundary_distance(segments, st.s, lap) > reach {
+        if nearest_distance(&self.changes, st.s, lap) > reach {
             let m = mode_at(segments, st.s);
             self.params.step(&mut st.car, a, DT, self.opts.substeps, &|_, _| m);
         } else {
@@ -390,6 +397,7 @@ impl Env for Racetrack {
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
         self.rng = state_from_json(&state["rng"])?;
         self.st = state_from_json(&state["st"])?;
+        self.changes = self.st.as_ref().map(|st| mode_changes(&st.context.segments)).unwrap_or_default();
         Ok(())
     }
 }

@@ -282,6 +282,14 @@ pub struct Track {
     pub lane_width: f64,
 }
 
+impl Track {
+    /// Lateral extent of the road from lane 0's centre line: `[-w/2, (n - 1) w + w/2]`.
+    pub fn road_bounds(&self) -> (f64, f64) {
+        let w = self.lane_width;
+        (-w / 2.0, (self.lanes.len() as f64 - 0.5) * w)
+    }
+}
+
 /// highway-env's Track 1 pieces (`racetrack-v0`), lane by lane, before closing the gaps.
 pub fn track1_pieces() -> [Vec<Piece>; 2] {
     let lane = |k: usize| {
