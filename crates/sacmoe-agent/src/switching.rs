@@ -13,6 +13,7 @@ use sacmoe_core::config::{Algo, Config, RawConfig};
 use sacmoe_core::Info;
 
 pub const SW_FILE: &str = "sw.json";
+const CONFIG_FILE: &str = "config.toml";
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SwMember {
@@ -36,28 +37,81 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |source| TrainError::Io { path: path.display().to_string(), source }
 }
 
-/// Trains every member (each the full `train.steps`, on its own context only, with the run
-/// seed), skipping members already trained to the end and resuming interrupted ones.
-/// `on_progress(member, members, progress)` reports as each trains.
+/// Starts a SAC-Sw run in `opts.out`: checks the config, writes `config.toml`, `command.txt`
+/// and `meta.json` (with the seed), then trains every member (each the full `train.steps`, on
+/// its own context only, with the run seed). `on_progress(member, members, progress)` reports
+/// as each trains.
 pub fn train_sw(
     cfg: Config,
     opts: RunOptions,
     on_progress: &mut dyn FnMut(usize, usize, Progress),
 ) -> Result<Vec<TrainSummary>, TrainError> {
-    let tc = train_contexts(&cfg)?
-        .ok_or_else(|| TrainError::Resume("sac-sw needs a finite context set with single-mode contexts".into()))?;
     let out = opts.out.clone();
+    if out.join(CONFIG_FILE).exists() {
+        return Err(TrainError::RunExists(out.display().to_string()));
+    }
+    members(&cfg)?;
+    train::make_env(&cfg)?;
     std::fs::create_dir_all(&out).map_err(io(&out))?;
-    let members: Vec<SwMember> = tc
+    let put = |name: &str, text: String| -> Result<(), TrainError> {
+        let p = out.join(name);
+        std::fs::write(&p, text).map_err(io(&p))
+    };
+    put("command.txt", format!("{}\n", opts.command_line))?;
+    put("meta.json", serde_json::json!({ "algo": "sac-sw", "seed": opts.seed }).to_string())?;
+    // Written last: a folder with config.toml is a SAC-Sw run that `resume_sw` continues.
+    put(CONFIG_FILE, cfg.raw.to_toml())?;
+    train_members(&cfg, &opts, on_progress)
+}
+
+/// The run's config when `run` is a SAC-Sw run folder (finished or not).
+pub fn sw_config(run: &Path) -> Option<Config> {
+    let text = std::fs::read_to_string(run.join(CONFIG_FILE)).ok()?;
+    let raw = RawConfig::from_toml(&text, CONFIG_FILE).ok()?;
+    (raw.algo == Algo::SacSw).then(|| raw.validate().ok()).flatten()
+}
+
+/// Continues the SAC-Sw run in `opts.out` (up to `total_steps` per member, the run's own total
+/// when `None`): members trained to the end are skipped, interrupted ones resumed. `opts.seed`
+/// is ignored: the run's own is used.
+pub fn resume_sw(
+    opts: RunOptions,
+    total_steps: Option<usize>,
+    on_progress: &mut dyn FnMut(usize, usize, Progress),
+) -> Result<Vec<TrainSummary>, TrainError> {
+    let out = &opts.out;
+    let mut cfg =
+        sw_config(out).ok_or_else(|| TrainError::Resume(format!("{} is not a SAC-Sw run folder", out.display())))?;
+    if let Some(steps) = total_steps {
+        cfg.raw.train.steps = steps;
+    }
+    let meta = out.join("meta.json");
+    let text = std::fs::read_to_string(&meta).map_err(io(&meta))?;
+    let seed = serde_json::from_str::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v["seed"].as_u64())
+        .ok_or_else(|| TrainError::Resume(format!("{}: no seed in it", meta.display())))?;
+    train_members(&cfg, &RunOptions { seed, ..opts.clone() }, on_progress)
+}
+
+/// The members of a SAC-Sw config: one per single-mode training context.
+fn members(cfg: &Config) -> Result<Vec<SwMember>, TrainError> {
+    let tc = train_contexts(cfg)?
+        .ok_or_else(|| TrainError::Resume("sac-sw needs a finite context set with single-mode contexts".into()))?;
+    Ok(tc
         .ids
         .iter()
         .map(|&k| SwMember { context_id: k, mu: tc.set.single_mode(k).unwrap_or(f64::NAN), dir: format!("mode-{k}") })
-        .collect();
-    let manifest = SwManifest { members: members.clone() };
-    let config_path = out.join("config.toml");
-    std::fs::write(&config_path, cfg.raw.to_toml()).map_err(io(&config_path))?;
-    let cmd = out.join("command.txt");
-    std::fs::write(&cmd, format!("{}\n", opts.command_line)).map_err(io(&cmd))?;
+        .collect())
+}
+
+fn train_members(
+    cfg: &Config,
+    opts: &RunOptions,
+    on_progress: &mut dyn FnMut(usize, usize, Progress),
+) -> Result<Vec<TrainSummary>, TrainError> {
+    let out = &opts.out;
+    let members = members(cfg)?;
     let mut summaries = Vec::new();
     let n = members.len();
     for (i, m) in members.iter().enumerate() {
@@ -84,21 +138,22 @@ pub fn train_sw(
     }
     // Written last: a folder with sw.json is complete.
     let path = out.join(SW_FILE);
-    let text = serde_json::to_string_pretty(&manifest).unwrap_or_default();
+    let text = serde_json::to_string_pretty(&SwManifest { members }).unwrap_or_default();
     sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))?;
     Ok(summaries)
 }
 
 /// The index of the mode in `modes` closest to `mu`; ties (within rounding: 0.4 is as far
 /// from 0.3 as from 0.5) go to the earlier one.
-pub fn closest_mode(modes: &[f64], mu: f64) -> usize {
-    let mut best = 0;
-    for (i, m) in modes.iter().enumerate() {
-        if (m - mu).abs() < (modes[best] - mu).abs() - 1e-9 {
-            best = i;
+pub fn closest_mode(modes: impl IntoIterator<Item = f64>, mu: f64) -> usize {
+    let mut best = (0, f64::INFINITY);
+    for (i, m) in modes.into_iter().enumerate() {
+        let d = (m - mu).abs();
+        if d < best.1 - 1e-9 {
+            best = (i, d);
         }
     }
-    best
+    best.0
 }
 
 /// The deployed SAC-Sw policy.
@@ -131,8 +186,7 @@ impl SwPolicy {
     /// The member for the active mode `mu`: the closest training friction, ties to the
     /// earlier member.
     pub fn choose(&self, mu: f64) -> usize {
-        let modes: Vec<f64> = self.members.iter().map(|(m, _)| m.mu).collect();
-        closest_mode(&modes, mu)
+        closest_mode(self.members.iter().map(|(m, _)| m.mu), mu)
     }
 
     /// The deterministic action for `obs`, by the member the oracle mode in `info` selects
@@ -150,11 +204,11 @@ mod tests {
     #[test]
     fn the_closest_mode_acts_and_ties_go_to_the_earlier() {
         let modes = [1.0, 0.5, 0.3];
-        assert_eq!(closest_mode(&modes, 0.95), 0);
-        assert_eq!(closest_mode(&modes, 0.55), 1);
-        assert_eq!(closest_mode(&modes, 0.25), 2);
-        assert_eq!(closest_mode(&modes, 0.75), 0, "halfway between 1.0 and 0.5");
-        assert_eq!(closest_mode(&modes, 0.4), 1, "halfway between 0.5 and 0.3");
-        assert_eq!(closest_mode(&[0.3, 0.5], 0.4), 0);
+        assert_eq!(closest_mode(modes, 0.95), 0);
+        assert_eq!(closest_mode(modes, 0.55), 1);
+        assert_eq!(closest_mode(modes, 0.25), 2);
+        assert_eq!(closest_mode(modes, 0.75), 0, "halfway between 1.0 and 0.5");
+        assert_eq!(closest_mode(modes, 0.4), 1, "halfway between 0.5 and 0.3");
+        assert_eq!(closest_mode([0.3, 0.5], 0.4), 0);
     }
 }

@@ -51,12 +51,12 @@ pub fn moe_columns(experts: usize) -> Vec<String> {
 
 /// All columns of progress.csv for a config: with a curriculum, `curriculum/context` (the
 /// current episode's context id) and `curriculum/g_<id>` (each context's statistic G).
-pub fn progress_columns(cfg: &RawConfig) -> Vec<String> {
+pub fn progress_columns(cfg: &RawConfig, contexts: Option<&TrainContexts>) -> Vec<String> {
     let mut c: Vec<String> = PROGRESS_COLUMNS.iter().map(|s| s.to_string()).collect();
     if cfg.algo.is_moe() {
         c.extend(moe_columns(cfg.moe.experts));
     }
-    if let Ok(Some(tc)) = train_contexts(cfg) {
+    if let Some(tc) = contexts {
         c.push("curriculum/context".into());
         c.extend(tc.ids.iter().map(|k| format!("curriculum/g_{k}")));
     }
@@ -177,14 +177,40 @@ struct LoopState {
     replay_file: Option<String>,
     /// The last update's logged values.
     last_losses: Option<UpdateValues>,
-    /// The curriculum over the training contexts, the current episode's index into them, and
-    /// the stream that draws friction values within a context's ranges.
+    /// Present exactly when the run has training contexts.
     #[serde(default)]
-    curriculum: Option<Curriculum>,
-    #[serde(default)]
-    context: Option<usize>,
-    #[serde(default)]
-    contexts_rng: Option<Rng>,
+    schedule: Option<Schedule>,
+}
+
+/// How a run with training contexts picks them: the curriculum, the current episode's index
+/// into the training contexts, and the stream that draws friction values within a context's
+/// ranges.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Schedule {
+    curriculum: Curriculum,
+    context: usize,
+    rng: Rng,
+}
+
+impl Schedule {
+    /// A fresh schedule for run seed `seed` and the reset options of the first episode.
+    fn start(tc: &TrainContexts, cfg: &RawConfig, seed: u64) -> (Self, ResetOptions) {
+        let curriculum = Curriculum::new(cfg.train.curriculum, tc.ids.len(), seed::stream(seed, streams::CURRICULUM));
+        let mut s = Self { curriculum, context: 0, rng: seed::stream(seed, streams::CONTEXTS) };
+        let options = s.next(tc);
+        (s, options)
+    }
+
+    /// Records the finished episode's outcome.
+    fn finish(&mut self, ret: f64, len: usize) {
+        self.curriculum.update(self.context, ret, len);
+    }
+
+    /// Picks the next episode's context and returns its reset options.
+    fn next(&mut self, tc: &TrainContexts) -> ResetOptions {
+        self.context = self.curriculum.pick();
+        ResetOptions { context: Some(tc.set.draw(Some(tc.ids[self.context]), &mut self.rng)) }
+    }
 }
 
 /// The result of a training run.
@@ -232,8 +258,8 @@ struct Logs {
 }
 
 impl Logs {
-    fn create(out: &Path, cfg: &RawConfig, t_start: f64) -> Result<Self, TrainError> {
-        let columns = progress_columns(cfg);
+    fn create(out: &Path, cfg: &RawConfig, contexts: Option<&TrainContexts>, t_start: f64) -> Result<Self, TrainError> {
+        let columns = progress_columns(cfg, contexts);
         let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
         let monitor_header = format!("#{}", serde_json::json!({ "t_start": t_start, "env_id": cfg.env.name }));
         Ok(Self {
@@ -244,8 +270,13 @@ impl Logs {
     }
 
     /// Reopens the logs, cut back to the line counts recorded in the checkpoint.
-    fn resume(out: &Path, cfg: &RawConfig, st: &LoopState) -> Result<Self, TrainError> {
-        let columns = progress_columns(cfg);
+    fn resume(
+        out: &Path,
+        cfg: &RawConfig,
+        contexts: Option<&TrainContexts>,
+        st: &LoopState,
+    ) -> Result<Self, TrainError> {
+        let columns = progress_columns(cfg, contexts);
         let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
         Ok(Self {
             progress: CsvLog::resume(&out.join("progress.csv"), &columns, st.progress_lines).map_err(io(out))?,
@@ -265,28 +296,31 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
     if out.join(CHECKPOINT_FILE).exists() || out.join("progress.csv").exists() {
         return Err(TrainError::RunExists(out.display().to_string()));
     }
+    // Everything that can be wrong with the config fails here, before the run folder exists.
+    let contexts = train_contexts(&cfg)?;
+    let mut env = make_env(&cfg)?;
+    let eval_env = make_env(&cfg)?;
     std::fs::create_dir_all(&out).map_err(io(&out))?;
     crate::device::set_threads(opts.threads);
     tch::manual_seed(opts.seed as i64);
 
-    let mut env = make_env(&cfg)?;
-    let eval_env = make_env(&cfg)?;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
     let sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(opts.seed, streams::INIT), opts.device);
     let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
 
-    let contexts = train_contexts(&cfg)?;
-    let mut curriculum = contexts
-        .as_ref()
-        .map(|tc| Curriculum::new(cfg.train.curriculum, tc.ids.len(), seed::stream(opts.seed, streams::CURRICULUM)));
-    let mut contexts_rng = contexts.as_ref().map(|_| seed::stream(opts.seed, streams::CONTEXTS));
-    let (options, context) = next_context(contexts.as_ref(), curriculum.as_mut(), contexts_rng.as_mut());
+    let (schedule, options) = match &contexts {
+        Some(tc) => {
+            let (s, o) = Schedule::start(tc, &cfg, opts.seed);
+            (Some(s), o)
+        }
+        None => (None, ResetOptions::default()),
+    };
     let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
     let (obs, _) = env.reset(Some(first_seed), &options)?;
 
     write_run_files(&cfg, &opts)?;
     let t_start = unix_now();
-    let logs = Logs::create(&out, &cfg, t_start)?;
+    let logs = Logs::create(&out, &cfg, contexts.as_ref(), t_start)?;
     let st = LoopState {
         seed: opts.seed,
         steps: 0,
@@ -303,11 +337,9 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         eval_lines: logs.eval.lines(),
         replay_file: None,
         last_losses: None,
-        curriculum,
-        context,
-        contexts_rng,
+        schedule,
     };
-    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, t_start);
+    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, t_start);
     trainer.run(on_progress)
 }
 
@@ -336,6 +368,13 @@ pub fn resume(
         )));
     }
     crate::device::set_threads(opts.threads);
+    let contexts = train_contexts(&cfg)?;
+    if contexts.is_some() != st.schedule.is_some() {
+        return Err(TrainError::Resume(format!(
+            "{}: the checkpoint's curriculum state does not match the run's context set",
+            ckpt_path.display()
+        )));
+    }
     let mut env = make_env(&cfg)?;
     let eval_env = make_env(&cfg)?;
     env.load_state(&st.env)?;
@@ -370,32 +409,15 @@ pub fn resume(
             buffer.push(&o, &a, r, &n, t, u)?;
         }
     }
-    let logs = Logs::resume(&out, &cfg, &st)?;
+    let logs = Logs::resume(&out, &cfg, contexts.as_ref(), &st)?;
     // Record the continuation's command line beside the original.
     let cmd = out.join("command.txt");
     let mut text = std::fs::read_to_string(&cmd).unwrap_or_default();
     text.push_str(&format!("{}\n", opts.command_line));
     std::fs::write(&cmd, text).map_err(io(&cmd))?;
     st.env = serde_json::Value::Null;
-    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, unix_now());
+    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, unix_now());
     trainer.run(on_progress)
-}
-
-/// The reset options of the next episode: a context picked by the curriculum (values drawn
-/// from `rng`) when the run has training contexts, else the environment's own choice.
-fn next_context(
-    contexts: Option<&TrainContexts>,
-    curriculum: Option<&mut Curriculum>,
-    rng: Option<&mut Rng>,
-) -> (ResetOptions, Option<usize>) {
-    match (contexts, curriculum, rng) {
-        (Some(tc), Some(cur), Some(rng)) => {
-            let c = cur.pick();
-            let context = tc.set.draw(Some(tc.ids[c]), rng);
-            (ResetOptions { context: Some(context) }, Some(c))
-        }
-        _ => (ResetOptions::default(), None),
-    }
 }
 
 fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
@@ -429,10 +451,10 @@ impl Trainer {
         buffer: ReplayBuffer,
         st: LoopState,
         logs: Logs,
+        contexts: Option<TrainContexts>,
         t_start: f64,
     ) -> Self {
         let steps_at_start = st.steps;
-        let contexts = train_contexts(&cfg).ok().flatten();
         Self {
             contexts,
             cfg,
@@ -481,12 +503,13 @@ impl Trainer {
                     .row(&[Some(round6(ep.0)), Some(ep.1 as f64), Some(round6(t))])
                     .map_err(io(self.logs.monitor.path()))?;
                 self.st.monitor_lines = self.logs.monitor.lines();
-                if let (Some(cur), Some(c)) = (self.st.curriculum.as_mut(), self.st.context) {
-                    cur.update(c, ep.0, ep.1);
-                }
-                let (options, context) =
-                    next_context(self.contexts.as_ref(), self.st.curriculum.as_mut(), self.st.contexts_rng.as_mut());
-                self.st.context = context;
+                let options = match (self.st.schedule.as_mut(), &self.contexts) {
+                    (Some(schedule), Some(tc)) => {
+                        schedule.finish(ep.0, ep.1);
+                        schedule.next(tc)
+                    }
+                    _ => ResetOptions::default(),
+                };
                 self.st.obs = self.env.reset(None, &options)?.0;
             } else {
                 self.st.obs = step.obs;
@@ -573,8 +596,9 @@ impl Trainer {
             row.extend((0..experts).map(|e| moe.map(|m| m.1[e])));
             row.push(moe.map(|m| m.2));
         }
-        if let (Some(tc), Some(cur)) = (&self.contexts, &self.st.curriculum) {
-            row.push(self.st.context.map(|c| tc.ids[c] as f64));
+        if let (Some(tc), Some(schedule)) = (&self.contexts, &self.st.schedule) {
+            let cur = &schedule.curriculum;
+            row.push(Some(tc.ids[schedule.context] as f64));
             row.extend((0..cur.len()).map(|c| Some(cur.g(c)).filter(|g| !g.is_nan())));
         }
         self.logs.progress.row(&row).map_err(io(self.logs.progress.path()))

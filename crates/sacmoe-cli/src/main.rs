@@ -19,7 +19,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sacmoe_agent::device::{parse_device, set_threads};
 use sacmoe_agent::eval::eval_run;
 use sacmoe_agent::switching;
-use sacmoe_agent::train::{self, make_env, Progress, RunOptions};
+use sacmoe_agent::train::{self, Progress, RunOptions};
 use sacmoe_core::check::{all_passed, check_env, Outcome};
 use sacmoe_core::config::{Algo, RawConfig};
 use sacmoe_core::ResetOptions;
@@ -208,46 +208,21 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
     let mut sw_progress = |i: usize, n: usize, p: Progress| {
         on_progress(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
     };
-    let sw_config = |run: &PathBuf| -> Option<sacmoe_core::config::Config> {
-        let text = std::fs::read_to_string(run.join("config.toml")).ok()?;
-        let raw = RawConfig::from_toml(&text, "config.toml").ok()?;
-        (raw.algo == Algo::SacSw).then(|| raw.validate().ok()).flatten()
-    };
     let summaries = if let Some(run) = args.resume {
         let opts =
             RunOptions { out: run.clone(), seed: 0, device, threads: args.threads, command_line: command_line() };
-        match sw_config(&run) {
-            Some(mut cfg) => {
-                if let Some(steps) = args.steps {
-                    cfg.raw.train.steps = steps;
-                }
-                let seed = std::fs::read_to_string(run.join("seed.txt")).ok().and_then(|t| t.trim().parse().ok());
-                let opts = RunOptions { seed: seed.unwrap_or(0), ..opts };
-                switching::train_sw(cfg, opts, &mut sw_progress)
-                    .with_context(|| format!("resuming {}", run.display()))?
-            }
-            None => vec![train::resume(opts, args.steps, &mut on_progress)
-                .with_context(|| format!("resuming {}", run.display()))?],
-        }
+        let resumed = if switching::sw_config(&run).is_some() {
+            switching::resume_sw(opts, args.steps, &mut sw_progress)
+        } else {
+            train::resume(opts, args.steps, &mut on_progress).map(|s| vec![s])
+        };
+        resumed.with_context(|| format!("resuming {}", run.display()))?
     } else {
         let out = args.out.clone().context("--out is required")?;
         let cfg = build_config(&args)?;
-        make_env(&cfg)?; // fail on a bad env name or context set before creating the run folder
-        train::train_contexts(&cfg)?;
-        let opts = RunOptions {
-            out: out.clone(),
-            seed: args.seed,
-            device,
-            threads: args.threads,
-            command_line: command_line(),
-        };
+        let opts = RunOptions { out, seed: args.seed, device, threads: args.threads, command_line: command_line() };
+        // Both check the config before they create the run folder.
         if cfg.algo == Algo::SacSw {
-            if out.join(switching::SW_FILE).exists() {
-                bail!("run folder {} already holds a run; continue it with `sacmoe train --resume {0}`", out.display());
-            }
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            std::fs::write(out.join("seed.txt"), format!("{}\n", args.seed))
-                .with_context(|| format!("writing {}", out.display()))?;
             switching::train_sw(cfg, opts, &mut sw_progress)?
         } else {
             vec![train::train(cfg, opts, &mut on_progress)?]

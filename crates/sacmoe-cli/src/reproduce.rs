@@ -168,7 +168,11 @@ fn run_train(cfg: Config, dir: &Path, seed: u64, device: tch::Device, report: &m
         let mut sw = |i: usize, n: usize, p: Progress| {
             report(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
         };
-        switching::train_sw(cfg, opts, &mut sw)?;
+        if switching::sw_config(dir).is_some() {
+            switching::resume_sw(opts, Some(steps), &mut sw)?;
+        } else {
+            switching::train_sw(cfg, opts, &mut sw)?;
+        }
     } else if dir.join(train::CHECKPOINT_FILE).exists() {
         match train::resume(opts, Some(steps), report) {
             Ok(_) => {}
