@@ -38,25 +38,8 @@ pub fn evaluate(
     seed_base: u64,
     options: &ResetOptions,
 ) -> Result<EvalResult, EnvError> {
-    let mut returns = Vec::with_capacity(episodes);
-    let mut lengths = Vec::with_capacity(episodes);
-    for i in 0..episodes {
-        let (mut obs, _) = env.reset(Some(seed_base.wrapping_add(i as u64)), options)?;
-        let (mut ret, mut len) = (0.0, 0usize);
-        loop {
-            let a = env.action_space().unscale(&policy(&obs));
-            let step = env.step(&a)?;
-            ret += step.reward;
-            len += 1;
-            if step.done() {
-                break;
-            }
-            obs = step.obs;
-        }
-        returns.push(ret);
-        lengths.push(len);
-    }
-    Ok(EvalResult::from_episodes(returns, lengths))
+    let eps = run_episodes(env, &mut |obs, _| policy(obs), episodes, seed_base, &|_| options.clone())?;
+    Ok(EvalResult::from_episodes(eps.iter().map(|e| e.ret).collect(), eps.iter().map(|e| e.len).collect()))
 }
 
 /// One evaluation episode: its context, return, length and the environment's metrics.
@@ -79,10 +62,21 @@ pub fn evaluate_episodes(
     seed_base: u64,
     contexts: Option<&ContextSet>,
 ) -> Result<Vec<EpisodeOutcome>, EnvError> {
+    let options = |i: usize| ResetOptions { context: contexts.map(|set| set.episode_context(seed_base, i)) };
+    run_episodes(env, policy, episodes, seed_base, &options)
+}
+
+/// The evaluation loop: episode `i` from `reset(seed_base + i, options(i))` to its end.
+fn run_episodes(
+    env: &mut dyn Env,
+    policy: &mut dyn FnMut(&[f32], &Info) -> Vec<f32>,
+    episodes: usize,
+    seed_base: u64,
+    options: &dyn Fn(usize) -> ResetOptions,
+) -> Result<Vec<EpisodeOutcome>, EnvError> {
     let mut out = Vec::with_capacity(episodes);
     for i in 0..episodes {
-        let options = ResetOptions { context: contexts.map(|set| set.episode_context(seed_base, i)) };
-        let (mut obs, mut info) = env.reset(Some(seed_base.wrapping_add(i as u64)), &options)?;
+        let (mut obs, mut info) = env.reset(Some(seed_base.wrapping_add(i as u64)), &options(i))?;
         let context_id = info.context_id;
         let (mut ret, mut len) = (0.0, 0usize);
         loop {

@@ -348,13 +348,7 @@ fn cmd_eval(args: EvalArgs) -> Result<ExitCode> {
             res.mean_length
         );
         if res.metrics.contains_key("laps") {
-            println!(
-                "  laps {:.2} | lap time {:.1} s | crash rate {:.2} | progress {:.2} laps   (mean ± 95% CI)",
-                res.metric("laps"),
-                res.metric("lap_time"),
-                res.metric("crashed"),
-                res.metric("progress_laps")
-            );
+            println!("  {}   (mean ± 95% CI)", race::RaceSummary::of(&res).line());
         }
     }
     Ok(ExitCode::SUCCESS)

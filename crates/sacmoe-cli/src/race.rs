@@ -12,12 +12,12 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use sacmoe_agent::device::set_threads;
+use sacmoe_agent::eval::{EpisodeOutcome, EvalSummary};
 use sacmoe_agent::train::{eval_seed_base, load_agent};
 use sacmoe_core::config::{EnvConfig, RacetrackObservation, RacetrackOptions};
 use sacmoe_core::stats::MeanCi;
 use sacmoe_core::Env;
-use sacmoe_envs::contexts::ContextSet;
-use sacmoe_envs::racetrack::driver::{run_episode, DriveEpisode, Driver};
+use sacmoe_envs::racetrack::driver::{drive_episode, run_episode, Driver};
 use sacmoe_envs::racetrack::{Racetrack, TrackId};
 
 use crate::bench::{ensure_python_packages, peak_rss_mib, python};
@@ -75,20 +75,15 @@ pub struct RaceSummary {
 }
 
 impl RaceSummary {
-    pub fn of(eps: &[DriveEpisode]) -> Self {
-        let col = |f: &dyn Fn(&DriveEpisode) -> f64| eps.iter().map(f).collect::<Vec<_>>();
-        let lap_times: Vec<f64> = eps
-            .iter()
-            .filter(|e| !e.lap_times.is_empty())
-            .map(|e| e.lap_times.iter().sum::<f64>() / e.lap_times.len() as f64)
-            .collect();
+    /// The racetrack's metrics of an evaluation summary.
+    pub fn of(res: &EvalSummary) -> Self {
         Self {
-            episodes: eps.len(),
-            laps: MeanCi::of(&col(&|e| e.laps as f64)),
-            progress_laps: MeanCi::of(&col(&|e| e.progress_laps)),
-            lap_time: MeanCi::of(&lap_times),
-            crash_rate: MeanCi::of(&col(&|e| if e.crashed { 1.0 } else { 0.0 })),
-            ret: MeanCi::of(&col(&|e| e.ret)),
+            episodes: res.episodes,
+            laps: res.metric("laps"),
+            progress_laps: res.metric("progress_laps"),
+            lap_time: res.metric("lap_time"),
+            crash_rate: res.metric("crashed"),
+            ret: res.ret,
         }
     }
 
@@ -100,24 +95,6 @@ impl RaceSummary {
     }
 }
 
-/// Episodes `0..n` of `set` under evaluation seed `seed`, each with `act`.
-fn run_set(
-    env: &mut Racetrack,
-    set: &ContextSet,
-    n: usize,
-    seed: u64,
-    act: &mut dyn FnMut(&Racetrack, &[f32]) -> [f32; 2],
-    on_start: &mut dyn FnMut(),
-) -> Result<Vec<DriveEpisode>> {
-    let base = eval_seed_base(seed);
-    (0..n)
-        .map(|i| {
-            on_start();
-            Ok(run_episode(env, base.wrapping_add(i as u64), Some(set.episode_context(base, i)), act)?)
-        })
-        .collect()
-}
-
 pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
@@ -127,11 +104,21 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     }
     let mut env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
     let set = env.contexts().clone();
-    let driver = std::cell::RefCell::new(Driver::new(&env, a.assumed_mu));
-    let eps = run_set(&mut env, &set, a.episodes, a.seed, &mut |e, _| driver.borrow_mut().act(e), &mut || {
-        driver.borrow_mut().reset()
-    })?;
-    let summary = RaceSummary::of(&eps);
+    let mut driver = Driver::new(&env, a.assumed_mu);
+    // The evaluation episodes of `eval`: the same contexts and starts for every policy.
+    let base = eval_seed_base(a.seed);
+    let (mut eps, mut outcomes) = (Vec::new(), Vec::new());
+    for i in 0..a.episodes {
+        let ep = drive_episode(&mut env, &mut driver, base.wrapping_add(i as u64), Some(set.episode_context(base, i)))?;
+        outcomes.push(EpisodeOutcome {
+            context_id: Some(ep.context_id),
+            ret: ep.ret,
+            len: ep.steps,
+            metrics: env.episode_metrics(),
+        });
+        eps.push(ep);
+    }
+    let summary = RaceSummary::of(&EvalSummary::new(Some(set.name().to_string()), outcomes));
     if a.json {
         let out = json!({
             "env": a.env, "contexts": set.name(), "assumed_mu": a.assumed_mu, "seed": a.seed,
