@@ -18,7 +18,7 @@ use sacmoe_core::Env;
 use sacmoe_envs::racetrack::driver::run_episode;
 use sacmoe_envs::racetrack::Racetrack;
 
-use crate::render::{init_fonts, track_png, Trace};
+use crate::render::{draw_error, init_fonts, series_legend, track_png, Trace};
 
 #[derive(clap::Args)]
 pub struct AnalyzeArgs {
@@ -194,7 +194,7 @@ fn expert_color(e: usize) -> RGBColor {
 fn activation_png(out: &std::path::Path, bars: &[(f64, Vec<f64>)], experts: usize, set: &str) -> Result<()> {
     init_fonts();
     let root = BitMapBackend::new(out, (900, 520)).into_drawing_area();
-    let err = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {} failed: {e}", out.display());
+    let err = draw_error(out);
     root.fill(&WHITE).map_err(err)?;
     let n = bars.len().max(1) as f64;
     let mut chart = ChartBuilder::on(&root)
@@ -234,14 +234,7 @@ fn activation_png(out: &std::path::Path, bars: &[(f64, Vec<f64>)], experts: usiz
             .label(format!("expert {e}"))
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
+    series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present().map_err(err)?;
     Ok(())
 }

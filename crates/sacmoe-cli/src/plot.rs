@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use sacmoe_core::logs::read_csv;
 use sacmoe_core::stats::MeanCi;
 
-use crate::render::init_fonts;
+use crate::render::{draw_error, init_fonts, series_legend};
 
 #[derive(clap::Args)]
 pub struct PlotArgs {
@@ -113,7 +113,7 @@ pub fn draw(out: &Path, curves: &[Curve], metric: &str) -> Result<()> {
     }
     let pad = ((y1 - y0) * 0.05).max(1e-6);
     let root = BitMapBackend::new(out, (900, 560)).into_drawing_area();
-    let err = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {} failed: {e}", out.display());
+    let err = draw_error(out);
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(format!("{metric} (mean and 95% CI over seeds)"), ("sans-serif", 20))
@@ -144,14 +144,7 @@ pub fn draw(out: &Path, curves: &[Curve], metric: &str) -> Result<()> {
             .label(format!("{} ({} seed{})", c.label, c.seeds, if c.seeds == 1 { "" } else { "s" }))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
+    series_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(err)?;
     Ok(())
 }

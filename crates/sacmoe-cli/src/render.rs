@@ -80,7 +80,32 @@ fn frame(track: &Track, width: u32) -> ((f64, f64), (f64, f64), (u32, u32)) {
     (xr, yr, (width, height))
 }
 
-type Chart<'a, DB> =
+/// Maps plotters' errors to one that names the file being drawn.
+pub fn draw_error<E: std::error::Error + Send + Sync>(
+    out: &Path,
+) -> impl Fn(DrawingAreaErrorKind<E>) -> anyhow::Error + Copy + '_ {
+    move |e| anyhow!("drawing {} failed: {e}", out.display())
+}
+
+/// Draws the legend of the series labelled so far, framed on a translucent white box.
+pub fn series_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    position: SeriesLabelPosition,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("drawing the legend failed: {e}"))
+}
+
+pub type Chart<'a, DB> =
     ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
 
 fn draw_road<DB: DrawingBackend>(chart: &mut Chart<'_, DB>, track: &Track, segments: &[Segment]) -> Result<()>
@@ -155,7 +180,7 @@ pub fn track_png(out: &Path, track: &Track, segments: &[Segment], title: &str, t
     let (xr, yr, size) = frame(track, 1100);
     {
         let root = BitMapBackend::new(out, size).into_drawing_area();
-        let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing {} failed: {e}", out.display());
+        let err = draw_error(out);
         root.fill(&WHITE).map_err(err)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
@@ -197,14 +222,7 @@ pub fn track_png(out: &Path, track: &Track, segments: &[Segment], title: &str, t
             }
         }
         if !traces.is_empty() {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(err)?;
+            series_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         }
         draw_legend(&root, size.0)?;
         root.present().map_err(err)?;
@@ -229,7 +247,7 @@ pub fn episode_gif(
         let root = BitMapBackend::gif(out, size, frame_ms)
             .with_context(|| format!("cannot create {}", out.display()))?
             .into_drawing_area();
-        let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing {} failed: {e}", out.display());
+        let err = draw_error(out);
         for k in 0..path.len() {
             root.fill(&WHITE).map_err(err)?;
             let mut chart = ChartBuilder::on(&root)

@@ -111,10 +111,9 @@ fn table_path(table: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/tables")).join(name)
 }
 
-fn cell_config(spec_dir: &Path, spec: &TableSpec, cell: &CellSpec, preset: &Preset) -> Result<Config> {
-    let base = spec_dir.join(&spec.base);
-    let text = std::fs::read_to_string(&base).with_context(|| format!("reading {}", base.display()))?;
-    let raw = RawConfig::from_toml(&text, &base.display().to_string())?;
+/// A cell's config: the table's base config with the cell's algo, curriculum and overrides
+/// and the preset's budget and overrides.
+fn cell_config(base: &RawConfig, cell: &CellSpec, preset: &Preset) -> Result<Config> {
     let mut sets = vec![
         format!("algo={:?}", cell.algo),
         format!("train.curriculum={:?}", cell.curriculum),
@@ -122,7 +121,7 @@ fn cell_config(spec_dir: &Path, spec: &TableSpec, cell: &CellSpec, preset: &Pres
     ];
     sets.extend(preset.set.iter().cloned());
     sets.extend(cell.set.iter().cloned());
-    let cfg = raw.with_overrides(&sets).with_context(|| format!("cell {}", cell.name))?.validate()?;
+    let cfg = base.with_overrides(&sets).with_context(|| format!("cell {}", cell.name))?.validate()?;
     Ok(cfg)
 }
 
@@ -212,9 +211,11 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     })?;
     let spec_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
+    let base_path = spec_dir.join(&spec.base);
+    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
+    let base = RawConfig::from_toml(&text, &base_path.display().to_string())?;
     // Every cell's config, checked before anything runs.
-    let configs: Vec<Config> =
-        spec.cell.iter().map(|c| cell_config(&spec_dir, &spec, c, &preset)).collect::<Result<_>>()?;
+    let configs: Vec<Config> = spec.cell.iter().map(|c| cell_config(&base, c, &preset)).collect::<Result<_>>()?;
     for (cfg, cell) in configs.iter().zip(&spec.cell) {
         train::make_env(cfg).with_context(|| format!("cell {}", cell.name))?;
         train::train_contexts(cfg).with_context(|| format!("cell {}", cell.name))?;
@@ -391,8 +392,7 @@ fn run_jobs(
                                 }
                             })
                         }
-                        Job::Eval { cell, seed, set, run, file } => {
-                            let _ = (cell, seed);
+                        Job::Eval { set, run, file, .. } => {
                             bar.set_length(1);
                             eval_one(spec, &run, set, eval_episodes, device, &file)
                         }

@@ -122,6 +122,17 @@ fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// A short training on Track 1 with the state observation and one evaluation episode, plus
+/// the `--set` overrides in `sets`.
+fn racetrack_train(out: &Path, algo: &str, steps: &str, sets: &[&str]) -> Output {
+    let mut args = vec!["train", "--env", "racetrack-track1", "--algo", algo, "--steps", steps, "--out"];
+    args.push(out.to_str().unwrap());
+    for set in ["env.racetrack.observation=\"state\"", "train.eval_episodes=1"].iter().chain(sets) {
+        args.extend(["--set", set]);
+    }
+    sacmoe(&args)
+}
+
 /// A PNG's signature and IHDR size.
 fn png_size(path: &Path) -> (u32, u32) {
     let bytes = std::fs::read(path).unwrap();
@@ -222,25 +233,7 @@ fn check_env_passes_on_both_racetracks() {
 fn sac_sw_trains_its_members_and_evaluates_on_a_context_set() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("sw");
-    let o = sacmoe(&[
-        "train",
-        "--env",
-        "racetrack-track1",
-        "--algo",
-        "sac-sw",
-        "--steps",
-        "200",
-        "--out",
-        run.to_str().unwrap(),
-        "--set",
-        "env.racetrack.observation=\"state\"",
-        "--set",
-        "sac.actor_hidden=[16]",
-        "--set",
-        "sac.critic_hidden=[16]",
-        "--set",
-        "train.eval_episodes=1",
-    ]);
+    let o = racetrack_train(&run, "sac-sw", "200", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);
     assert!(o.status.success(), "{}", stderr(&o));
     for k in 0..3 {
         assert!(run.join(format!("mode-{k}/checkpoint.ckpt")).exists(), "member {k}");
@@ -391,31 +384,18 @@ fn plot_draws_mean_and_ci_over_seed_folders() {
 fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("moe");
-    let o = sacmoe(&[
-        "train",
-        "--env",
-        "racetrack-track1",
-        "--algo",
+    let o = racetrack_train(
+        &run,
         "sac-moe",
-        "--steps",
         "200",
-        "--out",
-        run.to_str().unwrap(),
-        "--set",
-        "env.racetrack.observation=\"state\"",
-        "--set",
-        "moe.tokens=4",
-        "--set",
-        "moe.token_dim=8",
-        "--set",
-        "moe.expert_hidden=16",
-        "--set",
-        "moe.encoder_hidden=[32]",
-        "--set",
-        "sac.critic_hidden=[32]",
-        "--set",
-        "train.eval_episodes=1",
-    ]);
+        &[
+            "moe.tokens=4",
+            "moe.token_dim=8",
+            "moe.expert_hidden=16",
+            "moe.encoder_hidden=[32]",
+            "sac.critic_hidden=[32]",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let figs = dir.path().join("figs");
     let o = sacmoe(&[
@@ -446,23 +426,7 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     assert!(std::fs::read_to_string(figs.join("traces.csv")).unwrap().lines().count() > 3);
     // An MLP run has no router.
     let sac = dir.path().join("sac");
-    let o = sacmoe(&[
-        "train",
-        "--env",
-        "racetrack-track1",
-        "--steps",
-        "150",
-        "--out",
-        sac.to_str().unwrap(),
-        "--set",
-        "env.racetrack.observation=\"state\"",
-        "--set",
-        "sac.actor_hidden=[16]",
-        "--set",
-        "sac.critic_hidden=[16]",
-        "--set",
-        "train.eval_episodes=1",
-    ]);
+    let o = racetrack_train(&sac, "sac", "150", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_clean_error(
         &sacmoe(&["analyze", "--run", sac.to_str().unwrap(), "--out", figs.to_str().unwrap()]),

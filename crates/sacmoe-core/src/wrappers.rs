@@ -25,6 +25,9 @@ macro_rules! delegate_spaces {
         fn observation_space(&self) -> &BoxSpace {
             self.env.observation_space()
         }
+        delegate_spaces!(except_observation);
+    };
+    (except_observation) => {
         fn action_space(&self) -> &BoxSpace {
             self.env.action_space()
         }
@@ -33,6 +36,21 @@ macro_rules! delegate_spaces {
         }
         fn episode_metrics(&self) -> Vec<(String, f64)> {
             self.env.episode_metrics()
+        }
+    };
+}
+
+/// For wrappers without state of their own: the limit and the saved state are the inner env's.
+macro_rules! delegate_state {
+    () => {
+        fn max_episode_steps(&self) -> Option<usize> {
+            self.env.max_episode_steps()
+        }
+        fn save_state(&self) -> serde_json::Value {
+            self.env.save_state()
+        }
+        fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+            self.env.load_state(state)
         }
     };
 }
@@ -122,15 +140,8 @@ impl<E: Env> Env for ModeObservation<E> {
     fn observation_space(&self) -> &BoxSpace {
         &self.space
     }
-    fn action_space(&self) -> &BoxSpace {
-        self.env.action_space()
-    }
-    fn reward_terms(&self) -> &[&'static str] {
-        self.env.reward_terms()
-    }
-    fn episode_metrics(&self) -> Vec<(String, f64)> {
-        self.env.episode_metrics()
-    }
+    delegate_spaces!(except_observation);
+    delegate_state!();
     fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
         let (mut obs, info) = self.env.reset(seed, options)?;
         Self::extend(&mut obs, &info)?;
@@ -140,15 +151,6 @@ impl<E: Env> Env for ModeObservation<E> {
         let mut step = self.env.step(action)?;
         Self::extend(&mut step.obs, &step.info)?;
         Ok(step)
-    }
-    fn max_episode_steps(&self) -> Option<usize> {
-        self.env.max_episode_steps()
-    }
-    fn save_state(&self) -> serde_json::Value {
-        self.env.save_state()
-    }
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
-        self.env.load_state(state)
     }
 }
 
@@ -195,15 +197,7 @@ impl<E: Env> Env for FiniteCheck<E> {
         }
         Ok(step)
     }
-    fn max_episode_steps(&self) -> Option<usize> {
-        self.env.max_episode_steps()
-    }
-    fn save_state(&self) -> serde_json::Value {
-        self.env.save_state()
-    }
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
-        self.env.load_state(state)
-    }
+    delegate_state!();
 }
 
 /// Truncates an episode after exactly `limit` steps (unless it terminated on that step).
