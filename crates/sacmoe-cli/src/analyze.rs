@@ -2,9 +2,11 @@
 //! racetrack run (SPEC §7, P3). Rolls the policy out over the context set (deterministic
 //! actions, the evaluation episodes every policy meets) and writes, with the numbers behind
 //! each figure as CSV: (a) the fraction of token activations per expert for each friction
-//! value under the car (`expert_activation.png/.csv`, fractions sum to 1 per friction), (c)
-//! per-step traces of friction, lateral offset and speed (`traces.csv`), (d) the first
-//! episode's trajectory coloured by the dominant expert (`trajectory_experts.png`).
+//! value under the car (`expert_activation.png/.csv`, fractions sum to 1 per friction), (b) a
+//! t-SNE of the visited observations coloured by friction and by dominant expert
+//! (`tsne.png/.csv`), (c) per-step traces of friction, lateral offset and speed
+//! (`traces.png/.csv`), (d) the first episode's trajectory coloured by the dominant expert
+//! (`trajectory_experts.png`).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -39,6 +41,13 @@ pub struct AnalyzeArgs {
     /// Folder for the figures and CSV files.
     #[arg(long)]
     out: PathBuf,
+    /// Visited states embedded by the t-SNE (evenly spaced over the rollouts; exact t-SNE,
+    /// quadratic in this number).
+    #[arg(long, default_value_t = 800)]
+    tsne_points: usize,
+    /// Episodes drawn in traces.png (traces.csv has them all).
+    #[arg(long, default_value_t = 4)]
+    trace_episodes: usize,
 }
 
 /// One step of a rollout: the observation acted on, the friction under the car, its lateral
@@ -149,6 +158,21 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         tr.push_str(&format!("{},{},{},{},{},{d}\n", v.episode, v.step, v.mu, v.lateral, v.speed));
     }
     sacmoe_core::logs::write_atomic(&a.out.join("traces.csv"), tr.as_bytes())?;
+    traces_png(&a.out.join("traces.png"), &visits, a.trace_episodes, set.name())?;
+
+    // (b) t-SNE of the visited observations.
+    let picked: Vec<usize> = spread(visits.len(), a.tsne_points);
+    let obs: Vec<&[f32]> = picked.iter().map(|&i| visits[i].obs.as_slice()).collect();
+    let embedding = tsne(&obs, a.seed)?;
+    let mut ts = String::from("episode,step,friction,dominant_expert,tsne_x,tsne_y\n");
+    let mut points = Vec::new();
+    for (k, &i) in picked.iter().enumerate() {
+        let (v, [x, y]) = (&visits[i], embedding[k]);
+        ts.push_str(&format!("{},{},{},{},{x},{y}\n", v.episode, v.step, v.mu, dominant[i]));
+        points.push((x, y, v.mu, dominant[i]));
+    }
+    sacmoe_core::logs::write_atomic(&a.out.join("tsne.csv"), ts.as_bytes())?;
+    tsne_png(&a.out.join("tsne.png"), &points, experts, set.name())?;
 
     // (d) the first episode coloured by the dominant expert: one trace per expert.
     let ctx = first_ctx.context("no episode ran")?;
@@ -175,8 +199,8 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         &traces,
     )?;
     println!(
-        "analyzed {} steps of {} episodes on {}: {} friction values; wrote expert_activation.png/.csv, traces.csv, \
-         trajectory_experts.png in {}",
+        "analyzed {} steps of {} episodes on {}: {} friction values; wrote expert_activation.png/.csv, tsne.png/.csv, \
+         traces.png/.csv, trajectory_experts.png in {}",
         visits.len(),
         a.episodes,
         set.name(),
@@ -235,6 +259,161 @@ fn activation_png(out: &std::path::Path, bars: &[(f64, Vec<f64>)], experts: usiz
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled()));
     }
     series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// `want` indices evenly spread over `0..n` (all of them when `n <= want`).
+fn spread(n: usize, want: usize) -> Vec<usize> {
+    if n <= want {
+        return (0..n).collect();
+    }
+    (0..want).map(|k| k * n / want).collect()
+}
+
+/// A 2-D exact t-SNE (bhtsne) of `obs`, each dimension standardised first; seeded from
+/// `seed` (a small Gaussian start, as scikit-learn's) and run on one thread, so the same run
+/// and seed give the same picture.
+fn tsne(obs: &[&[f32]], seed: u64) -> Result<Vec<[f64; 2]>> {
+    use rand::Rng as _;
+    let n = obs.len();
+    if n < 8 {
+        bail!("only {n} visited states: too few for a t-SNE (run more --episodes)");
+    }
+    let dim = obs[0].len();
+    let mut mean = vec![0.0f64; dim];
+    let mut var = vec![0.0f64; dim];
+    for o in obs {
+        for (j, &v) in o.iter().enumerate() {
+            mean[j] += f64::from(v) / n as f64;
+        }
+    }
+    for o in obs {
+        for (j, &v) in o.iter().enumerate() {
+            var[j] += (f64::from(v) - mean[j]).powi(2) / n as f64;
+        }
+    }
+    let scaled: Vec<Vec<f64>> = obs
+        .iter()
+        .map(|o| o.iter().enumerate().map(|(j, &v)| (f64::from(v) - mean[j]) / var[j].sqrt().max(1e-8)).collect())
+        .collect();
+    let rows: Vec<&[f64]> = scaled.iter().map(|r| r.as_slice()).collect();
+    let mut rng = sacmoe_core::seed::stream(seed, "tsne");
+    // Box-Muller normals with std 1e-4 as the start.
+    let init: Vec<f64> = (0..2 * n)
+        .map(|_| {
+            let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random());
+            1e-4 * (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        })
+        .collect();
+    let perplexity = 30.0f64.min(((n - 1) / 3) as f64).max(1.0);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("starting the t-SNE thread")?;
+    let flat = pool.install(|| {
+        bhtsne::tSNE::<f64, &[f64], 2>::new(&rows)
+            .perplexity(perplexity)
+            .epochs(1000)
+            .initial_embedding(init)
+            .exact(|a, b| a.iter().zip(b.iter()).map(|(x, y)| (x - y).powi(2)).sum())
+            .embedding()
+    });
+    Ok(flat.chunks(2).map(|c| [c[0], c[1]]).collect())
+}
+
+fn tsne_png(out: &std::path::Path, points: &[(f64, f64, f64, usize)], experts: usize, set: &str) -> Result<()> {
+    init_fonts();
+    let err = draw_error(out);
+    let root = BitMapBackend::new(out, (1200, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (x0, x1, y0, y1) =
+        points.iter().fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |(a, b, c, d), p| {
+            (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1))
+        });
+    let (px, py) = (((x1 - x0) * 0.05).max(1e-6), ((y1 - y0) * 0.05).max(1e-6));
+    let (left, right) = root.split_horizontally(600);
+    for (panel, by_expert) in [(&left, false), (&right, true)] {
+        let caption = if by_expert {
+            "t-SNE of visited states, by dominant expert"
+        } else {
+            "t-SNE of visited states, by friction"
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{caption} ({set})"), ("sans-serif", 16))
+            .margin(10)
+            .build_cartesian_2d((x0 - px)..(x1 + px), (y0 - py)..(y1 + py))
+            .map_err(err)?;
+        chart.configure_mesh().disable_mesh().disable_axes().draw().map_err(err)?;
+        if by_expert {
+            for e in 0..experts {
+                let color = expert_color(e);
+                chart
+                    .draw_series(points.iter().filter(|p| p.3 == e).map(|p| Circle::new((p.0, p.1), 3, color.filled())))
+                    .map_err(err)?
+                    .label(format!("expert {e}"))
+                    .legend(move |(x, y)| Circle::new((x + 6, y), 4, color.filled()));
+            }
+        } else {
+            chart
+                .draw_series(
+                    points.iter().map(|p| Circle::new((p.0, p.1), 3, crate::render::friction_color(p.2).filled())),
+                )
+                .map_err(err)?;
+            for (mu, label) in [(0.3, "low (0.25-0.35)"), (0.52, "medium (0.45-0.60)"), (0.9, "high (0.80-1.00)")] {
+                let color = crate::render::friction_color(mu);
+                chart
+                    .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())
+                    .map_err(err)?
+                    .label(format!("friction {label}"))
+                    .legend(move |(x, y)| Circle::new((x + 6, y), 4, color.filled()));
+            }
+        }
+        series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Friction, lateral offset and speed over the steps of the first `episodes` episodes (one
+/// colour per episode, so per context).
+fn traces_png(out: &std::path::Path, visits: &[Visit], episodes: usize, set: &str) -> Result<()> {
+    init_fonts();
+    let err = draw_error(out);
+    let root = BitMapBackend::new(out, (900, 820)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(&format!("Per-context traces ({set})"), ("sans-serif", 20)).map_err(err)?;
+    let shown: Vec<&Visit> = visits.iter().filter(|v| v.episode < episodes).collect();
+    let steps = shown.iter().map(|v| v.step).max().unwrap_or(1).max(1) as f64;
+    let panels = root.split_evenly((3, 1));
+    let quantities: [(&str, fn(&Visit) -> f64); 3] =
+        [("friction under the car", |v| v.mu), ("lateral offset (m)", |v| v.lateral), ("speed (m/s)", |v| v.speed)];
+    for (panel, (name, f)) in panels.iter().zip(quantities) {
+        let (lo, hi) =
+            shown.iter().map(|v| f(v)).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+        if !lo.is_finite() {
+            bail!("no steps to trace");
+        }
+        let pad = ((hi - lo) * 0.08).max(0.05);
+        let mut chart = ChartBuilder::on(panel)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..steps, (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        chart.configure_mesh().x_desc("step").y_desc(name).label_style(("sans-serif", 13)).draw().map_err(err)?;
+        for ep in 0..episodes {
+            let color = expert_color(ep + 5);
+            let pts: Vec<(f64, f64)> =
+                shown.iter().filter(|v| v.episode == ep).map(|v| (v.step as f64, f(v))).collect();
+            if pts.is_empty() {
+                continue;
+            }
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(err)?
+                .label(format!("episode {ep}"))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+        }
+        series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+    }
     root.present().map_err(err)?;
     Ok(())
 }

@@ -3,6 +3,7 @@
 
 mod analyze;
 mod bench;
+mod example;
 mod plot;
 mod race;
 mod render;
@@ -53,7 +54,7 @@ enum Command {
     Eval(EvalArgs),
     /// Check that an environment keeps the API's promises (spaces, seeding, reward terms, limits).
     CheckEnv {
-        /// Environment name (pendulum, identity, racetrack-track1, racetrack-track2).
+        /// Environment name (pendulum, identity, racetrack-track1, racetrack-track2, bicycle, bicycle-mode1, bicycle-mode2).
         #[arg(long)]
         env: String,
     },
@@ -81,7 +82,7 @@ enum Command {
 
 #[derive(clap::Args)]
 struct TrainArgs {
-    /// Environment name (pendulum, identity); overrides env.name of the config.
+    /// Environment name (pendulum, racetrack-track1, bicycle, ...: see check-env --help); overrides env.name of the config.
     #[arg(long)]
     env: Option<String>,
     /// Algorithm (sac, sac-moe, sac-uptrue, sac-sm, sac-sw); overrides algo of the config.

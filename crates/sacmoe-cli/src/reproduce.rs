@@ -29,20 +29,26 @@ const EVAL_SEED: u64 = 0;
 #[derive(clap::Args)]
 pub struct ReproduceArgs {
     /// Table number (1, 2) or a table file (configs/tables/*.toml).
+    #[arg(long, required_unless_present = "example", conflicts_with = "example")]
+    table: Option<String>,
+    /// An example of the paper instead of a table: `switching` (Example 2, Figure 3: pi_1,
+    /// pi_2, pi_opt and the switching policy pi_sw on the perturbed bicycle), or a file
+    /// (configs/examples/*.toml).
     #[arg(long)]
-    table: String,
-    /// Budget: smoke (minutes), quick (about 90 minutes on 2 cores with 3 seeds), paper.
+    example: Option<String>,
+    /// Budget: smoke (minutes), quick (about 90 minutes on 2 cores with 3 seeds for a table),
+    /// paper.
     #[arg(long, default_value = "quick")]
-    preset: String,
+    pub preset: String,
     /// Seeds per cell (0..N).
     #[arg(long, default_value_t = 3)]
-    seeds: u64,
-    /// Output folder (runs, evaluations, tables); rerun the same command to continue.
+    pub seeds: u64,
+    /// Output folder (runs, evaluations, tables, figures); rerun the same command to continue.
     #[arg(long)]
-    out: PathBuf,
+    pub out: PathBuf,
     /// Trainings and evaluations run at once (each on one thread).
     #[arg(long, default_value_t = 1)]
-    jobs: usize,
+    pub jobs: usize,
     #[arg(long, default_value = "cpu")]
     device: String,
 }
@@ -81,34 +87,35 @@ struct CellSpec {
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Preset {
-    steps: usize,
-    eval_episodes: usize,
+pub(crate) struct Preset {
+    pub steps: usize,
+    pub eval_episodes: usize,
     #[serde(default)]
-    set: Vec<String>,
+    pub set: Vec<String>,
 }
 
 /// Written into a run folder when its training is complete.
 #[derive(Debug, Serialize, Deserialize)]
-struct Finished {
+pub(crate) struct Finished {
     steps: usize,
-    wall_s: f64,
+    pub wall_s: f64,
 }
 
 const FINISHED: &str = "finished.json";
 
-/// A table file: a path as given, or `tableN.toml` in `configs/tables/` of the current folder
-/// (the repository root, where `./sacmoe` runs) or else of the checkout the binary was built in.
-fn table_path(table: &str) -> PathBuf {
-    if table.ends_with(".toml") {
-        return PathBuf::from(table);
+/// An experiment file: a path as given, or `NAME.toml` in `configs/<folder>/` of the current
+/// folder (the repository root, where `./sacmoe` runs) or else of the checkout the binary was
+/// built in.
+pub(crate) fn spec_path(folder: &str, name: &str) -> PathBuf {
+    if name.ends_with(".toml") {
+        return PathBuf::from(name);
     }
-    let name = format!("table{table}.toml");
-    let here = Path::new("configs/tables").join(&name);
+    let file = format!("{name}.toml");
+    let here = Path::new("configs").join(folder).join(&file);
     if here.exists() {
         return here;
     }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/tables")).join(name)
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs")).join(folder).join(file)
 }
 
 /// A cell's config: the table's base config with the cell's algo, curriculum and overrides
@@ -125,21 +132,16 @@ fn cell_config(base: &RawConfig, cell: &CellSpec, preset: &Preset) -> Result<Con
     Ok(cfg)
 }
 
-enum Job {
-    Train { cell: usize, seed: u64, cfg: Box<Config>, dir: PathBuf },
-    Eval { cell: usize, seed: u64, set: usize, run: PathBuf, file: PathBuf },
+/// A unit of work for [`run_tasks`]: its name (for the progress view and errors) and the work,
+/// which reports its progress (trainings do, evaluations need not).
+pub(crate) struct Task<'a> {
+    pub name: String,
+    pub work: Box<dyn FnOnce(&mut dyn FnMut(Progress)) -> Result<()> + Send + 'a>,
 }
 
-fn job_name(spec: &TableSpec, job: &Job) -> String {
-    match job {
-        Job::Train { cell, seed, .. } => format!("train {} seed {seed}", spec.cell[*cell].name),
-        Job::Eval { cell, seed, set, .. } => {
-            format!("eval {} seed {seed} on {}", spec.cell[*cell].name, spec.eval_sets[*set])
-        }
-    }
-}
-
-fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
+/// The finished marker of the run in `dir`, if it is finished; an error when it was trained
+/// for another number of steps.
+pub(crate) fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
     let path = dir.join(FINISHED);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
     let f: Finished = serde_json::from_str(&text).with_context(|| format!("{} is damaged", path.display()))?;
@@ -153,7 +155,15 @@ fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
     Ok(Some(f))
 }
 
-fn run_train(cfg: Config, dir: &Path, seed: u64, device: tch::Device, report: &mut dyn FnMut(Progress)) -> Result<f64> {
+/// Trains (or continues) the run in `dir` to `cfg.train.steps`, on one thread, and marks it
+/// finished; returns the wall time of this call.
+pub(crate) fn run_train(
+    cfg: Config,
+    dir: &Path,
+    seed: u64,
+    device: tch::Device,
+    report: &mut dyn FnMut(Progress),
+) -> Result<f64> {
     let t = Instant::now();
     let steps = cfg.train.steps;
     let opts = RunOptions {
@@ -196,10 +206,14 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     if a.seeds == 0 || a.jobs == 0 {
         bail!("--seeds and --jobs must be at least 1");
     }
-    let path = table_path(&a.table);
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!("--table {}: cannot read {} (tables: 1, 2, or a .toml path)", a.table, path.display())
-    })?;
+    let Some(table) = &a.table else {
+        let name = a.example.as_deref().unwrap_or("switching");
+        return crate::example::cmd_example(name, &a, device);
+    };
+    let name = if table.ends_with(".toml") { table.clone() } else { format!("table{table}") };
+    let path = spec_path("tables", &name);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("--table {table}: cannot read {} (tables: 1, 2, or a .toml path)", path.display()))?;
     let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
     let preset = spec.preset.get(&a.preset).cloned().with_context(|| {
         format!(
@@ -237,16 +251,28 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     };
 
     // Phase 1: trainings not finished yet.
+    let walls: Mutex<BTreeMap<(usize, u64), f64>> = Mutex::new(BTreeMap::new());
     let mut jobs = VecDeque::new();
-    let mut walls: BTreeMap<(usize, u64), f64> = BTreeMap::new();
+    let mut done = 0;
     for seed in 0..a.seeds {
         for (cell, cfg) in configs.iter().enumerate() {
             let dir = run_dir(cell, seed);
             match finished(&dir, preset.steps)? {
                 Some(f) => {
-                    walls.insert((cell, seed), f.wall_s);
+                    lock(&walls).insert((cell, seed), f.wall_s);
+                    done += 1;
                 }
-                None => jobs.push_back(Job::Train { cell, seed, cfg: Box::new(cfg.clone()), dir }),
+                None => {
+                    let (cfg, walls) = (cfg.clone(), &walls);
+                    jobs.push_back(Task {
+                        name: format!("train {} seed {seed}", spec.cell[cell].name),
+                        work: Box::new(move |report| {
+                            let wall = run_train(cfg, &dir, seed, device, report)?;
+                            lock(walls).insert((cell, seed), wall);
+                            Ok(())
+                        }),
+                    });
+                }
             }
         }
     }
@@ -257,11 +283,11 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
         spec.cell.len(),
         a.seeds,
         jobs.len(),
-        walls.len(),
+        done,
         preset.steps
     );
-    let trained = run_jobs(&spec, jobs, a.jobs, device, preset.eval_episodes)?;
-    walls.extend(trained);
+    run_tasks(jobs, a.jobs)?;
+    let walls = walls.into_inner().unwrap_or_default();
 
     // Phase 2: evaluations not cached yet.
     let mut jobs = VecDeque::new();
@@ -270,7 +296,11 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
             for set in 0..spec.eval_sets.len() {
                 let file = eval_file(cell, seed, set);
                 if !file.exists() {
-                    jobs.push_back(Job::Eval { cell, seed, set, run: run_dir(cell, seed), file });
+                    let (run, spec) = (run_dir(cell, seed), &spec);
+                    jobs.push_back(Task {
+                        name: format!("eval {} seed {seed} on {}", spec.cell[cell].name, spec.eval_sets[set]),
+                        work: Box::new(move |_| eval_one(spec, &run, set, preset.eval_episodes, device, &file)),
+                    });
                 }
             }
         }
@@ -278,7 +308,7 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     if !jobs.is_empty() {
         eprintln!("reproduce {stem}: {} evaluations of {} episodes", jobs.len(), preset.eval_episodes);
     }
-    run_jobs(&spec, jobs, a.jobs, device, preset.eval_episodes)?;
+    run_tasks(jobs, a.jobs)?;
 
     // Phase 3: the table.
     let mut results: Vec<Vec<Cell>> = Vec::new();
@@ -334,16 +364,18 @@ impl Cell {
     }
 }
 
-fn run_jobs(
-    spec: &TableSpec,
-    jobs: VecDeque<Job>,
-    workers: usize,
-    device: tch::Device,
-    eval_episodes: usize,
-) -> Result<BTreeMap<(usize, u64), f64>> {
-    let total = jobs.len();
+/// Locks a mutex, also when another worker panicked holding it (the data are plain maps).
+pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Runs `tasks` on `workers` threads (each with one libtorch thread), in order, with a bar for
+/// the whole queue and one per worker on a terminal, a line per finished task otherwise.
+/// Stops at the first failure and returns it, named by its task.
+pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize) -> Result<()> {
+    let total = tasks.len();
     if total == 0 {
-        return Ok(BTreeMap::new());
+        return Ok(());
     }
     let tty = std::io::stderr().is_terminal();
     let multi = MultiProgress::new();
@@ -356,8 +388,7 @@ fn run_jobs(
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    let queue = Mutex::new(jobs);
-    let walls = Mutex::new(BTreeMap::new());
+    let queue = Mutex::new(tasks);
     let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let done = Mutex::new(0usize);
     std::thread::scope(|scope| {
@@ -371,47 +402,33 @@ fn run_jobs(
                         .progress_chars("=> "),
                 );
                 loop {
-                    if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
+                    if lock(&failure).is_some() {
                         break;
                     }
-                    let Some(job) = queue.lock().ok().and_then(|mut q| q.pop_front()) else { break };
-                    let name = job_name(spec, &job);
-                    bar.set_message(name.clone());
+                    let Some(task) = lock(&queue).pop_front() else { break };
+                    bar.set_message(task.name.clone());
+                    bar.set_length(1);
                     bar.set_position(0);
                     let t = Instant::now();
-                    let res: Result<()> = match job {
-                        Job::Train { cell, seed, cfg, dir } => {
-                            bar.set_length(cfg.train.steps as u64);
-                            let mut report = |p: Progress| {
-                                bar.set_length(p.total as u64);
-                                bar.set_position(p.step as u64);
-                            };
-                            run_train(*cfg, &dir, seed, device, &mut report).map(|w| {
-                                if let Ok(mut m) = walls.lock() {
-                                    m.insert((cell, seed), w);
-                                }
-                            })
-                        }
-                        Job::Eval { set, run, file, .. } => {
-                            bar.set_length(1);
-                            eval_one(spec, &run, set, eval_episodes, device, &file)
-                        }
+                    let mut report = |p: Progress| {
+                        bar.set_length(p.total as u64);
+                        bar.set_position(p.step as u64);
                     };
-                    let n = done.lock().map(|mut d| {
+                    let res = (task.work)(&mut report);
+                    let n = {
+                        let mut d = lock(&done);
                         *d += 1;
                         *d
-                    });
+                    };
                     match res {
                         Ok(()) => {
                             overall.inc(1);
                             if !tty {
-                                eprintln!("  [{}/{total}] {name}: {:.0} s", n.unwrap_or(0), t.elapsed().as_secs_f64());
+                                eprintln!("  [{n}/{total}] {}: {:.0} s", task.name, t.elapsed().as_secs_f64());
                             }
                         }
                         Err(e) => {
-                            if let Ok(mut f) = failure.lock() {
-                                f.get_or_insert(e.context(name));
-                            }
+                            lock(&failure).get_or_insert(e.context(task.name));
                         }
                     }
                 }
@@ -420,10 +437,10 @@ fn run_jobs(
         }
     });
     overall.finish_and_clear();
-    if let Some(e) = failure.into_inner().ok().flatten() {
-        return Err(e);
+    match failure.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        Some(e) => Err(e),
+        None => Ok(()),
     }
-    Ok(walls.into_inner().unwrap_or_default())
 }
 
 fn eval_one(spec: &TableSpec, run: &Path, set: usize, episodes: usize, device: tch::Device, file: &Path) -> Result<()> {

@@ -134,11 +134,18 @@ fn racetrack_train(out: &Path, algo: &str, steps: &str, sets: &[&str]) -> Output
 }
 
 /// A PNG's signature and IHDR size.
+/// The size of the PNG at `path`, after checking that it decodes and is not blank (it has
+/// at least `MIN_COLOURS` distinct colours: drawn content, not an empty canvas).
 fn png_size(path: &Path) -> (u32, u32) {
+    const MIN_COLOURS: usize = 4;
     let bytes = std::fs::read(path).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
-    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
-    (be(16), be(20))
+    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+        .unwrap_or_else(|e| panic!("{} does not decode: {e}", path.display()))
+        .to_rgb8();
+    let colours: std::collections::HashSet<[u8; 3]> = img.pixels().map(|p| p.0).collect();
+    assert!(colours.len() >= MIN_COLOURS, "{} is nearly blank: {} colours", path.display(), colours.len());
+    img.dimensions()
 }
 
 #[test]
@@ -410,9 +417,23 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
         figs.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    for png in ["expert_activation.png", "trajectory_experts.png"] {
+    for png in ["expert_activation.png", "trajectory_experts.png", "tsne.png", "traces.png"] {
         assert!(png_size(&figs.join(png)).0 >= 800, "{png}");
     }
+    let tsne = std::fs::read_to_string(figs.join("tsne.csv")).unwrap();
+    let coords: Vec<(f64, f64)> = tsne
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (f[4], f[5])
+        })
+        .collect();
+    let visited = std::fs::read_to_string(figs.join("traces.csv")).unwrap().lines().count() - 1;
+    assert_eq!(coords.len(), visited.min(800), "every visited state (at most --tsne-points) embedded");
+    assert!(coords.iter().all(|c| c.0.is_finite() && c.1.is_finite()));
+    let spread = coords.iter().map(|c| c.0.abs().max(c.1.abs())).fold(0.0, f64::max);
+    assert!(spread > 1.0, "the embedding moved away from its 1e-4 start: {spread}");
     let csv = std::fs::read_to_string(figs.join("expert_activation.csv")).unwrap();
     let mut sums: std::collections::BTreeMap<String, f64> = Default::default();
     for line in csv.lines().skip(1) {
@@ -431,5 +452,37 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     assert_clean_error(
         &sacmoe(&["analyze", "--run", sac.to_str().unwrap(), "--out", figs.to_str().unwrap()]),
         &["needs a SAC-MoE run"],
+    );
+}
+
+#[test]
+fn reproduce_switching_example_writes_its_figures_and_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sw");
+    let args =
+        ["reproduce", "--example", "switching", "--preset", "smoke", "--seeds", "1", "--out", out.to_str().unwrap()];
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for png in ["returns.png", "trajectories.png", "switching_trace.png"] {
+        assert!(png_size(&out.join(png)).0 >= 600, "{png}");
+    }
+    let rows = table_rows(&out.join("returns.csv"));
+    assert_eq!(rows.len(), 4 * 4, "4 policies x 4 runs: {rows:?}");
+    for p in ["pi_1", "pi_2", "pi_opt", "pi_sw"] {
+        assert_eq!(rows.iter().filter(|r| r[0] == p).count(), 4, "{p}");
+    }
+    assert!(rows.iter().all(|r| r[3].parse::<f64>().unwrap().is_finite()));
+    let md = std::fs::read_to_string(out.join("switching.md")).unwrap();
+    assert!(md.contains("| pi_sw |") && md.contains("pi_sw scores below pi_1"), "{md}");
+    let trace = std::fs::read_to_string(out.join("switching_trace.csv")).unwrap();
+    assert!(trace.lines().count() > 1 && trace.contains("pi_"), "{trace}");
+    // A second call trains nothing and writes the same numbers.
+    let again = sacmoe(&args);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert!(stderr(&again).contains("0 trainings to run"), "{}", stderr(&again));
+    assert_eq!(table_rows(&out.join("returns.csv")), rows);
+    assert_clean_error(
+        &sacmoe(&["reproduce", "--example", "nope", "--preset", "smoke", "--out", out.to_str().unwrap()]),
+        &["--example nope", "switching"],
     );
 }

@@ -1,6 +1,7 @@
 //! The environments of sacmoe, behind one registry: [`make`] builds a wrapped environment by
 //! name, [`NAMES`] lists them.
 
+pub mod bicycle;
 pub mod contexts;
 pub mod identity;
 pub mod pendulum;
@@ -11,6 +12,7 @@ use sacmoe_core::wrappers::standard;
 use sacmoe_core::Env;
 use thiserror::Error;
 
+use crate::bicycle::{Bicycle, Workspace};
 use crate::racetrack::{Racetrack, TrackId};
 
 #[derive(Debug, Error)]
@@ -22,7 +24,8 @@ pub enum MakeError {
 }
 
 /// Environment names accepted by [`make`].
-pub const NAMES: &[&str] = &["pendulum", "identity", "racetrack-track1", "racetrack-track2"];
+pub const NAMES: &[&str] =
+    &["pendulum", "identity", "racetrack-track1", "racetrack-track2", "bicycle", "bicycle-mode1", "bicycle-mode2"];
 
 /// The racetrack's track for an environment name, if it is one.
 pub fn racetrack_id(name: &str) -> Option<TrackId> {
@@ -73,6 +76,9 @@ pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, MakeError> {
     match cfg.name.as_str() {
         "pendulum" | "Pendulum-v1" => Ok(standard(pendulum::Pendulum::new(), limit)),
         "identity" => Ok(standard(identity::Identity::new(1), limit)),
+        "bicycle" => Ok(standard(Bicycle::new(Workspace::Mixed), limit)),
+        "bicycle-mode1" => Ok(standard(Bicycle::new(Workspace::Mode1), limit)),
+        "bicycle-mode2" => Ok(standard(Bicycle::new(Workspace::Mode2), limit)),
         _ => Err(MakeError::Unknown { name: cfg.name.clone() }),
     }
 }

@@ -1,0 +1,472 @@
+//! `sacmoe reproduce --example switching`: the paper's Example 2 (SPEC §6.3). Trains pi_1 and
+//! pi_2 on the single-mode workspaces of the perturbed bicycle and pi_opt in the mixed one
+//! (`configs/examples/switching.toml`), composes pi_sw from pi_1 and pi_2 with the oracle mode
+//! (the component trained on the mode closest to the one under the vehicle), evaluates all
+//! four in the mixed workspace over the same runs, and writes the paper's Figure 3 (a)-(c):
+//! `returns.png` (box plot), `trajectories.png`, `switching_trace.png`, with the numbers
+//! behind them (`returns.csv`, `trajectories.csv`, `switching_trace.csv`, `switching.md`).
+
+use std::collections::{BTreeMap, VecDeque};
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{bail, Context as _, Result};
+use plotters::prelude::*;
+use serde::Deserialize;
+
+use sacmoe_agent::eval::evaluate_episodes;
+use sacmoe_agent::sac::Sac;
+use sacmoe_agent::switching::closest_mode;
+use sacmoe_agent::train;
+use sacmoe_core::config::{Config, RawConfig};
+use sacmoe_core::logs::write_atomic;
+use sacmoe_core::stats::MeanCi;
+use sacmoe_core::Info;
+use sacmoe_envs::bicycle::{GOAL, GOAL_RADIUS, MODE2_BAND, SIZE};
+
+use crate::render::{draw_error, init_fonts, series_legend};
+use crate::reproduce::{finished, lock, run_tasks, run_train, spec_path, Preset, ReproduceArgs, Task};
+
+/// The evaluation seed: every policy meets the same starts.
+const EVAL_SEED: u64 = 0;
+/// Trajectories per policy in `trajectories.png`.
+const SHOWN: usize = 6;
+const SW: &str = "pi_sw";
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExampleSpec {
+    title: String,
+    base: String,
+    eval_env: String,
+    policy: Vec<PolicySpec>,
+    preset: BTreeMap<String, Preset>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PolicySpec {
+    name: String,
+    env: String,
+    /// The mode this policy is pi_sw's component for (none: not a component).
+    #[serde(default)]
+    mode: Option<f64>,
+}
+
+/// One evaluated policy: every run's return, length and whether it reached the goal, and the
+/// path (with pi_sw's component at every step) of each run.
+struct Evaluated {
+    returns: Vec<f64>,
+    lengths: Vec<usize>,
+    reached: Vec<bool>,
+    paths: Vec<Vec<([f64; 2], usize)>>,
+}
+
+pub fn cmd_example(name: &str, a: &ReproduceArgs, device: tch::Device) -> Result<()> {
+    let path = spec_path("examples", name);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("--example {name}: cannot read {} (examples: switching)", path.display()))?;
+    let spec: ExampleSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    let preset = spec.preset.get(&a.preset).cloned().with_context(|| {
+        format!(
+            "--preset {}: {} has {}",
+            a.preset,
+            path.display(),
+            spec.preset.keys().cloned().collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let components: Vec<(usize, f64)> =
+        spec.policy.iter().enumerate().filter_map(|(i, p)| p.mode.map(|m| (i, m))).collect();
+    if components.len() < 2 {
+        bail!("{}: pi_sw needs at least two policies with a `mode`", path.display());
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(&spec.base);
+    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
+    let base = RawConfig::from_toml(&text, &base_path.display().to_string())?;
+    let configs: Vec<Config> = spec
+        .policy
+        .iter()
+        .map(|p| {
+            let mut sets = vec![
+                "algo=\"sac\"".to_string(),
+                format!("env.name={:?}", p.env),
+                format!("train.steps={}", preset.steps),
+            ];
+            sets.extend(preset.set.iter().cloned());
+            let cfg = base.with_overrides(&sets).with_context(|| format!("policy {}", p.name))?.validate()?;
+            train::make_env(&cfg).with_context(|| format!("policy {}", p.name))?;
+            Ok(cfg)
+        })
+        .collect::<Result<_>>()?;
+    let mut eval_cfg = configs[0].raw.clone();
+    eval_cfg.env.name = spec.eval_env.clone();
+    train::make_env(&eval_cfg).with_context(|| format!("eval_env {}", spec.eval_env))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let run_dir = |p: usize, seed: u64| a.out.join("runs").join(&spec.policy[p].name).join(format!("seed_{seed}"));
+
+    // Trainings not finished yet.
+    let walls = std::sync::Mutex::new(BTreeMap::new());
+    let mut tasks = VecDeque::new();
+    for seed in 0..a.seeds {
+        for (p, cfg) in configs.iter().enumerate() {
+            let dir = run_dir(p, seed);
+            if let Some(f) = finished(&dir, preset.steps)? {
+                lock(&walls).insert((p, seed), f.wall_s);
+                continue;
+            }
+            let (cfg, walls) = (cfg.clone(), &walls);
+            tasks.push_back(Task {
+                name: format!("train {} seed {seed}", spec.policy[p].name),
+                work: Box::new(move |report| {
+                    let wall = run_train(cfg, &dir, seed, device, report)?;
+                    lock(walls).insert((p, seed), wall);
+                    Ok(())
+                }),
+            });
+        }
+    }
+    eprintln!(
+        "reproduce --example {name} --preset {} --seeds {}: {} policies x {} seeds, {} trainings to run, {} steps each",
+        a.preset,
+        a.seeds,
+        spec.policy.len(),
+        a.seeds,
+        tasks.len(),
+        preset.steps
+    );
+    run_tasks(tasks, a.jobs)?;
+    let walls = walls.into_inner().unwrap_or_default();
+
+    // Every policy and pi_sw in the mixed workspace, the same starts for all.
+    let mut names: Vec<String> = spec.policy.iter().map(|p| p.name.clone()).collect();
+    names.push(SW.into());
+    let mut results: Vec<Vec<Evaluated>> = Vec::new(); // [seed][policy]
+    for seed in 0..a.seeds {
+        let agents: Vec<Sac> = (0..spec.policy.len())
+            .map(|p| train::load_agent(&run_dir(p, seed), device).map(|(_, sac, _)| sac))
+            .collect::<Result<_, _>>()?;
+        let mut row = Vec::new();
+        for p in 0..=agents.len() {
+            let mut env = train::make_env(&eval_cfg)?;
+            let mut steps: Vec<([f64; 2], usize)> = Vec::new();
+            let mut policy = |obs: &[f32], info: &Info| {
+                let pos = [f64::from(obs[0]) * SIZE, f64::from(obs[1]) * SIZE];
+                let (agent, component) = if p < agents.len() {
+                    (p, 0)
+                } else {
+                    let c = closest_mode(components.iter().map(|c| c.1), info.mode.unwrap_or(f64::NAN));
+                    (components[c].0, c)
+                };
+                steps.push((pos, component));
+                agents[agent].act(obs, None)
+            };
+            let eps = evaluate_episodes(
+                &mut *env,
+                &mut policy,
+                preset.eval_episodes,
+                train::eval_seed_base(EVAL_SEED),
+                None,
+            )?;
+            let mut paths = Vec::new();
+            let mut at = 0;
+            for e in &eps {
+                paths.push(steps[at..at + e.len].to_vec());
+                at += e.len;
+            }
+            row.push(Evaluated {
+                returns: eps.iter().map(|e| e.ret).collect(),
+                lengths: eps.iter().map(|e| e.len).collect(),
+                reached: eps.iter().map(|e| e.metrics.iter().any(|(k, v)| k == "reached" && *v > 0.5)).collect(),
+                paths,
+            });
+        }
+        results.push(row);
+    }
+
+    let out = &a.out;
+    write_returns_csv(&out.join("returns.csv"), &names, &results)?;
+    let md = summary(&spec.title, &names, &spec.policy, &results, &walls, &preset, a.seeds);
+    write_atomic(&out.join("switching.md"), md.as_bytes())?;
+    box_plot(&out.join("returns.png"), &names, &results)?;
+    let sw = names.len() - 1;
+    let opt = spec.policy.iter().position(|p| p.mode.is_none()).unwrap_or(0);
+    trajectories(&out.join("trajectories.png"), &out.join("trajectories.csv"), &names, &results[0], &[sw, opt])?;
+    let worst = (0..results[0][sw].returns.len())
+        .min_by(|&i, &j| results[0][sw].returns[i].total_cmp(&results[0][sw].returns[j]))
+        .unwrap_or(0);
+    let labels: Vec<String> = components.iter().map(|&(i, m)| format!("{} (mode {m})", spec.policy[i].name)).collect();
+    switching_trace(
+        &out.join("switching_trace.png"),
+        &out.join("switching_trace.csv"),
+        &results[0][sw].paths[worst],
+        &labels,
+        worst,
+        results[0][sw].returns[worst],
+    )?;
+    println!("{md}");
+    eprintln!("wrote {} (switching.md, returns.csv/png, trajectories.csv/png, switching_trace.csv/png)", out.display());
+    Ok(())
+}
+
+fn all_returns(results: &[Vec<Evaluated>], p: usize) -> Vec<f64> {
+    results.iter().flat_map(|row| row[p].returns.iter().copied()).collect()
+}
+
+fn write_returns_csv(path: &Path, names: &[String], results: &[Vec<Evaluated>]) -> Result<()> {
+    let mut s = String::from("policy,seed,run,return,length,reached\n");
+    for (seed, row) in results.iter().enumerate() {
+        for (p, e) in row.iter().enumerate() {
+            for i in 0..e.returns.len() {
+                let _ =
+                    writeln!(s, "{},{seed},{i},{},{},{}", names[p], e.returns[i], e.lengths[i], u8::from(e.reached[i]));
+            }
+        }
+    }
+    write_atomic(path, s.as_bytes()).with_context(|| format!("writing {}", path.display()))
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+fn summary(
+    title: &str,
+    names: &[String],
+    policies: &[PolicySpec],
+    results: &[Vec<Evaluated>],
+    walls: &BTreeMap<(usize, u64), f64>,
+    preset: &Preset,
+    seeds: u64,
+) -> String {
+    let runs = results.first().map_or(0, |r| r[0].returns.len());
+    let mut s = format!(
+        "### {title}\n\n{} training steps per policy, {seeds} seed(s), {runs} runs per seed in the mixed workspace (the \
+         same starts for every policy). Return: mean over all runs ± 95% CI over the seeds' means; median over all runs.\n\n\
+         | policy | trained in | return | median | per-seed means | goal reached | steps | train wall time |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        preset.steps
+    );
+    for (p, name) in names.iter().enumerate() {
+        let seed_means: Vec<f64> =
+            results.iter().map(|row| row[p].returns.iter().sum::<f64>() / row[p].returns.len().max(1) as f64).collect();
+        let m = MeanCi::of(&seed_means);
+        let all = all_returns(results, p);
+        let reached =
+            results.iter().flat_map(|r| r[p].reached.iter()).filter(|&&b| b).count() as f64 / all.len().max(1) as f64;
+        let steps = results.iter().flat_map(|r| r[p].lengths.iter()).sum::<usize>() as f64 / all.len().max(1) as f64;
+        let trained = policies.get(p).map_or("(pi_1 / pi_2, oracle mode)".to_string(), |q| q.env.clone());
+        let wall: Vec<f64> = (0..seeds).filter_map(|s| walls.get(&(p, s)).copied()).collect();
+        let wall =
+            if wall.is_empty() { "-".into() } else { format!("{:.0} s", wall.iter().sum::<f64>() / wall.len() as f64) };
+        let ci = if m.ci95.is_nan() { String::new() } else { format!(" ± {:.2}", m.ci95) };
+        let per_seed = seed_means.iter().map(|v| format!("{v:.2}")).collect::<Vec<_>>().join(", ");
+        let _ = writeln!(
+            s,
+            "| {name} | {trained} | {:.2}{ci} | {:.2} | {per_seed} | {:.0}% | {steps:.0} | {wall} |",
+            m.mean,
+            median(&all),
+            100.0 * reached
+        );
+    }
+    let mean = |p: usize| {
+        let v = all_returns(results, p);
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    };
+    let sw = names.len() - 1;
+    let verdict = if mean(sw) < mean(0) { "holds" } else { "does not hold" };
+    let _ = writeln!(
+        s,
+        "\nThe paper's claim \"pi_sw scores below pi_1\" {verdict} here: {:.2} vs {:.2} (mean over all runs).",
+        mean(sw),
+        mean(0)
+    );
+    s
+}
+
+/// pi_1 blue, pi_2 orange, pi_opt purple, pi_sw black: none of them the workspace's red or green.
+fn policy_color(p: usize) -> RGBColor {
+    [RGBColor(31, 119, 180), RGBColor(230, 120, 0), RGBColor(130, 60, 180), RGBColor(20, 20, 20)][p % 4]
+}
+
+fn box_plot(out: &Path, names: &[String], results: &[Vec<Evaluated>]) -> Result<()> {
+    init_fonts();
+    let data: Vec<Vec<f64>> = (0..names.len()).map(|p| all_returns(results, p)).collect();
+    let (lo, hi) = data.iter().flatten().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    if !lo.is_finite() {
+        bail!("no returns to plot");
+    }
+    let pad = ((hi - lo) * 0.08).max(0.1);
+    let err = draw_error(out);
+    let root = BitMapBackend::new(out, (760, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let n = names.len() as i32;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("Returns in the mixed workspace ({} runs each)", data[0].len()), ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((0..n).into_segmented(), (lo - pad) as f32..(hi + pad) as f32)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_label_formatter(&|v| match v {
+            SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => names.get(*i as usize).cloned().unwrap_or_default(),
+            SegmentValue::Last => String::new(),
+        })
+        .y_desc("episode return")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(err)?;
+    for (p, d) in data.iter().enumerate() {
+        let q = Quartiles::new(d);
+        chart
+            .draw_series(std::iter::once(
+                Boxplot::new_vertical(SegmentValue::CenterOf(p as i32), &q)
+                    .width(60)
+                    .whisker_width(0.6)
+                    .style(policy_color(p).stroke_width(2)),
+            ))
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Draws the workspace: mode 1 (mu = 0) red, mode 2 (mu = 6) green, the goal.
+fn workspace_chart<'a, DB: DrawingBackend + 'a>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    caption: &str,
+) -> Result<crate::render::Chart<'a, DB>>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing failed: {e}");
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(40)
+        .build_cartesian_2d(0.0..SIZE, 0.0..SIZE)
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("x (m)").y_desc("y (m)").label_style(("sans-serif", 13)).draw().map_err(e)?;
+    let mode1 = RGBColor(248, 215, 215);
+    let mode2 = RGBColor(210, 240, 210);
+    chart
+        .draw_series([
+            Rectangle::new([(0.0, 0.0), (MODE2_BAND.0, SIZE)], mode1.filled()),
+            Rectangle::new([(MODE2_BAND.0, 0.0), (MODE2_BAND.1, SIZE)], mode2.filled()),
+            Rectangle::new([(MODE2_BAND.1, 0.0), (SIZE, SIZE)], mode1.filled()),
+        ])
+        .map_err(e)?;
+    let circle: Vec<(f64, f64)> = (0..=48)
+        .map(|k| {
+            let t = k as f64 / 48.0 * std::f64::consts::TAU;
+            (GOAL[0] + GOAL_RADIUS * t.cos(), GOAL[1] + GOAL_RADIUS * t.sin())
+        })
+        .collect();
+    chart.draw_series(std::iter::once(PathElement::new(circle, BLACK.stroke_width(2)))).map_err(e)?;
+    chart
+        .draw_series(std::iter::once(Text::new("goal", (GOAL[0] - 0.35, GOAL[1] + 0.8), ("sans-serif", 14))))
+        .map_err(e)?;
+    for (x, label) in [(1.2, "mode 1 (mu = 0)"), (MODE2_BAND.0 + 0.2, "mode 2 (mu = 6)")] {
+        chart.draw_series(std::iter::once(Text::new(label, (x, SIZE - 0.3), ("sans-serif", 13)))).map_err(e)?;
+    }
+    Ok(chart)
+}
+
+fn trajectories(out: &Path, csv: &Path, names: &[String], row: &[Evaluated], shown: &[usize]) -> Result<()> {
+    init_fonts();
+    let mut s = String::from("policy,run,step,x,y,component\n");
+    let err = draw_error(out);
+    let root = BitMapBackend::new(out, (640, 660)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut chart = workspace_chart(&root, "Trajectories in the mixed workspace (seed 0)")?;
+    for &p in shown {
+        let color = policy_color(p);
+        for (run, path) in row[p].paths.iter().take(SHOWN).enumerate() {
+            for (step, (q, c)) in path.iter().enumerate() {
+                let _ = writeln!(s, "{},{run},{step},{},{},{c}", names[p], q[0], q[1]);
+            }
+            let line =
+                PathElement::new(path.iter().map(|(q, _)| (q[0], q[1])).collect::<Vec<_>>(), color.stroke_width(2));
+            let drawn = chart.draw_series(std::iter::once(line)).map_err(err)?;
+            if run == 0 {
+                drawn
+                    .label(names[p].clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            }
+        }
+    }
+    series_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    root.present().map_err(err)?;
+    write_atomic(csv, s.as_bytes()).with_context(|| format!("writing {}", csv.display()))
+}
+
+fn switching_trace(
+    out: &Path,
+    csv: &Path,
+    path: &[([f64; 2], usize)],
+    labels: &[String],
+    run: usize,
+    ret: f64,
+) -> Result<()> {
+    init_fonts();
+    let mut s = String::from("step,x,y,component\n");
+    for (t, (q, c)) in path.iter().enumerate() {
+        let _ = writeln!(s, "{t},{},{},{}", q[0], q[1], labels[*c]);
+    }
+    write_atomic(csv, s.as_bytes()).with_context(|| format!("writing {}", csv.display()))?;
+    let err = draw_error(out);
+    let root = BitMapBackend::new(out, (1100, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (left, right) = root.split_horizontally(560);
+    let mut chart = workspace_chart(&left, &format!("pi_sw, its worst run (run {run}, return {ret:.2})"))?;
+    let switches = path.windows(2).filter(|w| w[0].1 != w[1].1).count();
+    for (c, label) in labels.iter().enumerate() {
+        let color = policy_color(c);
+        chart
+            .draw_series(path.iter().filter(|p| p.1 == c).map(|(q, _)| Circle::new((q[0], q[1]), 3, color.filled())))
+            .map_err(err)?
+            .label(label.clone())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
+    }
+    series_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    let n = path.len().max(2) as f64;
+    let mut trace = ChartBuilder::on(&right)
+        .caption(format!("Component used along the run ({switches} switches)"), ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(120)
+        .build_cartesian_2d(0.0..n, -0.5..(labels.len() as f64 - 0.5))
+        .map_err(err)?;
+    trace
+        .configure_mesh()
+        .x_desc("step (0.1 s)")
+        .y_labels(labels.len())
+        .y_label_formatter(&|v| {
+            let i = v.round();
+            if (v - i).abs() < 1e-6 && i >= 0.0 {
+                labels.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(err)?;
+    let steps: Vec<(f64, f64)> =
+        path.iter().enumerate().flat_map(|(t, (_, c))| [(t as f64, *c as f64), (t as f64 + 1.0, *c as f64)]).collect();
+    trace.draw_series(std::iter::once(PathElement::new(steps, BLACK.stroke_width(2)))).map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
