@@ -263,7 +263,13 @@ fn summary(
         let reached =
             results.iter().flat_map(|r| r[p].reached.iter()).filter(|&&b| b).count() as f64 / all.len().max(1) as f64;
         let steps = results.iter().flat_map(|r| r[p].lengths.iter()).sum::<usize>() as f64 / all.len().max(1) as f64;
-        let trained = policies.get(p).map_or("(pi_1 / pi_2, oracle mode)".to_string(), |q| q.env.clone());
+        let trained = policies.get(p).map_or_else(
+            || {
+                let parts: Vec<&str> = policies.iter().filter(|q| q.mode.is_some()).map(|q| q.name.as_str()).collect();
+                format!("({}, by the oracle mode)", parts.join(" / "))
+            },
+            |q| q.env.clone(),
+        );
         let wall: Vec<f64> = (0..seeds).filter_map(|s| walls.get(&(p, s)).copied()).collect();
         let wall =
             if wall.is_empty() { "-".into() } else { format!("{:.0} s", wall.iter().sum::<f64>() / wall.len() as f64) };
@@ -281,13 +287,14 @@ fn summary(
         let v = all_returns(results, p);
         v.iter().sum::<f64>() / v.len().max(1) as f64
     };
-    let sw = names.len() - 1;
-    let verdict = if mean(sw) < mean(0) { "holds" } else { "does not hold" };
+    let (sw, first) = (names.len() - 1, policies.iter().position(|q| q.mode.is_some()).unwrap_or(0));
+    let verdict = if mean(sw) < mean(first) { "holds" } else { "does not hold" };
     let _ = writeln!(
         s,
-        "\nThe paper's claim \"pi_sw scores below pi_1\" {verdict} here: {:.2} vs {:.2} (mean over all runs).",
+        "\nThe paper's claim \"pi_sw scores below {}\" {verdict} here: {:.2} vs {:.2} (mean over all runs).",
+        names[first],
         mean(sw),
-        mean(0)
+        mean(first)
     );
     s
 }
@@ -295,6 +302,40 @@ fn summary(
 /// pi_1 blue, pi_2 orange, pi_opt purple, pi_sw black: none of them the workspace's red or green.
 fn policy_color(p: usize) -> RGBColor {
     [RGBColor(31, 119, 180), RGBColor(230, 120, 0), RGBColor(130, 60, 180), RGBColor(20, 20, 20)][p % 4]
+}
+
+/// Tukey's box: quartiles (linear interpolation, as numpy's default), whiskers at the most
+/// extreme values within 1.5 IQR of the box, the points beyond them, and the mean.
+struct BoxStats {
+    q1: f64,
+    median: f64,
+    q3: f64,
+    whiskers: (f64, f64),
+    outliers: Vec<f64>,
+    mean: f64,
+}
+
+impl BoxStats {
+    fn of(values: &[f64]) -> Self {
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let x = p * (v.len() - 1) as f64;
+            let (i, f) = (x.floor() as usize, x - x.floor());
+            v[i] + f * (v[(i + 1).min(v.len() - 1)] - v[i])
+        };
+        let (q1, median, q3) = (q(0.25), q(0.5), q(0.75));
+        let (lo, hi) = (q1 - 1.5 * (q3 - q1), q3 + 1.5 * (q3 - q1));
+        let inside: Vec<f64> = v.iter().copied().filter(|x| (lo..=hi).contains(x)).collect();
+        Self {
+            q1,
+            median,
+            q3,
+            whiskers: (inside.first().copied().unwrap_or(q1), inside.last().copied().unwrap_or(q3)),
+            outliers: v.iter().copied().filter(|x| !(lo..=hi).contains(x)).collect(),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        }
+    }
 }
 
 fn box_plot(out: &Path, names: &[String], results: &[Vec<Evaluated>]) -> Result<()> {
@@ -308,36 +349,55 @@ fn box_plot(out: &Path, names: &[String], results: &[Vec<Evaluated>]) -> Result<
     let err = draw_error(out);
     let root = BitMapBackend::new(out, (760, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let n = names.len() as i32;
+    let n = names.len() as f64;
     let mut chart = ChartBuilder::on(&root)
         .caption(format!("Returns in the mixed workspace ({} runs each)", data[0].len()), ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d((0..n).into_segmented(), (lo - pad) as f32..(hi + pad) as f32)
+        .build_cartesian_2d(-0.5..n - 0.5, (lo - pad)..(hi + pad))
         .map_err(err)?;
     chart
         .configure_mesh()
         .disable_x_mesh()
-        .x_label_formatter(&|v| match v {
-            SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => names.get(*i as usize).cloned().unwrap_or_default(),
-            SegmentValue::Last => String::new(),
+        .x_labels(names.len())
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 {
+                names.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
         })
         .y_desc("episode return")
         .label_style(("sans-serif", 15))
         .draw()
         .map_err(err)?;
     for (p, d) in data.iter().enumerate() {
-        let q = Quartiles::new(d);
+        let b = BoxStats::of(d);
+        let (x, w) = (p as f64, 0.3);
+        let style = policy_color(p).stroke_width(2);
+        let line = |pts: Vec<(f64, f64)>| PathElement::new(pts, style);
         chart
-            .draw_series(std::iter::once(
-                Boxplot::new_vertical(SegmentValue::CenterOf(p as i32), &q)
-                    .width(60)
-                    .whisker_width(0.6)
-                    .style(policy_color(p).stroke_width(2)),
-            ))
+            .draw_series([
+                line(vec![(x - w, b.q1), (x + w, b.q1), (x + w, b.q3), (x - w, b.q3), (x - w, b.q1)]),
+                line(vec![(x - w, b.median), (x + w, b.median)]),
+                line(vec![(x, b.q3), (x, b.whiskers.1)]),
+                line(vec![(x, b.q1), (x, b.whiskers.0)]),
+                line(vec![(x - w / 2.0, b.whiskers.1), (x + w / 2.0, b.whiskers.1)]),
+                line(vec![(x - w / 2.0, b.whiskers.0), (x + w / 2.0, b.whiskers.0)]),
+            ])
             .map_err(err)?;
+        chart.draw_series(b.outliers.iter().map(|&y| Circle::new((x, y), 2, policy_color(p).mix(0.5)))).map_err(err)?;
+        chart.draw_series(std::iter::once(Cross::new((x, b.mean), 6, BLACK.stroke_width(2)))).map_err(err)?;
     }
+    chart
+        .draw_series(std::iter::once(Text::new(
+            "box: quartiles and median; whiskers: 1.5 IQR; x: mean",
+            (-0.45, lo - pad * 0.4),
+            ("sans-serif", 13),
+        )))
+        .map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
 }
