@@ -36,7 +36,7 @@ pub struct ReproduceArgs {
     /// (configs/examples/*.toml).
     #[arg(long)]
     example: Option<String>,
-    /// Budget: smoke (minutes), quick (about 90 minutes on 2 cores with 3 seeds for a table),
+    /// Budget: smoke (minutes), quick (about 100 minutes on 2 cores for Table 1 with 3 seeds and --jobs 2),
     /// paper.
     #[arg(long, default_value = "quick")]
     pub preset: String,
