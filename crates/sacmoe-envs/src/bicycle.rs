@@ -105,8 +105,9 @@ fn distance_to_goal(p: &Pose) -> f64 {
 
 impl Bicycle {
     pub fn new(workspace: Workspace) -> Self {
-        let lo = vec![0.0, 0.0, -1.0, -1.0, 0.0, -1.0, -1.0];
-        let hi = vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+        // Positions in workspace units; a step can end up to 0.3 m outside (the terminal one).
+        let lo = vec![-0.1, -0.1, -1.0, -1.0, 0.0, -1.1, -1.1];
+        let hi = vec![1.1, 1.1, 1.0, 1.0, 1.0, 1.1, 1.1];
         Self {
             workspace,
             obs_space: BoxSpace::new(lo, hi).expect("static bounds"),
