@@ -6,7 +6,7 @@
 //! `returns.png` (box plot), `trajectories.png`, `switching_trace.png`, with the numbers
 //! behind them (`returns.csv`, `trajectories.csv`, `switching_trace.csv`, `switching.md`).
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -18,14 +18,14 @@ use sacmoe_agent::eval::evaluate_episodes;
 use sacmoe_agent::sac::Sac;
 use sacmoe_agent::switching::closest_mode;
 use sacmoe_agent::train;
-use sacmoe_core::config::{Config, RawConfig};
+use sacmoe_core::config::Config;
 use sacmoe_core::logs::write_atomic;
 use sacmoe_core::stats::MeanCi;
 use sacmoe_core::Info;
 use sacmoe_envs::bicycle::{GOAL, GOAL_RADIUS, MODE2_BAND, SIZE};
 
 use crate::render::{draw_error, init_fonts, series_legend};
-use crate::reproduce::{finished, lock, run_tasks, run_train, spec_path, Preset, ReproduceArgs, Task};
+use crate::reproduce::{pick_preset, read_base, run_tasks, spec_path, training_tasks, Preset, ReproduceArgs};
 
 /// The evaluation seed: every policy meets the same starts.
 const EVAL_SEED: u64 = 0;
@@ -67,22 +67,13 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, device: tch::Device) -> Result
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("--example {name}: cannot read {} (examples: switching)", path.display()))?;
     let spec: ExampleSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
-    let preset = spec.preset.get(&a.preset).cloned().with_context(|| {
-        format!(
-            "--preset {}: {} has {}",
-            a.preset,
-            path.display(),
-            spec.preset.keys().cloned().collect::<Vec<_>>().join(", ")
-        )
-    })?;
+    let preset = pick_preset(&spec.preset, &a.preset, &path)?;
     let components: Vec<(usize, f64)> =
         spec.policy.iter().enumerate().filter_map(|(i, p)| p.mode.map(|m| (i, m))).collect();
     if components.len() < 2 {
         bail!("{}: pi_sw needs at least two policies with a `mode`", path.display());
     }
-    let base_path = path.parent().unwrap_or(Path::new(".")).join(&spec.base);
-    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
-    let base = RawConfig::from_toml(&text, &base_path.display().to_string())?;
+    let base = read_base(&path, &spec.base)?;
     let configs: Vec<Config> = spec
         .policy
         .iter()
@@ -106,25 +97,8 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, device: tch::Device) -> Result
 
     // Trainings not finished yet.
     let walls = std::sync::Mutex::new(BTreeMap::new());
-    let mut tasks = VecDeque::new();
-    for seed in 0..a.seeds {
-        for (p, cfg) in configs.iter().enumerate() {
-            let dir = run_dir(p, seed);
-            if let Some(f) = finished(&dir, preset.steps)? {
-                lock(&walls).insert((p, seed), f.wall_s);
-                continue;
-            }
-            let (cfg, walls) = (cfg.clone(), &walls);
-            tasks.push_back(Task {
-                name: format!("train {} seed {seed}", spec.policy[p].name),
-                work: Box::new(move |report| {
-                    let wall = run_train(cfg, &dir, seed, device, report)?;
-                    lock(walls).insert((p, seed), wall);
-                    Ok(())
-                }),
-            });
-        }
-    }
+    let dirs = |p: usize, seed: u64| (run_dir(p, seed), format!("train {} seed {seed}", spec.policy[p].name));
+    let (tasks, _) = training_tasks(&configs, a.seeds, preset.steps, device, &walls, &dirs)?;
     eprintln!(
         "reproduce --example {name} --preset {} --seeds {}: {} policies x {} seeds, {} trainings to run, {} steps each",
         a.preset,
@@ -225,19 +199,6 @@ fn write_returns_csv(path: &Path, names: &[String], results: &[Vec<Evaluated>]) 
     write_atomic(path, s.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
-fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        f64::NAN
-    } else if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
-
 fn summary(
     title: &str,
     names: &[String],
@@ -279,7 +240,7 @@ fn summary(
             s,
             "| {name} | {trained} | {:.2}{ci} | {:.2} | {per_seed} | {:.0}% | {steps:.0} | {wall} |",
             m.mean,
-            median(&all),
+            BoxStats::of(&all).median,
             100.0 * reached
         );
     }
@@ -319,6 +280,10 @@ impl BoxStats {
     fn of(values: &[f64]) -> Self {
         let mut v = values.to_vec();
         v.sort_by(f64::total_cmp);
+        if v.is_empty() {
+            let nan = f64::NAN;
+            return Self { q1: nan, median: nan, q3: nan, whiskers: (nan, nan), outliers: Vec::new(), mean: nan };
+        }
         let q = |p: f64| {
             let x = p * (v.len() - 1) as f64;
             let (i, f) = (x.floor() as usize, x - x.floor());

@@ -201,6 +201,55 @@ pub(crate) fn run_train(
     Ok(wall)
 }
 
+/// The preset `name` of an experiment file at `path`, or an error listing the file's presets.
+pub(crate) fn pick_preset(presets: &BTreeMap<String, Preset>, name: &str, path: &Path) -> Result<Preset> {
+    presets.get(name).cloned().with_context(|| {
+        format!("--preset {name}: {} has {}", path.display(), presets.keys().cloned().collect::<Vec<_>>().join(", "))
+    })
+}
+
+/// The base config an experiment file at `path` names (relative to the file).
+pub(crate) fn read_base(path: &Path, base: &str) -> Result<RawConfig> {
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
+    Ok(RawConfig::from_toml(&text, &base_path.display().to_string())?)
+}
+
+/// The trainings of `configs` x seeds `0..seeds` not finished yet, as tasks for [`run_tasks`];
+/// `run(i, seed)` gives run `i`'s folder and task name. Every run's wall time (the finished
+/// ones' from their marker) goes into `walls`; also returns how many were already finished.
+pub(crate) fn training_tasks<'a>(
+    configs: &[Config],
+    seeds: u64,
+    steps: usize,
+    device: tch::Device,
+    walls: &'a Mutex<BTreeMap<(usize, u64), f64>>,
+    run: &dyn Fn(usize, u64) -> (PathBuf, String),
+) -> Result<(VecDeque<Task<'a>>, usize)> {
+    let mut tasks = VecDeque::new();
+    let mut done = 0;
+    for seed in 0..seeds {
+        for (i, cfg) in configs.iter().enumerate() {
+            let (dir, name) = run(i, seed);
+            if let Some(f) = finished(&dir, steps)? {
+                lock(walls).insert((i, seed), f.wall_s);
+                done += 1;
+                continue;
+            }
+            let cfg = cfg.clone();
+            tasks.push_back(Task {
+                name,
+                work: Box::new(move |report| {
+                    let wall = run_train(cfg, &dir, seed, device, report)?;
+                    lock(walls).insert((i, seed), wall);
+                    Ok(())
+                }),
+            });
+        }
+    }
+    Ok((tasks, done))
+}
+
 pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     let device = parse_device(&a.device)?;
     if a.seeds == 0 || a.jobs == 0 {
@@ -215,19 +264,9 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("--table {table}: cannot read {} (tables: 1, 2, or a .toml path)", path.display()))?;
     let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
-    let preset = spec.preset.get(&a.preset).cloned().with_context(|| {
-        format!(
-            "--preset {}: {} has {}",
-            a.preset,
-            path.display(),
-            spec.preset.keys().cloned().collect::<Vec<_>>().join(", ")
-        )
-    })?;
-    let spec_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+    let preset = pick_preset(&spec.preset, &a.preset, &path)?;
     let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
-    let base_path = spec_dir.join(&spec.base);
-    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
-    let base = RawConfig::from_toml(&text, &base_path.display().to_string())?;
+    let base = read_base(&path, &spec.base)?;
     // Every cell's config, checked before anything runs.
     let configs: Vec<Config> = spec.cell.iter().map(|c| cell_config(&base, c, &preset)).collect::<Result<_>>()?;
     for (cfg, cell) in configs.iter().zip(&spec.cell) {
@@ -252,30 +291,8 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
 
     // Phase 1: trainings not finished yet.
     let walls: Mutex<BTreeMap<(usize, u64), f64>> = Mutex::new(BTreeMap::new());
-    let mut jobs = VecDeque::new();
-    let mut done = 0;
-    for seed in 0..a.seeds {
-        for (cell, cfg) in configs.iter().enumerate() {
-            let dir = run_dir(cell, seed);
-            match finished(&dir, preset.steps)? {
-                Some(f) => {
-                    lock(&walls).insert((cell, seed), f.wall_s);
-                    done += 1;
-                }
-                None => {
-                    let (cfg, walls) = (cfg.clone(), &walls);
-                    jobs.push_back(Task {
-                        name: format!("train {} seed {seed}", spec.cell[cell].name),
-                        work: Box::new(move |report| {
-                            let wall = run_train(cfg, &dir, seed, device, report)?;
-                            lock(walls).insert((cell, seed), wall);
-                            Ok(())
-                        }),
-                    });
-                }
-            }
-        }
-    }
+    let dirs = |cell: usize, seed: u64| (run_dir(cell, seed), format!("train {} seed {seed}", spec.cell[cell].name));
+    let (jobs, done) = training_tasks(&configs, a.seeds, preset.steps, device, &walls, &dirs)?;
     eprintln!(
         "reproduce {stem} --preset {} --seeds {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
         a.preset,
