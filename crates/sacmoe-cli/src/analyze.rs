@@ -233,14 +233,7 @@ fn activation_png(out: &std::path::Path, bars: &[(f64, Vec<f64>)], experts: usiz
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(bars.len().max(1))
-        .x_label_formatter(&|x| {
-            let i = x.round();
-            if (x - i).abs() < 1e-6 && i >= 0.0 {
-                labels.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|x| crate::render::index_label(&labels, *x))
         .x_desc("friction under the car")
         .y_desc("fraction of token activations")
         .label_style(("sans-serif", 14))

@@ -326,14 +326,7 @@ fn box_plot(out: &Path, names: &[String], results: &[Vec<Evaluated>]) -> Result<
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(names.len())
-        .x_label_formatter(&|x| {
-            let i = x.round();
-            if (x - i).abs() < 1e-6 && i >= 0.0 {
-                names.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|x| crate::render::index_label(names, *x))
         .y_desc("episode return")
         .label_style(("sans-serif", 15))
         .draw()
@@ -478,14 +471,7 @@ fn switching_trace(
         .configure_mesh()
         .x_desc("step (0.1 s)")
         .y_labels(labels.len())
-        .y_label_formatter(&|v| {
-            let i = v.round();
-            if (v - i).abs() < 1e-6 && i >= 0.0 {
-                labels.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
+        .y_label_formatter(&|v| crate::render::index_label(labels, *v))
         .label_style(("sans-serif", 13))
         .draw()
         .map_err(err)?;

@@ -105,6 +105,17 @@ where
         .map_err(|e| anyhow!("drawing the legend failed: {e}"))
 }
 
+/// The label of category `i` for an axis tick at `x = i` (categories at the integers), empty
+/// between them.
+pub fn index_label(labels: &[String], x: f64) -> String {
+    let i = x.round();
+    if (x - i).abs() < 1e-6 && i >= 0.0 {
+        labels.get(i as usize).cloned().unwrap_or_default()
+    } else {
+        String::new()
+    }
+}
+
 pub type Chart<'a, DB> =
     ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
 
