@@ -8,6 +8,10 @@
 # SACMOE_CACHE overrides the cache folder (default: ~/.cache/sacmoe).
 
 SACMOE_TORCH_VERSION=2.11.0
+# MuJoCo: the version mujoco-rs 7.0.0 binds (its shared library and headers come in the PyPI
+# wheel), and the Gymnasium whose walker2d_v5.xml the Walker2d environment loads.
+SACMOE_MUJOCO_VERSION=3.17.0
+SACMOE_GYMNASIUM_VERSION=1.2.2
 SACMOE_PY=${SACMOE_PY:-python3}
 SACMOE_CACHE=${SACMOE_CACHE:-$HOME/.cache/sacmoe}
 SACMOE_PYVER=$("$SACMOE_PY" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")') || {
@@ -37,10 +41,34 @@ if [ ! -x "$SACMOE_VENV/bin/python" ]; then
     }
 fi
 
-SACMOE_LIBTORCH="$SACMOE_VENV/lib/python$SACMOE_PYVER/site-packages/torch"
+SACMOE_SITE="$SACMOE_VENV/lib/python$SACMOE_PYVER/site-packages"
+if [ ! -f "$SACMOE_SITE/mujoco/libmujoco.so.$SACMOE_MUJOCO_VERSION" ] ||
+    [ ! -d "$SACMOE_SITE/gymnasium-$SACMOE_GYMNASIUM_VERSION.dist-info" ] || [ ! -d "$SACMOE_SITE/imageio" ]; then
+    echo "sacmoe: installing MuJoCo $SACMOE_MUJOCO_VERSION and Gymnasium $SACMOE_GYMNASIUM_VERSION into $SACMOE_VENV (one time, under a minute)" >&2
+    "$SACMOE_VENV/bin/python" -m pip install -q --disable-pip-version-check \
+        "mujoco==$SACMOE_MUJOCO_VERSION" "gymnasium[mujoco]==$SACMOE_GYMNASIUM_VERSION" || {
+        echo "sacmoe: installing MuJoCo failed (see above); check that PyPI is reachable and retry" >&2
+        return 1 2>/dev/null || exit 1
+    }
+fi
+# mujoco-rs links `libmujoco.so` from MUJOCO_DYNAMIC_LINK_DIR; the wheel ships only the
+# versioned file, so a folder in the cache holds the two names pointing at it.
+SACMOE_MUJOCO_LIB="$SACMOE_CACHE/mujoco-$SACMOE_MUJOCO_VERSION/lib"
+if [ ! -e "$SACMOE_MUJOCO_LIB/libmujoco.so" ]; then
+    mkdir -p "$SACMOE_MUJOCO_LIB"
+    ln -sf "$SACMOE_SITE/mujoco/libmujoco.so.$SACMOE_MUJOCO_VERSION" "$SACMOE_MUJOCO_LIB/libmujoco.so.$SACMOE_MUJOCO_VERSION"
+    ln -sf "libmujoco.so.$SACMOE_MUJOCO_VERSION" "$SACMOE_MUJOCO_LIB/libmujoco.so"
+fi
+export MUJOCO_DYNAMIC_LINK_DIR="$SACMOE_MUJOCO_LIB"
+# The Walker2d environment reads Gymnasium's model from here (not a copy in the repository).
+export SACMOE_WALKER2D_XML="$SACMOE_SITE/gymnasium/envs/mujoco/assets/walker2d_v5.xml"
+# The cargo features the launcher and the test command build with.
+export SACMOE_FEATURES=mujoco
+
+SACMOE_LIBTORCH="$SACMOE_SITE/torch"
 export SACMOE_CACHE SACMOE_VENV SACMOE_LIBTORCH
 export SACMOE_LIBTORCH_LIB="$SACMOE_LIBTORCH/lib"
 export LIBTORCH_USE_PYTORCH=1
 # torch-sys asks this interpreter where libtorch is.
 export PATH="$SACMOE_VENV/bin:$PATH"
-export LD_LIBRARY_PATH="$SACMOE_LIBTORCH_LIB${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+export LD_LIBRARY_PATH="$SACMOE_LIBTORCH_LIB:$SACMOE_MUJOCO_LIB${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"

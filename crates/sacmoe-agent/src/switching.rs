@@ -117,7 +117,7 @@ fn train_members(
     for (i, m) in members.iter().enumerate() {
         let mut raw: RawConfig = cfg.raw.clone();
         raw.algo = Algo::Sac;
-        raw.env.racetrack.context_ids = vec![m.context_id];
+        raw.env.set_context_ids(vec![m.context_id]);
         let sub = raw.validate()?;
         let sub_opts = RunOptions { out: out.join(&m.dir), ..opts.clone() };
         let report = &mut |p: Progress| on_progress(i, n, p);

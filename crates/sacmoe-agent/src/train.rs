@@ -64,7 +64,7 @@ pub fn progress_columns(cfg: &RawConfig, contexts: Option<&TrainContexts>) -> Ve
 }
 
 /// The contexts a run trains on: the environment's finite set and the ids of the templates
-/// the curriculum picks among (all, `env.racetrack.context_ids`, or for `sac-sm` the
+/// the curriculum picks among (all, `env.racetrack.context_ids` / `env.walker2d.context_ids`, or for `sac-sm` the
 /// single-mode ones).
 #[derive(Debug, Clone)]
 pub struct TrainContexts {
@@ -76,7 +76,7 @@ pub fn train_contexts(cfg: &RawConfig) -> Result<Option<TrainContexts>, TrainErr
     let Some(set) = sacmoe_envs::finite_contexts(&cfg.env)? else {
         if cfg.algo == Algo::SacSm || cfg.algo == Algo::SacSw {
             return Err(TrainError::Resume(format!(
-                "{} needs a finite context set with single-mode contexts (e.g. env.racetrack.contexts = \"track1-train\"); {} has none",
+                "{} needs a finite context set with single-mode contexts (e.g. env.racetrack.contexts = \"track1-train\" or env.walker2d.contexts = \"walker-train\"); {} has none",
                 cfg.algo.name(),
                 cfg.env.name
             )));
@@ -84,15 +84,15 @@ pub fn train_contexts(cfg: &RawConfig) -> Result<Option<TrainContexts>, TrainErr
         return Ok(None);
     };
     let n = set.len().unwrap_or(0);
-    let chosen = &cfg.env.racetrack.context_ids;
+    let (key, chosen) = cfg.env.context_ids();
     if let Some(bad) = chosen.iter().find(|&&k| k >= n) {
         return Err(TrainError::Config(ConfigError::Invalid {
-            key: "env.racetrack.context_ids".into(),
+            key: key.into(),
             value: bad.to_string(),
             message: format!("{} has contexts 0..{n}", set.name()),
         }));
     }
-    let mut ids: Vec<usize> = if chosen.is_empty() { (0..n).collect() } else { chosen.clone() };
+    let mut ids: Vec<usize> = if chosen.is_empty() { (0..n).collect() } else { chosen.to_vec() };
     if cfg.algo == Algo::SacSm || cfg.algo == Algo::SacSw {
         ids.retain(|&k| set.single_mode(k).is_some());
         if ids.is_empty() {

@@ -1,11 +1,12 @@
 //! `sacmoe analyze --run DIR --contexts SET --out FIGDIR`: the router analysis of a SAC-MoE
-//! racetrack run (SPEC §7, P3). Rolls the policy out over the context set (deterministic
+//! racetrack or Walker2d run (SPEC §7, P3). Rolls the policy out over the context set (deterministic
 //! actions, the evaluation episodes every policy meets) and writes, with the numbers behind
 //! each figure as CSV: (a) the fraction of token activations per expert for each friction
 //! value under the car (`expert_activation.png/.csv`, fractions sum to 1 per friction), (b) a
 //! t-SNE of the visited observations coloured by friction and by dominant expert
-//! (`tsne.png/.csv`), (c) per-step traces of friction, lateral offset and speed
-//! (`traces.png/.csv`), (d) the first episode's trajectory coloured by the dominant expert
+//! (`tsne.png/.csv`), (c) per-step traces of friction and two signals (racetrack: lateral
+//! offset and speed; Walker2d: torso angle and forward velocity) (`traces.png/.csv`), (d) on
+//! the racetrack, the first episode's trajectory coloured by the dominant expert
 //! (`trajectory_experts.png`).
 
 use std::collections::BTreeMap;
@@ -50,16 +51,74 @@ pub struct AnalyzeArgs {
     trace_episodes: usize,
 }
 
-/// One step of a rollout: the observation acted on, the friction under the car, its lateral
-/// offset and speed, its position.
+/// One step of a rollout: the observation acted on, the friction under the car (the torso),
+/// the two traced signals, the car's position.
 struct Visit {
     episode: usize,
     step: usize,
     obs: Vec<f32>,
     mu: f64,
-    lateral: f64,
-    speed: f64,
+    signals: [f64; 2],
     pos: [f64; 2],
+}
+
+/// The traced signals: plot axis titles and CSV column names.
+struct Signals {
+    axes: [&'static str; 3],
+    columns: [&'static str; 2],
+}
+
+const RACETRACK_SIGNALS: Signals = Signals {
+    axes: ["friction under the car", "lateral offset (m)", "speed (m/s)"],
+    columns: ["lateral_offset_m", "speed_mps"],
+};
+#[cfg(feature = "mujoco")]
+const WALKER_SIGNALS: Signals = Signals {
+    axes: ["friction under the torso", "torso angle (rad)", "forward velocity (m/s)"],
+    columns: ["torso_angle_rad", "forward_velocity_mps"],
+};
+
+/// The Walker2d rollouts: deterministic actions on the evaluation contexts of `contexts` (the
+/// run's own set when `None`), each episode to its end.
+#[cfg(feature = "mujoco")]
+fn walker_rollouts(
+    cfg: &sacmoe_core::config::Config,
+    sac: &sacmoe_agent::sac::Sac,
+    contexts: Option<&str>,
+    episodes: usize,
+    base: u64,
+) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet)> {
+    use sacmoe_core::ResetOptions;
+    let mut opts = cfg.env.walker2d.clone();
+    if let Some(c) = contexts {
+        opts.contexts = c.to_string();
+    }
+    let mut env = sacmoe_envs::walker2d::Walker2d::new(&opts)?;
+    let set = env.contexts().clone();
+    let space = env.action_space().clone();
+    let limit = env.max_episode_steps().unwrap_or(usize::MAX);
+    let mut visits = Vec::new();
+    for ep in 0..episodes {
+        let ctx = set.episode_context(base, ep);
+        let (mut obs, _) = env.reset(Some(base.wrapping_add(ep as u64)), &ResetOptions { context: Some(ctx) })?;
+        for step in 0..limit {
+            let (q, v) = (env.qpos(), env.qvel());
+            visits.push(Visit {
+                episode: ep,
+                step,
+                obs: obs.clone(),
+                mu: env.friction_at(q[0]),
+                signals: [q[2], v[0]],
+                pos: [q[0], q[1]],
+            });
+            let s = env.step(&space.unscale(&sac.act(&obs, None)))?;
+            if s.terminated {
+                break;
+            }
+            obs = s.obs;
+        }
+    }
+    Ok((visits, set))
 }
 
 /// Friction rounded to a 0.05 grid (the evaluation sets draw continuous values).
@@ -67,20 +126,18 @@ fn friction_bin(mu: f64) -> i64 {
     (mu * 20.0).round() as i64
 }
 
-pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    set_threads(1);
-    let (cfg, sac, _) = load_agent(&a.run, tch::Device::Cpu)?;
-    if !cfg.algo.is_moe() {
-        bail!("{} is a {} run; analyze needs a SAC-MoE run (its router)", a.run.display(), cfg.algo.name());
-    }
-    let env_name = a.env.clone().unwrap_or_else(|| cfg.env.name.clone());
-    let mut env = crate::race::racetrack(&env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
+/// The racetrack rollouts (deterministic actions on the evaluation contexts), the set, and the
+/// environment with the first episode's context (for the trajectory figure).
+fn racetrack_rollouts(
+    a: &AnalyzeArgs,
+    cfg: &sacmoe_core::config::Config,
+    sac: &sacmoe_agent::sac::Sac,
+    env_name: &str,
+    base: u64,
+) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet, (Racetrack, sacmoe_core::env::Context))> {
+    let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
-    let base = eval_seed_base(a.seed);
     let mut visits: Vec<Visit> = Vec::new();
     let mut first_ctx = None;
     for ep in 0..a.episodes {
@@ -95,8 +152,7 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
                     step,
                     obs: obs.to_vec(),
                     mu: sacmoe_envs::contexts::mode_at(&st.context.segments, st.s),
-                    lateral: l,
-                    speed: st.car.speed(),
+                    signals: [l, st.car.speed()],
                     pos: [st.car.x, st.car.y],
                 });
             }
@@ -106,10 +162,45 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         };
         run_episode(&mut env, base.wrapping_add(ep as u64), Some(ctx), &mut act)?;
     }
+    let ctx = first_ctx.context("no episode ran")?;
+    Ok((visits, set, (env, ctx)))
+}
+
+pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    set_threads(1);
+    let (cfg, sac, _) = load_agent(&a.run, tch::Device::Cpu)?;
+    if !cfg.algo.is_moe() {
+        bail!("{} is a {} run; analyze needs a SAC-MoE run (its router)", a.run.display(), cfg.algo.name());
+    }
+    let env_name = a.env.clone().unwrap_or_else(|| cfg.env.name.clone());
+    let base = eval_seed_base(a.seed);
+    let walker = env_name.starts_with("walker2d");
+    #[cfg(feature = "mujoco")]
+    let (visits, set, signals, racetrack) = if walker {
+        let (visits, set) = walker_rollouts(&cfg, &sac, a.contexts.as_deref(), a.episodes, base)?;
+        (visits, set, WALKER_SIGNALS, None)
+    } else {
+        let (visits, set, rt) = racetrack_rollouts(&a, &cfg, &sac, &env_name, base)?;
+        (visits, set, RACETRACK_SIGNALS, Some(rt))
+    };
+    #[cfg(not(feature = "mujoco"))]
+    let (visits, set, signals, racetrack) = {
+        if walker {
+            return Err(sacmoe_envs::MakeError::NeedsMujoco { name: env_name }.into());
+        }
+        let (visits, set, rt) = racetrack_rollouts(&a, &cfg, &sac, &env_name, base)?;
+        (visits, set, RACETRACK_SIGNALS, Some(rt))
+    };
+    if visits.is_empty() {
+        bail!("no steps were rolled out");
+    }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // Routing of every visited observation, in chunks.
-    let dim = env.observation_space().dim();
+    let dim = visits[0].obs.len();
     let mut chosen: Vec<Vec<usize>> = Vec::with_capacity(visits.len());
     let mut dominant: Vec<usize> = Vec::with_capacity(visits.len());
     let mut experts = 0;
@@ -153,12 +244,12 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
     activation_png(&a.out.join("expert_activation.png"), &bars, experts, set.name())?;
 
     // (c) traces.
-    let mut tr = String::from("episode,step,friction,lateral_offset_m,speed_mps,dominant_expert\n");
+    let mut tr = format!("episode,step,friction,{},{},dominant_expert\n", signals.columns[0], signals.columns[1]);
     for (v, d) in visits.iter().zip(&dominant) {
-        tr.push_str(&format!("{},{},{},{},{},{d}\n", v.episode, v.step, v.mu, v.lateral, v.speed));
+        tr.push_str(&format!("{},{},{},{},{},{d}\n", v.episode, v.step, v.mu, v.signals[0], v.signals[1]));
     }
     sacmoe_core::logs::write_atomic(&a.out.join("traces.csv"), tr.as_bytes())?;
-    traces_png(&a.out.join("traces.png"), &visits, a.trace_episodes, set.name())?;
+    traces_png(&a.out.join("traces.png"), &visits, &signals, a.trace_episodes, set.name())?;
 
     // (b) t-SNE of the visited observations.
     let picked: Vec<usize> = spread(visits.len(), a.tsne_points);
@@ -175,7 +266,18 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
     tsne_png(&a.out.join("tsne.png"), &points, experts, set.name())?;
 
     // (d) the first episode coloured by the dominant expert: one trace per expert.
-    let ctx = first_ctx.context("no episode ran")?;
+    let Some((env, ctx)) = racetrack else {
+        println!(
+            "analyzed {} steps of {} episodes on {}: {} friction values; wrote expert_activation.png/.csv, tsne.png/.csv, \
+             traces.png/.csv in {}",
+            visits.len(),
+            a.episodes,
+            set.name(),
+            counts.len(),
+            a.out.display()
+        );
+        return Ok(());
+    };
     let paths: Vec<Vec<[f64; 2]>> = (0..experts)
         .map(|e| visits.iter().zip(&dominant).filter(|(v, d)| v.episode == 0 && **d == e).map(|(v, _)| v.pos).collect())
         .collect();
@@ -365,9 +467,9 @@ fn tsne_png(out: &std::path::Path, points: &[(f64, f64, f64, usize)], experts: u
     Ok(())
 }
 
-/// Friction, lateral offset and speed over the steps of the first `episodes` episodes (one
+/// Friction and the two signals over the steps of the first `episodes` episodes (one
 /// colour per episode, so per context).
-fn traces_png(out: &std::path::Path, visits: &[Visit], episodes: usize, set: &str) -> Result<()> {
+fn traces_png(out: &std::path::Path, visits: &[Visit], signals: &Signals, episodes: usize, set: &str) -> Result<()> {
     init_fonts();
     let err = draw_error(out);
     let root = BitMapBackend::new(out, (900, 820)).into_drawing_area();
@@ -377,7 +479,7 @@ fn traces_png(out: &std::path::Path, visits: &[Visit], episodes: usize, set: &st
     let steps = shown.iter().map(|v| v.step).max().unwrap_or(1).max(1) as f64;
     let panels = root.split_evenly((3, 1));
     let quantities: [(&str, fn(&Visit) -> f64); 3] =
-        [("friction under the car", |v| v.mu), ("lateral offset (m)", |v| v.lateral), ("speed (m/s)", |v| v.speed)];
+        [(signals.axes[0], |v| v.mu), (signals.axes[1], |v| v.signals[0]), (signals.axes[2], |v| v.signals[1])];
     for (panel, (name, f)) in panels.iter().zip(quantities) {
         let (lo, hi) =
             shown.iter().map(|v| f(v)).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));

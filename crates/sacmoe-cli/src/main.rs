@@ -54,7 +54,7 @@ enum Command {
     Eval(EvalArgs),
     /// Check that an environment keeps the API's promises (spaces, seeding, reward terms, limits).
     CheckEnv {
-        /// Environment name (pendulum, identity, racetrack-track1, racetrack-track2, bicycle, bicycle-mode1, bicycle-mode2).
+        /// Environment name (pendulum, identity, racetrack-track1, racetrack-track2, bicycle, bicycle-mode1, bicycle-mode2, walker2d with MuJoCo).
         #[arg(long)]
         env: String,
     },
@@ -66,8 +66,8 @@ enum Command {
     /// Draw a racetrack, its friction regions and one episode's trajectory (PNG, and a GIF
     /// with --gif), driven by the reference driver or a trained policy.
     Render(race::RenderArgs),
-    /// Environment steps per second of the racetrack in each observation mode (and
-    /// highway-env's racetrack-v0 with --peers).
+    /// Environment steps per second of the racetrack in each observation mode, or of walker2d
+    /// (and, with --peers, highway-env's racetrack-v0 or Gymnasium's Walker2d-v5 in the same run).
     BenchEnv(race::BenchEnvArgs),
     /// Train and evaluate every cell of one of the paper's tables (configs/tables/) and write
     /// it as Markdown and CSV, or run one of its examples (--example switching: Figure 3);

@@ -42,7 +42,7 @@ pub(crate) fn racetrack(env: &str, opts: &RacetrackOptions, contexts: Option<&st
 
 #[derive(clap::Args)]
 pub struct DriveArgs {
-    /// racetrack-track1 or racetrack-track2.
+    /// racetrack-track1, racetrack-track2 or walker2d (needs MuJoCo).
     #[arg(long, default_value = "racetrack-track1")]
     env: String,
     /// Context set: track1-train, track1-eval:L|M|H|LM|LH|MH|LMH, track2-eval:..., uniform:MU,
@@ -241,16 +241,17 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
 
 #[derive(clap::Args)]
 pub struct BenchEnvArgs {
-    /// racetrack-track1 or racetrack-track2.
+    /// racetrack-track1, racetrack-track2 or walker2d (needs MuJoCo).
     #[arg(long, default_value = "racetrack-track1")]
     env: String,
-    /// Environment steps per measurement.
+    /// Environment steps per measurement (walker2d: a tenth of it).
     #[arg(long, default_value_t = 200_000)]
     steps: usize,
     /// One observation mode (grid-state, grid, state); default: all three.
     #[arg(long)]
     observation: Option<String>,
-    /// Also time highway-env's racetrack-v0 (installed into the project's venv) in this run.
+    /// Also time the Python reference in this run: highway-env's racetrack-v0 (installed into
+    /// the project's venv), or Gymnasium's Walker2d-v5 for walker2d.
     #[arg(long)]
     peers: bool,
     #[arg(long)]
@@ -267,19 +268,23 @@ fn parse_observation(s: &str) -> Result<RacetrackObservation> {
 }
 
 /// Steps per second through the standard wrappers, uniform random actions, resets included.
-fn time_env(name: &str, observation: RacetrackObservation, steps: usize) -> Result<Value> {
-    let cfg = EnvConfig {
-        name: name.into(),
-        max_episode_steps: 0,
-        racetrack: RacetrackOptions { observation, ..Default::default() },
-    };
+/// `observation` is the racetrack's mode (None for other environments).
+fn time_env(name: &str, observation: Option<RacetrackObservation>, steps: usize) -> Result<Value> {
+    let mut cfg = EnvConfig { name: name.into(), ..Default::default() };
+    if let Some(observation) = observation {
+        cfg.racetrack = RacetrackOptions { observation, ..Default::default() };
+    }
     let mut env = sacmoe_envs::make_env(&cfg)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     env.reset(Some(0), &Default::default())?;
+    let (low, high) = (env.action_space().low().to_vec(), env.action_space().high().to_vec());
+    let mut a = vec![0.0f32; low.len()];
     let (mut episodes, mut checksum) = (0usize, 0.0f64);
     let t = Instant::now();
     for _ in 0..steps {
-        let a = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
+        for (i, a) in a.iter_mut().enumerate() {
+            *a = rng.random_range(low[i]..high[i]);
+        }
         let step = env.step(&a)?;
         checksum += step.reward;
         if step.done() {
@@ -289,9 +294,10 @@ fn time_env(name: &str, observation: RacetrackObservation, steps: usize) -> Resu
     }
     let secs = t.elapsed().as_secs_f64();
     let mode = match observation {
-        RacetrackObservation::GridState => "grid-state",
-        RacetrackObservation::Grid => "grid",
-        RacetrackObservation::State => "state",
+        Some(RacetrackObservation::GridState) => "grid-state",
+        Some(RacetrackObservation::Grid) => "grid",
+        Some(RacetrackObservation::State) => "state",
+        None => "default",
     };
     Ok(json!({
         "observation": mode, "obs_dim": env.observation_space().dim(), "steps": steps,
@@ -299,32 +305,40 @@ fn time_env(name: &str, observation: RacetrackObservation, steps: usize) -> Resu
     }))
 }
 
-fn highway(steps: usize) -> Result<Value> {
+/// Runs one of the Python peers' benchmark scripts and returns its JSON line.
+fn python_bench(modules: &str, pins: &[&str], script: &str, steps: usize) -> Result<Value> {
     let py = python()?;
-    ensure_python_packages(&py, "highway_env, gymnasium", HIGHWAY_PIN)?;
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/highway_bench.py");
-    let out = Command::new(&py).arg(script).args(["--steps", &steps.to_string()]).output()?;
+    ensure_python_packages(&py, modules, pins)?;
+    let path = format!("{}/../../benches/{script}", env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(&py).arg(&path).args(["--steps", &steps.to_string()]).output()?;
     if !out.status.success() {
-        bail!("benches/highway_bench.py failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!("benches/{script} failed: {}", String::from_utf8_lossy(&out.stderr));
     }
     let text = String::from_utf8_lossy(&out.stdout);
     Ok(serde_json::from_str(text.lines().last().unwrap_or("{}"))?)
 }
 
 pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
-    track_id(&a.env)?;
-    let modes = match &a.observation {
-        Some(m) => vec![parse_observation(m)?],
-        None => vec![RacetrackObservation::GridState, RacetrackObservation::Grid, RacetrackObservation::State],
+    let walker = a.env == "walker2d";
+    if !walker {
+        track_id(&a.env).context("bench-env times the racetracks and walker2d")?;
+    }
+    let modes = match (&a.observation, walker) {
+        (_, true) => vec![None],
+        (Some(m), false) => vec![Some(parse_observation(m)?)],
+        (None, false) => {
+            [RacetrackObservation::GridState, RacetrackObservation::Grid, RacetrackObservation::State].map(Some).into()
+        }
     };
+    let steps = if walker { a.steps / 10 } else { a.steps }.max(1);
     // Three rounds, the modes alternating (the VM drifts), the median round per mode.
     for &m in &modes {
-        time_env(&a.env, m, a.steps / 20 + 1)?;
+        time_env(&a.env, m, steps / 20 + 1)?;
     }
     let mut rounds: Vec<Vec<Value>> = vec![Vec::new(); modes.len()];
     for _ in 0..3 {
         for (i, &m) in modes.iter().enumerate() {
-            rounds[i].push(time_env(&a.env, m, a.steps)?);
+            rounds[i].push(time_env(&a.env, m, steps)?);
         }
     }
     let mut ours = Vec::new();
@@ -347,7 +361,13 @@ pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
         }
         ours.push(med);
     }
-    let peer = if a.peers { Some(highway(300)?) } else { None };
+    let peer = match (a.peers, walker) {
+        (false, _) => None,
+        (true, false) => Some(python_bench("highway_env, gymnasium", HIGHWAY_PIN, "highway_bench.py", 300)?),
+        // scripts/env.sh installs the pinned mujoco and gymnasium into the venv.
+        (true, true) => Some(python_bench("mujoco, gymnasium, imageio", &[], "walker2d_bench.py", 20_000)?),
+    };
+    let peer_name = if walker { "Gymnasium Walker2d-v5" } else { "highway-env racetrack-v0" };
     if let (false, Some(p)) = (a.json, &peer) {
         let theirs = p["steps_per_s"].as_f64().unwrap_or(f64::NAN);
         let ratios: Vec<String> = ours
@@ -358,7 +378,7 @@ pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
             })
             .collect();
         println!(
-            "highway-env {} racetrack-v0: {theirs:.1} steps/s (ours: {})",
+            "{peer_name} ({}): {theirs:.1} steps/s (ours: {})",
             p["version"].as_str().unwrap_or("?"),
             ratios.join(", ")
         );
@@ -367,7 +387,8 @@ pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
         println!("peak memory (this process): {mib:.0} MiB");
     }
     if a.json {
-        println!("{}", json!({ "env": a.env, "ours": ours, "highway_env": peer, "peak_rss_mib": peak_rss_mib() }));
+        let key = if walker { "gymnasium" } else { "highway_env" };
+        println!("{}", json!({ "env": a.env, "ours": ours, key: peer, "peak_rss_mib": peak_rss_mib() }));
     }
     Ok(())
 }

@@ -28,7 +28,8 @@ const EVAL_SEED: u64 = 0;
 
 #[derive(clap::Args)]
 pub struct ReproduceArgs {
-    /// Table number (1, 2) or a table file (configs/tables/*.toml).
+    /// Table number (1, 2, 3) or a table file (configs/tables/*.toml). Table 3 (Walker2d) needs
+    /// MuJoCo (./sacmoe sets it up).
     #[arg(long, required_unless_present = "example", conflicts_with = "example")]
     table: Option<String>,
     /// An example of the paper instead of a table: `switching` (Example 2, Figure 3: pi_1,
@@ -61,8 +62,41 @@ struct TableSpec {
     layout: Layout,
     eval_env: String,
     eval_sets: Vec<String>,
+    /// The entries of each table cell, from the evaluation's episode metrics (default: the
+    /// racing tables' laps / lap time / crash rate).
+    #[serde(default = "racing_metrics")]
+    metrics: Vec<MetricSpec>,
     cell: Vec<CellSpec>,
     preset: BTreeMap<String, Preset>,
+}
+
+/// One entry of a table cell: an episode metric's mean over the evaluation episodes.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MetricSpec {
+    /// The metric's name in the evaluation summary (`laps`, `distance`, ...).
+    key: String,
+    /// Its column in the CSV (and its `_ci95`).
+    column: String,
+    /// Which value is bold in a column: the largest or the smallest.
+    best: Best,
+    digits: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Best {
+    Max,
+    Min,
+}
+
+fn racing_metrics() -> Vec<MetricSpec> {
+    let m = |key: &str, column: &str, best, digits| MetricSpec { key: key.into(), column: column.into(), best, digits };
+    vec![
+        m("laps", "laps", Best::Max, 2),
+        m("lap_time", "lap_time", Best::Min, 1),
+        m("crashed", "crash_rate", Best::Min, 2),
+    ]
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -261,8 +295,9 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     };
     let name = if table.ends_with(".toml") { table.clone() } else { format!("table{table}") };
     let path = spec_path("tables", &name);
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("--table {table}: cannot read {} (tables: 1, 2, or a .toml path)", path.display()))?;
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!("--table {table}: cannot read {} (tables: 1, 2, 3, or a .toml path)", path.display())
+    })?;
     let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
     let preset = pick_preset(&spec.preset, &a.preset, &path)?;
     let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
@@ -338,7 +373,9 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
                 let text = std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
                 let v: serde_json::Value = serde_json::from_str(&text)?;
                 let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
-                per_seed.push([m("laps"), m("lap_time"), m("crashed"), v["mean_return"].as_f64().unwrap_or(f64::NAN)]);
+                let mut values: Vec<f64> = spec.metrics.iter().map(|metric| m(&metric.key)).collect();
+                values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
+                per_seed.push(values);
             }
             row.push(Cell::of(&per_seed));
         }
@@ -360,24 +397,19 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     Ok(())
 }
 
-/// One table entry: laps, lap time, crash rate (and return) over seeds.
-#[derive(Debug, Clone, Copy)]
+/// One table entry: each of the table's metrics (and the return) over seeds.
+#[derive(Debug, Clone)]
 struct Cell {
-    laps: MeanCi,
-    lap_time: MeanCi,
-    crash: MeanCi,
+    values: Vec<MeanCi>,
     ret: MeanCi,
 }
 
 impl Cell {
-    fn of(per_seed: &[[f64; 4]]) -> Self {
+    /// `per_seed[s]`: the metrics of seed `s`, then its mean return.
+    fn of(per_seed: &[Vec<f64>]) -> Self {
+        let n = per_seed.first().map_or(1, Vec::len);
         let col = |i: usize| per_seed.iter().map(|r| r[i]).filter(|v| !v.is_nan()).collect::<Vec<_>>();
-        Self {
-            laps: MeanCi::of(&col(0)),
-            lap_time: MeanCi::of(&col(1)),
-            crash: MeanCi::of(&col(2)),
-            ret: MeanCi::of(&col(3)),
-        }
+        Self { values: (0..n - 1).map(|i| MeanCi::of(&col(i))).collect(), ret: MeanCi::of(&col(n - 1)) }
     }
 }
 
@@ -475,11 +507,14 @@ fn eval_one(spec: &TableSpec, run: &Path, set: usize, episodes: usize, device: t
     Ok(())
 }
 
-/// `{H}` from `track1-eval:H`, `{L, M}` from `...:LM`.
+/// `{H}` from `track1-eval:H`, `{L, M}` from `...:LM`, `{0.1, 1.0}` from `walker-eval:0.1,1.0`.
 fn set_label(set: &str) -> String {
     match set.rsplit_once(':') {
         Some((_, letters)) if letters.chars().all(|c| "LMH".contains(c)) => {
             format!("{{{}}}", letters.chars().map(String::from).collect::<Vec<_>>().join(", "))
+        }
+        Some((_, values)) if values.split(',').all(|v| v.trim().parse::<f64>().is_ok()) => {
+            format!("{{{}}}", values.split(',').map(str::trim).collect::<Vec<_>>().join(", "))
         }
         _ => set.to_string(),
     }
@@ -493,25 +528,30 @@ fn fmt(m: MeanCi, digits: usize) -> String {
     }
 }
 
-/// The cells of a column holding the best value (laps max, lap time and crash rate min).
-fn best(results: &[Vec<Cell>], set: usize) -> (f64, f64, f64) {
-    let col: Vec<&Cell> = results.iter().map(|r| &r[set]).collect();
-    let max =
-        |f: &dyn Fn(&Cell) -> f64| col.iter().map(|c| f(c)).filter(|v| !v.is_nan()).fold(f64::NEG_INFINITY, f64::max);
-    let min = |f: &dyn Fn(&Cell) -> f64| col.iter().map(|c| f(c)).filter(|v| !v.is_nan()).fold(f64::INFINITY, f64::min);
-    (max(&|c| c.laps.mean), min(&|c| c.lap_time.mean), min(&|c| c.crash.mean))
+/// The best value of each metric in a column (the largest or the smallest, as the metric says).
+fn best(spec: &TableSpec, results: &[Vec<Cell>], set: usize) -> Vec<f64> {
+    let col = || results.iter().map(|r| &r[set]);
+    (0..spec.metrics.len())
+        .map(|k| {
+            let values = col().map(|c| c.values[k].mean).filter(|v| !v.is_nan());
+            match spec.metrics[k].best {
+                Best::Max => values.fold(f64::NEG_INFINITY, f64::max),
+                Best::Min => values.fold(f64::INFINITY, f64::min),
+            }
+        })
+        .collect()
 }
 
-fn entry(c: &Cell, b: (f64, f64, f64)) -> String {
+fn entry(spec: &TableSpec, c: &Cell, best: &[f64]) -> String {
     let bold = |s: String, is: bool| if is { format!("**{s}**") } else { s };
-    let laps = bold(fmt(c.laps, 2), c.laps.mean == b.0);
-    let lt = bold(fmt(c.lap_time, 1), c.lap_time.mean == b.1);
-    let cr = bold(fmt(c.crash, 2), c.crash.mean == b.2);
-    let ci = |m: MeanCi, d: usize| if m.ci95.is_nan() { "-".to_string() } else { format!("{:.*}", d, m.ci95) };
-    if [c.laps, c.lap_time, c.crash].iter().all(|m| m.ci95.is_nan()) {
-        return format!("{laps} / {lt} / {cr}");
+    let means: Vec<String> =
+        spec.metrics.iter().zip(&c.values).zip(best).map(|((m, v), &b)| bold(fmt(*v, m.digits), v.mean == b)).collect();
+    if c.values.iter().all(|m| m.ci95.is_nan()) {
+        return means.join(" / ");
     }
-    format!("{laps} / {lt} / {cr} <sub>±{} / {} / {}</sub>", ci(c.laps, 2), ci(c.lap_time, 1), ci(c.crash, 2))
+    let ci = |m: &MeanCi, d: usize| if m.ci95.is_nan() { "-".to_string() } else { format!("{:.*}", d, m.ci95) };
+    let cis: Vec<String> = spec.metrics.iter().zip(&c.values).map(|(m, v)| ci(v, m.digits)).collect();
+    format!("{} <sub>±{}</sub>", means.join(" / "), cis.join(" / "))
 }
 
 fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec<Cell>], walls: &[f64]) -> String {
@@ -533,7 +573,7 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec
             for (i, cell) in spec.cell.iter().enumerate() {
                 s.push_str(&format!("| {} | {} |", cell.label, curriculum(cell)));
                 for set in 0..spec.eval_sets.len() {
-                    s.push_str(&format!(" {} |", entry(&results[i][set], best(results, set))));
+                    s.push_str(&format!(" {} |", entry(spec, &results[i][set], &best(spec, results, set))));
                 }
                 s.push_str(&format!(" {:.0} s |\n", walls[i]));
             }
@@ -549,7 +589,7 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec
             for set in 0..spec.eval_sets.len() {
                 s.push_str(&format!("| {} |", set_label(&spec.eval_sets[set])));
                 for row in results {
-                    s.push_str(&format!(" {} |", entry(&row[set], best(results, set))));
+                    s.push_str(&format!(" {} |", entry(spec, &row[set], &best(spec, results, set))));
                 }
                 s.push('\n');
             }
@@ -564,30 +604,20 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec
 }
 
 fn csv_table(spec: &TableSpec, a: &ReproduceArgs, results: &[Vec<Cell>], walls: &[f64]) -> String {
-    let mut s = String::from(
-        "cell,model,curriculum,eval_set,seeds,laps,laps_ci95,lap_time,lap_time_ci95,crash_rate,crash_rate_ci95,return,return_ci95,train_wall_s\n",
-    );
+    let mut s = String::from("cell,model,curriculum,eval_set,seeds,");
+    for m in &spec.metrics {
+        s.push_str(&format!("{0},{0}_ci95,", m.column));
+    }
+    s.push_str("return,return_ci95,train_wall_s\n");
     let num = |v: f64| if v.is_nan() { String::new() } else { format!("{v}") };
     for (i, cell) in spec.cell.iter().enumerate() {
         for (j, set) in spec.eval_sets.iter().enumerate() {
             let c = &results[i][j];
-            s.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-                cell.name,
-                cell.label,
-                cell.curriculum,
-                set,
-                a.seeds,
-                num(c.laps.mean),
-                num(c.laps.ci95),
-                num(c.lap_time.mean),
-                num(c.lap_time.ci95),
-                num(c.crash.mean),
-                num(c.crash.ci95),
-                num(c.ret.mean),
-                num(c.ret.ci95),
-                num(walls[i])
-            ));
+            s.push_str(&format!("{},{},{},{},{},", cell.name, cell.label, cell.curriculum, set, a.seeds));
+            for v in &c.values {
+                s.push_str(&format!("{},{},", num(v.mean), num(v.ci95)));
+            }
+            s.push_str(&format!("{},{},{}\n", num(c.ret.mean), num(c.ret.ci95), num(walls[i])));
         }
     }
     s

@@ -486,3 +486,113 @@ fn reproduce_switching_example_writes_its_figures_and_table() {
         &["--example nope", "switching"],
     );
 }
+
+#[cfg(feature = "mujoco")]
+#[test]
+fn reproduce_table_3_smoke_on_walker2d_is_complete_and_resumable() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("results");
+    let args = ["reproduce", "--table", "3", "--preset", "smoke", "--seeds", "2", "--jobs", "2", "--out"];
+    let o = sacmoe(&[&args[..], &[out.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(out.join("table3.csv")).unwrap();
+    assert!(
+        text.starts_with("cell,model,curriculum,eval_set,seeds,distance,distance_ci95,forward_velocity,"),
+        "{text}"
+    );
+    let rows = table_rows(&out.join("table3.csv"));
+    assert_eq!(rows.len(), 4 * 8, "4 cells x 8 evaluation sets");
+    for r in &rows {
+        for k in [5, 7, 9] {
+            let v: f64 = r[k].parse().unwrap_or_else(|_| panic!("column {k} not a number: {r:?}"));
+            assert!(v.is_finite(), "{r:?}");
+        }
+    }
+    let md = std::fs::read_to_string(out.join("table3.md")).unwrap();
+    for needle in ["| {0.05, 0.5} |", "| {1.0} |", "SAC-Sw (C)", "SAC-UPTrue (C)", "SAC-MoE (C)", "distance"] {
+        assert!(md.contains(needle), "{needle} missing from\n{md}");
+    }
+    // SAC-Sw trained one member per single-mode training context (1.0 and 0.1).
+    for member in ["mode-0", "mode-1"] {
+        assert!(
+            out.join("runs/sac-sw/seed_0").join(member).join("finished.json").exists()
+                || out.join("runs/sac-sw/seed_0").join(member).exists(),
+            "{member}"
+        );
+    }
+    let o = sacmoe(&[&args[..], &[out.to_str().unwrap()]].concat());
+    assert!(stderr(&o).contains("0 trainings to run (8 done)"), "{}", stderr(&o));
+    assert_eq!(table_rows(&out.join("table3.csv")), rows);
+    // The router analysis of the Walker2d SAC-MoE cell: torso-angle traces per context.
+    let figs = dir.path().join("figs");
+    let run = out.join("runs/sac-moe-C/seed_0");
+    let o = sacmoe(&[
+        "analyze",
+        "--run",
+        run.to_str().unwrap(),
+        "--contexts",
+        "walker-eval:0.05,0.5",
+        "--episodes",
+        "3",
+        "--tsne-points",
+        "60",
+        "--out",
+        figs.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let traces = std::fs::read_to_string(figs.join("traces.csv")).unwrap();
+    assert!(traces.starts_with("episode,step,friction,torso_angle_rad,forward_velocity_mps,dominant_expert"));
+    let frictions: std::collections::BTreeSet<&str> =
+        traces.lines().skip(1).map(|l| l.split(',').nth(2).unwrap()).collect();
+    assert!(frictions.iter().all(|f| *f == "0.05" || *f == "0.5"), "{frictions:?}");
+    for png in ["expert_activation.png", "tsne.png", "traces.png"] {
+        let (w, h) = png_size(&figs.join(png));
+        assert!(w > 100 && h > 100, "{png}");
+    }
+}
+
+#[cfg(feature = "mujoco")]
+#[test]
+fn walker2d_bad_input_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("w");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "walker2d",
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "env.walker2d.contexts=\"walker-eval:ice\"",
+    ]);
+    assert_clean_error(&o, &["env.walker2d.contexts", "walker-eval:0.1,1.0"]);
+    assert!(!out.exists(), "a refused run leaves no folder");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "walker2d",
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "env.walker2d.floor=\"ice\"",
+    ]);
+    assert_clean_error(&o, &["env.walker2d.floor"]);
+    // Without the model path the message says how to get it.
+    let o = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(["check-env", "--env", "walker2d"])
+        .env_remove("SACMOE_WALKER2D_XML")
+        .output()
+        .unwrap();
+    assert_clean_error(&o, &["SACMOE_WALKER2D_XML", "./sacmoe"]);
+}
+
+#[cfg(not(feature = "mujoco"))]
+#[test]
+fn walker2d_without_mujoco_says_how_to_get_it() {
+    let o = sacmoe(&["check-env", "--env", "walker2d"]);
+    assert_clean_error(&o, &["needs MuJoCo", "./sacmoe", "--features mujoco"]);
+}

@@ -136,11 +136,97 @@ pub struct EnvConfig {
     pub max_episode_steps: usize,
     /// Options of the racetrack environments (`racetrack-track1`, `racetrack-track2`).
     pub racetrack: RacetrackOptions,
+    /// Options of the Walker2d environment (`walker2d`, needs MuJoCo).
+    pub walker2d: Walker2dOptions,
 }
 
 impl Default for EnvConfig {
     fn default() -> Self {
-        Self { name: "pendulum".into(), max_episode_steps: 0, racetrack: RacetrackOptions::default() }
+        Self {
+            name: "pendulum".into(),
+            max_episode_steps: 0,
+            racetrack: RacetrackOptions::default(),
+            walker2d: Walker2dOptions::default(),
+        }
+    }
+}
+
+impl EnvConfig {
+    /// Whether this is a Walker2d environment (its contexts live in `env.walker2d`).
+    pub fn is_walker2d(&self) -> bool {
+        self.name.starts_with("walker2d")
+    }
+
+    /// The config key and value of the context set a run trains on.
+    pub fn contexts(&self) -> (&'static str, &str) {
+        if self.is_walker2d() {
+            ("env.walker2d.contexts", &self.walker2d.contexts)
+        } else {
+            ("env.racetrack.contexts", &self.racetrack.contexts)
+        }
+    }
+
+    /// The config key and value of the chosen training contexts (empty: all).
+    pub fn context_ids(&self) -> (&'static str, &[usize]) {
+        if self.is_walker2d() {
+            ("env.walker2d.context_ids", &self.walker2d.context_ids)
+        } else {
+            ("env.racetrack.context_ids", &self.racetrack.context_ids)
+        }
+    }
+
+    /// Sets the chosen training contexts of the environment's own options.
+    pub fn set_context_ids(&mut self, ids: Vec<usize>) {
+        if self.is_walker2d() {
+            self.walker2d.context_ids = ids;
+        } else {
+            self.racetrack.context_ids = ids;
+        }
+    }
+}
+
+/// The floor of the Walker2d environment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Walker2dFloor {
+    /// Gymnasium's plane (friction 0.7 against the feet's 1.9: MuJoCo takes the larger);
+    /// contexts have no effect. For the equivalence check with Gymnasium.
+    Stock,
+    /// Box tiles along x with `priority = 1`, so each tile's friction is the contact's (SPEC §6.2).
+    Tiles,
+}
+
+/// The Walker2d environment's options; the defaults are SPEC §6.2's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Walker2dOptions {
+    /// Contexts drawn at a reset that names none: `walker-train` (all 1.0, all 0.1, and
+    /// alternating 1.0 / 0.1 stretches), `walker-eval:MU` (one friction everywhere) or
+    /// `walker-eval:MU1,MU2` (alternating stretches of random length, starting with either).
+    pub contexts: String,
+    /// Train only on these contexts of the set (ids as in the set; empty: all). `sac-sm` and
+    /// `sac-sw` set the single-mode ones themselves.
+    pub context_ids: Vec<usize>,
+    pub floor: Walker2dFloor,
+    /// Length of a floor tile along x (m).
+    pub tile_length: f64,
+    /// The stretches of a mixed context are uniform in this range of lengths (m).
+    pub stretch: [f64; 2],
+    /// Healthy while the torso angle is within (-healthy_angle, healthy_angle) rad (the
+    /// paper's 0.8; Gymnasium's Walker2d-v5 uses 1).
+    pub healthy_angle: f64,
+}
+
+impl Default for Walker2dOptions {
+    fn default() -> Self {
+        Self {
+            contexts: "walker-train".into(),
+            context_ids: Vec::new(),
+            floor: Walker2dFloor::Tiles,
+            tile_length: 0.5,
+            stretch: [2.0, 6.0],
+            healthy_angle: 0.8,
+        }
     }
 }
 
@@ -402,6 +488,20 @@ impl RawConfig {
         }
         if !(1..=1000).contains(&rt.substeps) {
             return bad("env.racetrack.substeps", &rt.substeps, "must be in 1..=1000 (12 integrates at 60 Hz)");
+        }
+        let w = &self.env.walker2d;
+        if !(w.tile_length >= 0.05 && w.tile_length <= 10.0) {
+            return bad("env.walker2d.tile_length", &w.tile_length, "must be in [0.05, 10] m");
+        }
+        if !(w.stretch[0] > 0.0 && w.stretch[0] <= w.stretch[1] && w.stretch[1].is_finite()) {
+            return bad(
+                "env.walker2d.stretch",
+                &format!("{:?}", w.stretch),
+                "must be [min, max] lengths in m with 0 < min <= max",
+            );
+        }
+        if !(w.healthy_angle > 0.0 && w.healthy_angle.is_finite()) {
+            return bad("env.walker2d.healthy_angle", &w.healthy_angle, "must be a positive angle in rad");
         }
         let t = &self.train;
         if t.steps == 0 {

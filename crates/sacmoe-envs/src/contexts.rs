@@ -111,12 +111,18 @@ pub enum ContextSet {
     Templates { name: String, templates: Vec<Vec<(Region, Friction)>> },
     /// Every region draws a surface type from `surfaces` (each at least once), then a value.
     Surfaces { name: String, regions: Vec<Region>, surfaces: Vec<Surface> },
+    /// Stretches along a floor (Walker2d, SPEC §6.2): context `k` gives `contexts[k]`'s values in
+    /// turn to consecutive stretches of random length in `stretch`, covering `extent`, starting
+    /// with a random one of them; a single value covers the whole floor.
+    Stretches { name: String, contexts: Vec<Vec<f64>>, extent: (f64, f64), stretch: (f64, f64) },
 }
 
 impl ContextSet {
     pub fn name(&self) -> &str {
         match self {
-            ContextSet::Templates { name, .. } | ContextSet::Surfaces { name, .. } => name,
+            ContextSet::Templates { name, .. }
+            | ContextSet::Surfaces { name, .. }
+            | ContextSet::Stretches { name, .. } => name,
         }
     }
 
@@ -125,6 +131,7 @@ impl ContextSet {
     pub fn len(&self) -> Option<usize> {
         match self {
             ContextSet::Templates { templates, .. } => Some(templates.len()),
+            ContextSet::Stretches { contexts, .. } => Some(contexts.len()),
             ContextSet::Surfaces { .. } => None,
         }
     }
@@ -161,11 +168,35 @@ impl ContextSet {
                     .collect();
                 Context { id: k.unwrap_or(0), segments }
             }
+            ContextSet::Stretches { contexts, extent, stretch, .. } => {
+                let k = k.unwrap_or_else(|| rng.random_range(0..contexts.len())) % contexts.len();
+                let values = &contexts[k];
+                if values.len() == 1 {
+                    return Context {
+                        id: k,
+                        segments: vec![Segment { start: extent.0, end: extent.1, mode: values[0] }],
+                    };
+                }
+                let mut i = rng.random_range(0..values.len());
+                let mut segments = Vec::new();
+                let mut at = extent.0;
+                while at < extent.1 {
+                    let length = Friction::Uniform(stretch.0, stretch.1).draw(rng);
+                    let end = (at + length).min(extent.1);
+                    segments.push(Segment { start: at, end, mode: values[i % values.len()] });
+                    i += 1;
+                    at = end;
+                }
+                Context { id: k, segments }
+            }
         }
     }
 
     /// The friction of template `k` when it has one value everywhere (a single-mode context).
     pub fn single_mode(&self, k: usize) -> Option<f64> {
+        if let ContextSet::Stretches { contexts, .. } = self {
+            return contexts.get(k).and_then(|v| (v.len() == 1).then_some(v[0]));
+        }
         let ContextSet::Templates { templates, .. } = self else { return None };
         let mut values = templates.get(k)?.iter().map(|(_, f)| match f {
             Friction::Fixed(mu) => Some(*mu),
@@ -229,6 +260,39 @@ impl ContextSet {
             (true, None) => Err(err("no contexts: add [[context]] tables with regions, or a [sampler]".into())),
         }
     }
+}
+
+/// The Walker2d training set's name: all 1.0, all 0.1, alternating 1.0 / 0.1 (SPEC §6.2).
+pub const WALKER_TRAIN: &str = "walker-train";
+const WALKER_EVAL: &str = "walker-eval:";
+
+/// The Walker2d context sets: `walker-train`, `walker-eval:MU` (one friction everywhere) and
+/// `walker-eval:MU1,MU2,...` (alternating stretches), over `extent` with stretch lengths in
+/// `stretch`.
+pub fn walker_set(spec: &str, extent: (f64, f64), stretch: (f64, f64)) -> Result<ContextSet, ContextError> {
+    let contexts = if spec == WALKER_TRAIN {
+        vec![vec![1.0], vec![0.1], vec![1.0, 0.1]]
+    } else if let Some(list) = spec.strip_prefix(WALKER_EVAL) {
+        let values: Option<Vec<f64>> = list.split(',').map(|v| v.trim().parse::<f64>().ok()).collect();
+        match values {
+            Some(v) if !v.is_empty() && v.iter().all(|mu| *mu > 0.0 && mu.is_finite()) => vec![v],
+            _ => {
+                return Err(ContextError::Layout {
+                    source_name: spec.into(),
+                    message: "give positive frictions after walker-eval:, separated by commas (walker-eval:0.1,1.0)"
+                        .into(),
+                })
+            }
+        }
+    } else {
+        return Err(ContextError::Layout {
+            source_name: spec.into(),
+            message: format!(
+                "not a Walker2d context set; known: {WALKER_TRAIN}, {WALKER_EVAL}MU, {WALKER_EVAL}MU1,MU2 (e.g. {WALKER_EVAL}0.1,1.0)"
+            ),
+        });
+    };
+    Ok(ContextSet::Stretches { name: spec.into(), contexts, extent, stretch })
 }
 
 /// Checks that `regions` cover `[0, lap)` exactly once (wrapping regions allowed).
@@ -500,5 +564,48 @@ mod tests {
         assert_eq!(Surface::parse_set("HL"), Some(vec![Surface::Low, Surface::High]));
         assert_eq!(Surface::parse_set("LL"), None);
         assert_eq!(Surface::parse_set(""), None);
+    }
+
+    #[test]
+    fn walker_training_set_has_two_single_modes_and_an_alternating_context() {
+        let set = walker_set(WALKER_TRAIN, (-5.0, 80.0), (2.0, 6.0)).unwrap();
+        assert_eq!(set.len(), Some(3));
+        assert_eq!((set.single_mode(0), set.single_mode(1), set.single_mode(2)), (Some(1.0), Some(0.1), None));
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let c = set.draw(Some(0), &mut rng);
+        assert_eq!(c.segments, vec![Segment { start: -5.0, end: 80.0, mode: 1.0 }]);
+        for seed in 0..20 {
+            let c = set.draw(Some(2), &mut ChaCha8Rng::seed_from_u64(seed));
+            assert_eq!(c.id, 2);
+            // Contiguous from -5 to 80, alternating, every stretch but the last 2..6 m long.
+            assert_eq!(c.segments.first().unwrap().start, -5.0);
+            assert_eq!(c.segments.last().unwrap().end, 80.0);
+            for w in c.segments.windows(2) {
+                assert_eq!(w[0].end, w[1].start);
+                assert_ne!(w[0].mode, w[1].mode);
+                assert!((2.0..=6.0).contains(&(w[0].end - w[0].start)), "{:?}", w[0]);
+            }
+            assert!(c.segments.iter().all(|g| g.mode == 1.0 || g.mode == 0.1));
+        }
+        // Either value may come first.
+        let firsts: Vec<f64> =
+            (0..20).map(|s| set.draw(Some(2), &mut ChaCha8Rng::seed_from_u64(s)).segments[0].mode).collect();
+        assert!(firsts.contains(&1.0) && firsts.contains(&0.1));
+    }
+
+    #[test]
+    fn walker_evaluation_sets_parse_and_bad_ones_name_the_syntax() {
+        let set = walker_set("walker-eval:0.05,0.5", (-5.0, 80.0), (2.0, 6.0)).unwrap();
+        assert_eq!(set.len(), Some(1));
+        assert_eq!(set.single_mode(0), None);
+        let a = set.episode_context(7, 0);
+        let b = set.episode_context(7, 1);
+        assert_ne!(a.segments, b.segments, "every episode draws its own stretches");
+        assert_eq!(a, set.episode_context(7, 0));
+        assert_eq!(walker_set("walker-eval:0.3", (0.0, 1.0), (2.0, 6.0)).unwrap().single_mode(0), Some(0.3));
+        for bad in ["walker-eval:", "walker-eval:0,1", "walker-eval:ice", "track1-train"] {
+            let err = walker_set(bad, (0.0, 1.0), (2.0, 6.0)).unwrap_err().to_string();
+            assert!(err.contains("walker-eval:"), "{bad}: {err}");
+        }
     }
 }

@@ -173,6 +173,7 @@ mod tests {
                         check_cover(regions, lap).unwrap();
                         assert_eq!(regions.len(), if t.name == "track1" { 8 } else { 10 });
                     }
+                    ContextSet::Stretches { .. } => panic!("{name}: a racetrack set is never a floor's"),
                 }
             }
         }
