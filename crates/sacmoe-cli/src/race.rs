@@ -24,6 +24,8 @@ use crate::bench::{ensure_python_packages, peak_rss_mib, python};
 use crate::render::{episode_gif, track_png, Trace};
 
 const HIGHWAY_PIN: &[&str] = &["highway-env==1.12.1", "gymnasium==1.2.2"];
+/// What scripts/env.sh installs for MuJoCo (the same pins).
+const WALKER_PIN: &[&str] = &["mujoco==3.17.0", "gymnasium[mujoco]==1.2.2"];
 
 fn track_id(env: &str) -> Result<TrackId> {
     sacmoe_envs::racetrack_id(env)
@@ -305,14 +307,14 @@ fn time_env(name: &str, observation: Option<RacetrackObservation>, steps: usize)
     }))
 }
 
-/// Runs one of the Python peers' benchmark scripts and returns its JSON line.
-fn python_bench(modules: &str, pins: &[&str], script: &str, steps: usize) -> Result<Value> {
+/// Runs the Python peers' benchmark (benches/env_bench.py) on `env` and returns its JSON line.
+fn python_bench(modules: &str, pins: &[&str], env: &str, steps: usize) -> Result<Value> {
     let py = python()?;
     ensure_python_packages(&py, modules, pins)?;
-    let path = format!("{}/../../benches/{script}", env!("CARGO_MANIFEST_DIR"));
-    let out = Command::new(&py).arg(&path).args(["--steps", &steps.to_string()]).output()?;
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/env_bench.py");
+    let out = Command::new(&py).arg(path).args(["--env", env, "--steps", &steps.to_string()]).output()?;
     if !out.status.success() {
-        bail!("benches/{script} failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!("benches/env_bench.py --env {env} failed: {}", String::from_utf8_lossy(&out.stderr));
     }
     let text = String::from_utf8_lossy(&out.stdout);
     Ok(serde_json::from_str(text.lines().last().unwrap_or("{}"))?)
@@ -363,9 +365,9 @@ pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
     }
     let peer = match (a.peers, walker) {
         (false, _) => None,
-        (true, false) => Some(python_bench("highway_env, gymnasium", HIGHWAY_PIN, "highway_bench.py", 300)?),
+        (true, false) => Some(python_bench("highway_env, gymnasium", HIGHWAY_PIN, "racetrack", 300)?),
         // scripts/env.sh installs the pinned mujoco and gymnasium into the venv.
-        (true, true) => Some(python_bench("mujoco, gymnasium, imageio", &[], "walker2d_bench.py", 20_000)?),
+        (true, true) => Some(python_bench("mujoco, gymnasium, imageio", WALKER_PIN, "walker2d", 20_000)?),
     };
     let peer_name = if walker { "Gymnasium Walker2d-v5" } else { "highway-env racetrack-v0" };
     if let (false, Some(p)) = (a.json, &peer) {
