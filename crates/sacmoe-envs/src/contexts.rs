@@ -262,6 +262,14 @@ impl ContextSet {
     }
 }
 
+/// Checks a context given at reset: at least one segment, every friction positive and finite.
+pub fn check_context(c: &Context) -> Result<(), sacmoe_core::EnvError> {
+    if c.segments.is_empty() || c.segments.iter().any(|g| !(g.mode > 0.0 && g.mode.is_finite())) {
+        return Err(sacmoe_core::EnvError::Context("every segment needs a positive, finite friction".into()));
+    }
+    Ok(())
+}
+
 /// The Walker2d training set's name: all 1.0, all 0.1, alternating 1.0 / 0.1 (SPEC §6.2).
 pub const WALKER_TRAIN: &str = "walker-train";
 const WALKER_EVAL: &str = "walker-eval:";

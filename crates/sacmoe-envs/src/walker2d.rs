@@ -21,10 +21,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use sacmoe_core::config::{Walker2dFloor, Walker2dOptions};
-use sacmoe_core::env::{state_from_json, state_to_json, Context, Segment};
+use sacmoe_core::env::{state_from_json, state_to_json, Context};
 use sacmoe_core::{BoxSpace, Env, EnvError, Info, ResetOptions, Step};
 
-use crate::contexts::{mode_at, walker_set, ContextError, ContextSet};
+use crate::contexts::{check_context, mode_at, walker_set, ContextError, ContextSet};
 
 /// The environment variable holding the path of Gymnasium's `walker2d_v5.xml`.
 pub const XML_VAR: &str = "SACMOE_WALKER2D_XML";
@@ -282,13 +282,6 @@ impl Walker2d {
     fn obs(&self) -> Vec<f32> {
         self.observation_f64().into_iter().map(|v| v as f32).collect()
     }
-}
-
-fn check_context(c: &Context) -> Result<(), EnvError> {
-    if c.segments.is_empty() || c.segments.iter().any(|g: &Segment| !(g.mode > 0.0 && g.mode.is_finite())) {
-        return Err(EnvError::Context("every segment needs a positive, finite friction".into()));
-    }
-    Ok(())
 }
 
 impl Env for Walker2d {

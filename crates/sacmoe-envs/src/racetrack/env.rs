@@ -15,7 +15,7 @@ use sacmoe_core::env::{state_from_json, state_to_json, Context, Env, EnvError, I
 use sacmoe_core::space::BoxSpace;
 use serde::{Deserialize, Serialize};
 
-use crate::contexts::{mode_at, mode_changes, nearest_distance, ContextError, ContextSet};
+use crate::contexts::{check_context, mode_at, mode_changes, nearest_distance, ContextError, ContextSet};
 use crate::racetrack::grid::{RoadSamples, GRID_LEN};
 use crate::racetrack::regions;
 use crate::racetrack::track::{track1, track2, wrap_to_pi, Track};
@@ -269,9 +269,7 @@ impl Env for Racetrack {
         }
         let context = match &options.context {
             Some(c) => {
-                if c.segments.is_empty() || c.segments.iter().any(|g| !(g.mode > 0.0 && g.mode.is_finite())) {
-                    return Err(EnvError::Context("every segment needs a positive, finite friction".into()));
-                }
+                check_context(c)?;
                 c.clone()
             }
             None => self.contexts.draw(None, &mut self.rng),
