@@ -157,15 +157,6 @@ impl EnvConfig {
         self.name.starts_with("walker2d")
     }
 
-    /// The config key and value of the context set a run trains on.
-    pub fn contexts(&self) -> (&'static str, &str) {
-        if self.is_walker2d() {
-            ("env.walker2d.contexts", &self.walker2d.contexts)
-        } else {
-            ("env.racetrack.contexts", &self.racetrack.contexts)
-        }
-    }
-
     /// The config key and value of the chosen training contexts (empty: all).
     pub fn context_ids(&self) -> (&'static str, &[usize]) {
         if self.is_walker2d() {

@@ -73,7 +73,7 @@ pub fn tiled_xml(stock: &str, length: f64, path: &str) -> Result<String, Walker2
     let end = at + stock[at..].find("/>").ok_or_else(no_floor)? + 2;
     let mut tiles = String::new();
     for i in 0..tile_count(length) {
-        let centre = FLOOR_EXTENT.0 + (i as f64 + 0.5) * length;
+        let centre = tile_centre(i, length);
         let shade = if i % 2 == 0 { "0.8 0.9 0.8 1" } else { "0.7 0.8 0.7 1" };
         tiles.push_str(&format!(
             "<geom name=\"tile_{i}\" type=\"box\" pos=\"{centre} 0 {}\" size=\"{} {TILE_HALF_WIDTH} {TILE_HALF_DEPTH}\" \
@@ -83,6 +83,11 @@ pub fn tiled_xml(stock: &str, length: f64, path: &str) -> Result<String, Walker2
         ));
     }
     Ok(format!("{}{}{}", &stock[..start], tiles, &stock[end..]))
+}
+
+/// The x of tile `i`'s centre (tiles of `length` from [`FLOOR_EXTENT`]`.0`).
+fn tile_centre(i: usize, length: f64) -> f64 {
+    FLOOR_EXTENT.0 + (i as f64 + 0.5) * length
 }
 
 /// The number of tiles of `length` covering [`FLOOR_EXTENT`].
@@ -257,9 +262,8 @@ impl Walker2d {
 
     /// Writes the context's friction into every tile (the value at the tile's centre).
     fn apply_context(&mut self, context: &Context) {
-        let values: Vec<f64> = (0..self.tiles.len())
-            .map(|i| mode_at(&context.segments, FLOOR_EXTENT.0 + (i as f64 + 0.5) * self.tile_length))
-            .collect();
+        let values: Vec<f64> =
+            (0..self.tiles.len()).map(|i| mode_at(&context.segments, tile_centre(i, self.tile_length))).collect();
         // SAFETY: only the friction of existing geoms changes: no size, index or address does.
         let model = unsafe { self.data.model_mut() };
         let friction = model.geom_friction_mut();
