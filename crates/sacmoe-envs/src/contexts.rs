@@ -192,6 +192,18 @@ impl ContextSet {
         }
     }
 
+    /// The context of a reset: the one `options` gives (checked), else a draw from this set.
+    pub fn reset_context(
+        &self,
+        options: &sacmoe_core::ResetOptions,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Context, sacmoe_core::EnvError> {
+        match &options.context {
+            Some(c) => check_context(c).map(|()| c.clone()),
+            None => Ok(self.draw(None, rng)),
+        }
+    }
+
     /// The friction of template `k` when it has one value everywhere (a single-mode context).
     pub fn single_mode(&self, k: usize) -> Option<f64> {
         if let ContextSet::Stretches { contexts, .. } = self {

@@ -306,13 +306,7 @@ impl Env for Walker2d {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
-        let context = match &options.context {
-            Some(c) => {
-                check_context(c)?;
-                c.clone()
-            }
-            None => self.contexts.draw(None, &mut self.rng),
-        };
+        let context = self.contexts.reset_context(options, &mut self.rng)?;
         if self.floor == Walker2dFloor::Tiles {
             self.apply_context(&context);
         }

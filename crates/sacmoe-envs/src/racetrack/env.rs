@@ -15,7 +15,7 @@ use sacmoe_core::env::{state_from_json, state_to_json, Context, Env, EnvError, I
 use sacmoe_core::space::BoxSpace;
 use serde::{Deserialize, Serialize};
 
-use crate::contexts::{check_context, mode_at, mode_changes, nearest_distance, ContextError, ContextSet};
+use crate::contexts::{mode_at, mode_changes, nearest_distance, ContextError, ContextSet};
 use crate::racetrack::grid::{RoadSamples, GRID_LEN};
 use crate::racetrack::regions;
 use crate::racetrack::track::{track1, track2, wrap_to_pi, Track};
@@ -267,13 +267,7 @@ impl Env for Racetrack {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
-        let context = match &options.context {
-            Some(c) => {
-                check_context(c)?;
-                c.clone()
-            }
-            None => self.contexts.draw(None, &mut self.rng),
-        };
+        let context = self.contexts.reset_context(options, &mut self.rng)?;
         let lane_index = self.rng.random_range(0..self.track.lanes.len());
         let offset = self.rng.random_range(20.0..50.0);
         let lane = &self.track.lanes[lane_index];
