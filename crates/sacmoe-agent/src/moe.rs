@@ -6,9 +6,14 @@
 //!   -> concat (T*d) -> head Linear(T*d, 2|A|) -> mean, log_std
 //! ```
 //!
-//! Top-k breaks ties towards the lower expert index (a stable sort). The selection itself is
-//! not differentiated; gradients reach the router through the renormalised weights, and
-//! experts outside a token's top-k get exactly zero weight and zero gradient from it.
+//! Top-k breaks ties towards the lower expert index (a stable sort, made on the host). The
+//! selection itself is not differentiated; gradients reach the router through the renormalised
+//! weights (the softmax over the chosen logits, which equals softmax(z~) renormalised over the
+//! top-k), and experts outside a token's top-k get exactly zero weight and zero gradient.
+//!
+//! At the default sizes each libtorch op costs more in dispatch and autograd bookkeeping than
+//! in arithmetic, so the routing and the gathered dispatch are written to issue few of them:
+//! one gather and one split of the tokens, one split per expert parameter, one scatter back.
 
 use tch::{Device, Kind, Tensor};
 
@@ -17,13 +22,15 @@ use crate::params::{ParamBuilder, ParamId, ParamStore};
 use sacmoe_core::config::{Dispatch, MoeConfig};
 use sacmoe_core::seed::Rng;
 
-/// The routing of a batch of tokens (`N = B * T`).
+/// The routing of a batch of tokens (`N = B * T`). The router computes its logits as `[E, N]`
+/// (libtorch's softmax over a short last dimension is about 20x slower than over the first);
+/// the `[N, E]` fields are transposed views of those.
 pub struct Routing {
     /// Clean router logits `z`, `[N, E]`.
     pub logits: Tensor,
     /// Logits with routing noise `z~` (equal to `logits` without noise), `[N, E]`.
     pub noisy: Tensor,
-    /// `softmax(z~)`, `[N, E]`.
+    /// `softmax(z~)`, `[N, E]`, detached (for statistics; the weights carry the gradient).
     pub probs: Tensor,
     /// The chosen experts, best first, `[N, k]` (int64).
     pub topk: Tensor,
@@ -31,8 +38,67 @@ pub struct Routing {
     pub mask: Tensor,
     /// Renormalised weights: `probs / sum of chosen probs` on chosen experts, exactly 0 elsewhere.
     pub weights: Tensor,
-    /// `z~` sorted in descending order, `[N, E]` (for the load loss's thresholds).
-    sorted: Tensor,
+    /// The load loss's thresholds, `[N, E]`, constants (see [`MoeActor::load_thresholds`]).
+    thresholds: Tensor,
+    /// The tokens each expert serves: expert 0's in token order, then expert 1's, ... (int64,
+    /// `N k` in all), the position of each one's weight in the `[E, N]` weights (`e N + t`),
+    /// and how many each expert serves.
+    served: Tensor,
+    served_weights: Tensor,
+    counts: Vec<i64>,
+}
+
+/// The selection of a routing, made on the host from the noisy logits `z [E, N]` (row-major):
+/// E is small, and this loop costs less than libtorch's sort, scatter and nonzero on `[N, E]`.
+struct Selection {
+    /// `[N, k]`, best first; among equal logits the lower expert index comes first.
+    topk: Vec<i64>,
+    /// `[E, N]`: 1 where chosen.
+    mask: Vec<f64>,
+    /// `[E, N]`: the (k+1)-th largest logit of the token where chosen, else the k-th.
+    thresholds: Vec<f64>,
+    /// Per expert, the tokens it serves, in token order.
+    served: Vec<Vec<i64>>,
+}
+
+impl Selection {
+    fn new(z: &[f64], n: usize, e: usize, k: usize) -> Self {
+        let mut sel = Selection {
+            topk: Vec::with_capacity(n * k),
+            mask: vec![0.0; e * n],
+            thresholds: vec![0.0; e * n],
+            served: vec![Vec::with_capacity(n * k / e + 1); e],
+        };
+        let mut order: Vec<usize> = (0..e).collect();
+        for t in 0..n {
+            let logit = |x: usize| z[x * n + t];
+            // Stable insertion sort, descending: an expert moves up only past strictly smaller
+            // logits, so ties keep the lower index first.
+            for (i, o) in order.iter_mut().enumerate() {
+                *o = i;
+            }
+            for i in 1..e {
+                let mut j = i;
+                while j > 0 && logit(order[j]) > logit(order[j - 1]) {
+                    order.swap(j, j - 1);
+                    j -= 1;
+                }
+            }
+            let kth = logit(order[k - 1]);
+            let kplus1 = if k < e { logit(order[k]) } else { f64::NEG_INFINITY };
+            for (rank, &x) in order.iter().enumerate() {
+                if rank < k {
+                    sel.topk.push(x as i64);
+                    sel.mask[x * n + t] = 1.0;
+                    sel.thresholds[x * n + t] = kplus1;
+                    sel.served[x].push(t as i64);
+                } else {
+                    sel.thresholds[x * n + t] = kth;
+                }
+            }
+        }
+        sel
+    }
 }
 
 /// What a forward pass returns besides the action distribution.
@@ -59,9 +125,15 @@ pub struct MoeActor {
     log_std_range: (f64, f64),
 }
 
-/// Standard normal CDF through erf.
-fn phi(x: &Tensor) -> Tensor {
-    ((x / std::f64::consts::SQRT_2).erf() + 1.0) * 0.5
+/// The values of a float tensor, row-major, on the host.
+fn host_values(t: &Tensor) -> Vec<f64> {
+    let t = t.detach().to_device(Device::Cpu).contiguous().reshape([-1]);
+    if t.kind() == Kind::Float {
+        Vec::<f32>::try_from(t).map(|v| v.into_iter().map(f64::from).collect())
+    } else {
+        Vec::<f64>::try_from(t.to_kind(Kind::Double))
+    }
+    .expect("a float tensor converts to host values")
 }
 
 impl MoeActor {
@@ -104,29 +176,59 @@ impl MoeActor {
     }
 
     /// Routes tokens `h [N, d]`; `noise [N, E]` is standard normal (scaled by 1/E here) or
-    /// `None` for clean routing.
+    /// `None` for clean routing. The top-k selection (not differentiated) is made on the host.
     pub fn route(&self, h: &Tensor, noise: Option<&Tensor>) -> Routing {
         let p = &self.params;
-        let e = self.cfg.experts as f64;
-        let logits = h.linear(p.get(self.router.0), Some(p.get(self.router.1)));
+        let (e, k) = (self.cfg.experts, self.cfg.top_k);
+        let n = h.size()[0] as usize;
+        let (kind, device) = (h.kind(), h.device());
+        // [E, N] = b + W h^T.
+        let logits = p.get(self.router.1).unsqueeze(1).addmm(p.get(self.router.0), &h.tr());
         let noisy = match noise {
-            Some(eps) => &logits + eps / e,
+            Some(eps) => &logits + eps.tr() / e as f64,
             None => logits.shallow_clone(),
         };
-        let probs = noisy.softmax(-1, noisy.kind());
-        // Stable descending sort: among equal logits the lower expert index comes first.
-        let (sorted, order) = noisy.detach().sort_stable(true, -1, true);
-        let topk = order.narrow(1, 0, self.cfg.top_k as i64);
-        let mask = noisy.zeros_like().detach().scatter_value(1, &topk, 1.0);
-        let chosen = &probs * &mask;
-        let weights = &chosen / chosen.sum_dim_intlist(-1, true, chosen.kind());
-        Routing { logits, noisy, probs, topk, mask, weights, sorted }
+        let sel = Selection::new(&host_values(&noisy), n, e, k);
+        let upload = |v: &[f64]| {
+            let t = if kind == Kind::Float {
+                Tensor::from_slice(&v.iter().map(|&x| x as f32).collect::<Vec<f32>>())
+            } else {
+                Tensor::from_slice(v).to_kind(kind)
+            };
+            t.view([e as i64, n as i64]).to_device(device)
+        };
+        let mask = upload(&sel.mask);
+        // probs / (sum of the chosen probs) on the chosen experts is the softmax over the chosen
+        // logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
+        let log_mask =
+            upload(&sel.mask.iter().map(|&m| if m > 0.0 { 0.0 } else { f64::NEG_INFINITY }).collect::<Vec<_>>());
+        let weights = (&noisy + log_mask).softmax(0, kind);
+        let probs = noisy.detach().softmax(0, kind);
+        Routing {
+            logits: logits.tr(),
+            noisy: noisy.tr(),
+            probs: probs.tr(),
+            topk: Tensor::from_slice(&sel.topk).view([n as i64, k as i64]).to_device(device),
+            mask: mask.tr(),
+            weights: weights.tr(),
+            thresholds: upload(&sel.thresholds).tr(),
+            served: Tensor::from_slice(&sel.served.concat()).to_device(device),
+            served_weights: Tensor::from_slice(
+                &sel.served
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(x, s)| s.iter().map(move |&t| (x * n) as i64 + t))
+                    .collect::<Vec<_>>(),
+            )
+            .to_device(device),
+            counts: sel.served.iter().map(|s| s.len() as i64).collect(),
+        }
     }
 
     /// The mixture `sum_e w_e expert_e(h)` for `h [N, d]`, `-> [N, d]`.
     pub fn experts(&self, h: &Tensor, r: &Routing) -> Tensor {
         match self.cfg.dispatch {
-            Dispatch::Dense => self.experts_dense(h, &r.weights),
+            Dispatch::Dense => self.experts_dense(h, &r.weights.contiguous()),
             Dispatch::Gathered => self.experts_gathered(h, r),
         }
     }
@@ -143,22 +245,26 @@ impl MoeActor {
 
     fn experts_gathered(&self, h: &Tensor, r: &Routing) -> Tensor {
         let p = &self.params;
-        let hid = self.cfg.expert_hidden as i64;
-        let (w_in, b_in) = (p.get(self.expert_in.0), p.get(self.expert_in.1));
-        let (w_out, b_out) = (p.get(self.expert_out.0), p.get(self.expert_out.1));
-        let mut y = h.zeros_like();
-        for e in 0..self.cfg.experts as i64 {
-            let idx = r.mask.select(1, e).nonzero().view([-1]);
-            if idx.numel() == 0 {
-                continue;
-            }
-            let he = h.index_select(0, &idx);
-            let u = he.linear(&w_in.narrow(0, e * hid, hid), Some(&b_in.narrow(0, e * hid, hid))).relu();
-            let out = u.linear(&w_out.narrow(1, e * hid, hid), Some(&b_out.get(e)));
-            let w = r.weights.select(1, e).index_select(0, &idx).unsqueeze(-1);
-            y = y.index_add(0, &idx, &(out * w));
-        }
-        y
+        let e = self.cfg.experts as i64;
+        // One gather, one split and one split per parameter, so the backward pass has a few
+        // nodes rather than a few per expert (each costs more than the arithmetic at these sizes).
+        // Weights pre-transposed for addmm (what `linear` does per call, here once per parameter).
+        let w_in = p.get(self.expert_in.0).tr().chunk(e, 1); // [d, h] each
+        let b_in = p.get(self.expert_in.1).chunk(e, 0);
+        let w_out = p.get(self.expert_out.0).tr().chunk(e, 0); // [h, d] each
+        let b_out = p.get(self.expert_out.1).unbind(0);
+        let inputs = h.index_select(0, &r.served).split_with_sizes(&r.counts, 0);
+        let outputs: Vec<Tensor> = inputs
+            .iter()
+            .enumerate()
+            .map(|(x, he)| {
+                let mut u = b_in[x].addmm(he, &w_in[x]);
+                let _ = u.relu_();
+                b_out[x].addmm(&u, &w_out[x])
+            })
+            .collect();
+        let w = r.weights.tr().reshape([-1]).index_select(0, &r.served_weights).unsqueeze(-1);
+        h.zeros_like().index_add(0, &r.served, &(Tensor::cat(&outputs, 0) * w))
     }
 
     /// `obs [B, o]` -> mean and clamped log_std `[B, A]`, and the routing of its `B T` tokens.
@@ -186,17 +292,20 @@ impl MoeActor {
     /// it must stay above if its own noise were drawn again). With k = E every expert is always
     /// chosen, and the threshold is -inf (probability 1).
     pub fn load_thresholds(&self, r: &Routing) -> Tensor {
-        let (e, k) = (self.cfg.experts as i64, self.cfg.top_k as i64);
-        let kth = r.sorted.narrow(1, k - 1, 1).expand_as(&r.logits);
-        let kplus1 =
-            if k < e { r.sorted.narrow(1, k, 1).expand_as(&r.logits) } else { r.logits.full_like(f64::NEG_INFINITY) };
-        kplus1.where_self(&r.mask.gt(0.5), &kth).detach()
+        r.thresholds.shallow_clone()
     }
 
     /// The load loss with given thresholds (for gradient checks that hold them fixed).
     pub fn load_loss_given(&self, r: &Routing, thresholds: &Tensor) -> Tensor {
-        let p = phi(&((&r.logits - thresholds) * self.cfg.experts as f64));
-        let load = p.sum_dim_intlist(0, false, p.kind());
+        // Phi(x) = (1 + erf(x / sqrt 2)) / 2, summed over the N tokens: load = (N + sum erf) / 2.
+        let e = self.cfg.experts as f64;
+        let n = r.logits.size()[0] as f64;
+        let erf_sum = ((&r.logits - thresholds) * (e / std::f64::consts::SQRT_2)).erf().sum_dim_intlist(
+            0,
+            false,
+            r.logits.kind(),
+        );
+        let load = (erf_sum + n) * 0.5;
         let mean = load.mean(load.kind());
         let var = (&load - &mean).square().mean(load.kind());
         var / (mean.square() + 1e-10)

@@ -207,13 +207,25 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         headline("matmul_peak_gflops", peak, &mut report);
         lines.push(format!("f32 matmul peak, {threads} thread(s): {peak:.1} GFLOP/s"));
         for &(obs, act) in SIZES {
+            // Each round measures SAC, SAC-MoE with both expert dispatches and the peers back to
+            // back, so the MoE / SAC time ratio is taken within a round (this VM's speed drifts
+            // between rounds) and its median over rounds reported.
             let (mut ours, mut gf, mut theirs) = (vec![], vec![], vec![]);
+            let (mut dense, mut gathered, mut sb3_moe) = (vec![], vec![], vec![]);
+            let (mut dense_ratio, mut gathered_ratio) = (vec![], vec![]);
             for _ in 0..args.rounds {
                 let (u, g) = our_updates(obs, act, threads, args.updates, None);
+                let d = our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense)).0;
+                let m = our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered)).0;
                 ours.push(u);
                 gf.push(g);
+                dense.push(d);
+                gathered.push(m);
+                dense_ratio.push(u / d);
+                gathered_ratio.push(u / m);
                 if let Some(py) = &py {
                     theirs.push(sb3_updates(py, obs, act, threads, args.updates, false)?);
+                    sb3_moe.push(sb3_updates(py, obs, act, threads, args.updates, true)?);
                 }
             }
             let (u, g) = (median(ours), median(gf));
@@ -235,19 +247,13 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             }
             lines.push(line);
             // SAC-MoE with both expert dispatches, and SB3 with the same actor in PyTorch.
-            let (mut dense, mut gathered, mut sb3_moe) = (vec![], vec![], vec![]);
-            for _ in 0..args.rounds {
-                dense.push(our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense)).0);
-                gathered.push(our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered)).0);
-                if let Some(py) = &py {
-                    sb3_moe.push(sb3_updates(py, obs, act, threads, args.updates, true)?);
-                }
-            }
-            for (name, ups) in [("dense", median(dense)), ("gathered", median(gathered))] {
+            for (name, ups, ratio) in
+                [("dense", median(dense), median(dense_ratio)), ("gathered", median(gathered), median(gathered_ratio))]
+            {
                 report.insert(format!("sac_moe_{name}_updates_per_s_{key}"), json!(ups));
+                report.insert(format!("sac_moe_{name}_time_ratio_{key}"), json!(ratio));
                 lines.push(format!(
-                    "SAC-MoE updates/s ({name} experts), obs {obs} act {act}, {threads} thread(s): {ups:.1} ({:.2}x the SAC update's time)",
-                    u / ups
+                    "SAC-MoE updates/s ({name} experts), obs {obs} act {act}, {threads} thread(s): {ups:.1} ({ratio:.2}x the SAC update's time, median over rounds)"
                 ));
             }
             let default = report[&format!("sac_moe_gathered_updates_per_s_{key}")].as_f64().unwrap_or(f64::NAN);
