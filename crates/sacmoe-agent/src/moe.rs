@@ -48,56 +48,99 @@ pub struct Routing {
     counts: Vec<i64>,
 }
 
-/// The selection of a routing, made on the host from the noisy logits `z [E, N]` (row-major):
-/// E is small, and this loop costs less than libtorch's sort, scatter and nonzero on `[N, E]`.
-struct Selection {
+/// The selection of a routing, made on the host from the noisy logits `z [E, N]` (row-major)
+/// in the network's float type: E is small, and this loop costs less than libtorch's sort,
+/// scatter and nonzero on `[N, E]`.
+struct Selection<T> {
     /// `[N, k]`, best first; among equal logits the lower expert index comes first.
     topk: Vec<i64>,
-    /// `[E, N]`: 1 where chosen.
-    mask: Vec<f64>,
+    /// `[E, N]`: 1 where chosen, else 0.
+    mask: Vec<T>,
+    /// `[E, N]`: 0 where chosen, else -inf (added to the logits, a softmax over the chosen).
+    log_mask: Vec<T>,
     /// `[E, N]`: the (k+1)-th largest logit of the token where chosen, else the k-th.
-    thresholds: Vec<f64>,
+    thresholds: Vec<T>,
     /// Per expert, the tokens it serves, in token order.
     served: Vec<Vec<i64>>,
 }
 
-impl Selection {
-    fn new(z: &[f64], n: usize, e: usize, k: usize) -> Self {
+impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
+    fn new(z: &[T], n: usize, e: usize, k: usize) -> Self {
+        let (zero, one, neg_inf) = (T::from(0.0), T::from(1.0), T::from(f32::NEG_INFINITY));
         let mut sel = Selection {
             topk: Vec::with_capacity(n * k),
-            mask: vec![0.0; e * n],
-            thresholds: vec![0.0; e * n],
+            mask: vec![zero; e * n],
+            log_mask: vec![neg_inf; e * n],
+            thresholds: vec![zero; e * n],
             served: vec![Vec::with_capacity(n * k / e + 1); e],
         };
         let mut order: Vec<usize> = (0..e).collect();
+        let mut vals = vec![zero; e];
         for t in 0..n {
-            let logit = |x: usize| z[x * n + t];
-            // Stable insertion sort, descending: an expert moves up only past strictly smaller
-            // logits, so ties keep the lower index first.
-            for (i, o) in order.iter_mut().enumerate() {
-                *o = i;
+            for (x, v) in vals.iter_mut().enumerate() {
+                let zx = z[x * n + t];
+                // A NaN logit (a diverged network) ranks last, so the order stays a permutation.
+                #[allow(clippy::eq_op)]
+                let is_number = zx == zx;
+                *v = if is_number { zx } else { neg_inf };
             }
-            for i in 1..e {
-                let mut j = i;
-                while j > 0 && logit(order[j]) > logit(order[j - 1]) {
-                    order.swap(j, j - 1);
-                    j -= 1;
-                }
+            // Descending rank without branches (the comparisons of random logits mispredict):
+            // expert x is preceded by every larger logit and by equal ones of lower index.
+            for x in 0..e {
+                let vx = vals[x];
+                let rank: usize =
+                    vals.iter().enumerate().map(|(j, &vj)| usize::from((vj > vx) | ((j < x) & (vj == vx)))).sum();
+                order[rank] = x;
             }
-            let kth = logit(order[k - 1]);
-            let kplus1 = if k < e { logit(order[k]) } else { f64::NEG_INFINITY };
+            let kth = vals[order[k - 1]];
+            let kplus1 = if k < e { vals[order[k]] } else { neg_inf };
             for (rank, &x) in order.iter().enumerate() {
+                let at = x * n + t;
                 if rank < k {
                     sel.topk.push(x as i64);
-                    sel.mask[x * n + t] = 1.0;
-                    sel.thresholds[x * n + t] = kplus1;
+                    sel.mask[at] = one;
+                    sel.log_mask[at] = zero;
+                    sel.thresholds[at] = kplus1;
                     sel.served[x].push(t as i64);
                 } else {
-                    sel.thresholds[x * n + t] = kth;
+                    sel.thresholds[at] = kth;
                 }
             }
         }
         sel
+    }
+}
+
+/// The top-k selection of noisy logits `z [E, N]` on the host, and the tensors a routing needs
+/// from it, uploaded to `z`'s device: (topk, mask, log_mask, thresholds, served, served_weights,
+/// counts); see [`Routing`].
+fn select(z: &Tensor, k: usize) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Vec<i64>) {
+    fn run<T: tch::kind::Element + Copy + PartialOrd + From<f32>>(
+        z: &Tensor,
+        k: usize,
+    ) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Vec<i64>) {
+        let (e, n) = (z.size()[0], z.size()[1]);
+        let host = z.detach().to_device(Device::Cpu).contiguous().reshape([-1]);
+        let values = Vec::<T>::try_from(host).expect("logits of the network's float type");
+        let sel = Selection::new(&values, n as usize, e as usize, k);
+        let device = z.device();
+        let en = |v: &[T]| Tensor::from_slice(v).view([e, n]).to_device(device);
+        let weight_pos: Vec<i64> =
+            sel.served.iter().enumerate().flat_map(|(x, s)| s.iter().map(move |&t| x as i64 * n + t)).collect();
+        (
+            Tensor::from_slice(&sel.topk).view([n, k as i64]).to_device(device),
+            en(&sel.mask),
+            en(&sel.log_mask),
+            en(&sel.thresholds),
+            Tensor::from_slice(&sel.served.concat()).to_device(device),
+            Tensor::from_slice(&weight_pos).to_device(device),
+            sel.served.iter().map(|s| s.len() as i64).collect(),
+        )
+    }
+    if z.kind() == Kind::Double {
+        run::<f64>(z, k)
+    } else {
+        run::<f32>(&z.to_kind(Kind::Float), k)
     }
 }
 
@@ -123,17 +166,6 @@ pub struct MoeActor {
     pub cfg: MoeConfig,
     act_dim: usize,
     log_std_range: (f64, f64),
-}
-
-/// The values of a float tensor, row-major, on the host.
-fn host_values(t: &Tensor) -> Vec<f64> {
-    let t = t.detach().to_device(Device::Cpu).contiguous().reshape([-1]);
-    if t.kind() == Kind::Float {
-        Vec::<f32>::try_from(t).map(|v| v.into_iter().map(f64::from).collect())
-    } else {
-        Vec::<f64>::try_from(t.to_kind(Kind::Double))
-    }
-    .expect("a float tensor converts to host values")
 }
 
 impl MoeActor {
@@ -180,48 +212,29 @@ impl MoeActor {
     pub fn route(&self, h: &Tensor, noise: Option<&Tensor>) -> Routing {
         let p = &self.params;
         let (e, k) = (self.cfg.experts, self.cfg.top_k);
-        let n = h.size()[0] as usize;
-        let (kind, device) = (h.kind(), h.device());
+        let kind = h.kind();
         // [E, N] = b + W h^T.
         let logits = p.get(self.router.1).unsqueeze(1).addmm(p.get(self.router.0), &h.tr());
         let noisy = match noise {
             Some(eps) => &logits + eps.tr() / e as f64,
             None => logits.shallow_clone(),
         };
-        let sel = Selection::new(&host_values(&noisy), n, e, k);
-        let upload = |v: &[f64]| {
-            let t = if kind == Kind::Float {
-                Tensor::from_slice(&v.iter().map(|&x| x as f32).collect::<Vec<f32>>())
-            } else {
-                Tensor::from_slice(v).to_kind(kind)
-            };
-            t.view([e as i64, n as i64]).to_device(device)
-        };
-        let mask = upload(&sel.mask);
+        let (topk, mask, log_mask, thresholds, served, served_weights, counts) = select(&noisy, k);
         // probs / (sum of the chosen probs) on the chosen experts is the softmax over the chosen
         // logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
-        let log_mask =
-            upload(&sel.mask.iter().map(|&m| if m > 0.0 { 0.0 } else { f64::NEG_INFINITY }).collect::<Vec<_>>());
         let weights = (&noisy + log_mask).softmax(0, kind);
         let probs = noisy.detach().softmax(0, kind);
         Routing {
             logits: logits.tr(),
             noisy: noisy.tr(),
             probs: probs.tr(),
-            topk: Tensor::from_slice(&sel.topk).view([n as i64, k as i64]).to_device(device),
+            topk,
             mask: mask.tr(),
             weights: weights.tr(),
-            thresholds: upload(&sel.thresholds).tr(),
-            served: Tensor::from_slice(&sel.served.concat()).to_device(device),
-            served_weights: Tensor::from_slice(
-                &sel.served
-                    .iter()
-                    .enumerate()
-                    .flat_map(|(x, s)| s.iter().map(move |&t| (x * n) as i64 + t))
-                    .collect::<Vec<_>>(),
-            )
-            .to_device(device),
-            counts: sel.served.iter().map(|s| s.len() as i64).collect(),
+            thresholds: thresholds.tr(),
+            served,
+            served_weights,
+            counts,
         }
     }
 

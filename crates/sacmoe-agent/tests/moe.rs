@@ -85,6 +85,20 @@ fn top_k_and_renormalisation_by_hand_with_ties() {
 }
 
 #[test]
+fn a_nan_logit_ranks_last_and_the_selection_stays_a_permutation() {
+    // NaN through the router's matrix product reaches every logit of its token (NaN * 0), so
+    // single NaN logits come from the routing noise, which is added after it.
+    let m = identity_router(2, Dispatch::Gathered);
+    let h = t64(&[3.0, 1.0, 2.0, 0.0, /**/ 1.0, 5.0, 4.0, 1.0], &[2, 4]);
+    let nan = f64::NAN;
+    let r = m.route(&h, Some(&t64(&[nan, 0.0, 0.0, 0.0, /**/ 0.0, nan, nan, 0.0], &[2, 4])));
+    let topk: Vec<i64> = Vec::try_from(r.topk.reshape([-1])).unwrap();
+    assert_eq!(topk, vec![2, 1, /**/ 0, 3]);
+    let mask = tensor_to_vec(&r.mask);
+    assert_eq!(mask, vec![0.0, 1.0, 1.0, 0.0, /**/ 1.0, 0.0, 0.0, 1.0]);
+}
+
+#[test]
 fn experts_outside_the_top_k_get_zero_gradient() {
     for dispatch in [Dispatch::Dense, Dispatch::Gathered] {
         let m = identity_router(2, dispatch);
