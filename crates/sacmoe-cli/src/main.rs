@@ -141,6 +141,22 @@ struct EvalArgs {
     device: String,
 }
 
+/// Keeps freed memory in the process for reuse instead of handing it back to the OS: a gradient
+/// step frees and reallocates hundreds of activation buffers, and glibc's defaults return
+/// large ones (mmap, heap trimming), so every step page-faults them in again. About 3% of a
+/// SAC-MoE update at the default sizes; numerics unchanged. The cost is that the resident size
+/// stays at its peak.
+fn keep_freed_memory() {
+    // SAFETY: mallopt only sets allocator parameters; called first thing in main, before any
+    // thread exists.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
 fn main() -> ExitCode {
     // Die quietly on a closed pipe (`sacmoe drive | head`) as Unix tools do, instead of
     // panicking inside println!.
@@ -149,6 +165,7 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    keep_freed_memory();
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {
