@@ -111,14 +111,28 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
     }
 }
 
-/// The top-k selection of noisy logits `z [E, N]` on the host, and the tensors a routing needs
-/// from it, uploaded to `z`'s device: (topk, mask, log_mask, thresholds, served, served_weights,
-/// counts); see [`Routing`].
-fn select(z: &Tensor, k: usize) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Vec<i64>) {
-    fn run<T: tch::kind::Element + Copy + PartialOrd + From<f32>>(
-        z: &Tensor,
-        k: usize,
-    ) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Vec<i64>) {
+/// A [`Selection`] as tensors on the logits' device (see [`Routing`] for each).
+struct Selected {
+    topk: Tensor,
+    mask: Tensor,
+    log_mask: Tensor,
+    thresholds: Tensor,
+    served: Tensor,
+    served_weights: Tensor,
+    counts: Vec<i64>,
+}
+
+impl Selected {
+    /// The top-k selection of noisy logits `z [E, N]`, made on the host.
+    fn of(z: &Tensor, k: usize) -> Self {
+        if z.kind() == Kind::Double {
+            Self::typed::<f64>(z, k)
+        } else {
+            Self::typed::<f32>(&z.to_kind(Kind::Float), k)
+        }
+    }
+
+    fn typed<T: tch::kind::Element + Copy + PartialOrd + From<f32>>(z: &Tensor, k: usize) -> Self {
         let (e, n) = (z.size()[0], z.size()[1]);
         let host = z.detach().to_device(Device::Cpu).contiguous().reshape([-1]);
         let values = Vec::<T>::try_from(host).expect("logits of the network's float type");
@@ -127,20 +141,15 @@ fn select(z: &Tensor, k: usize) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tens
         let en = |v: &[T]| Tensor::from_slice(v).view([e, n]).to_device(device);
         let weight_pos: Vec<i64> =
             sel.served.iter().enumerate().flat_map(|(x, s)| s.iter().map(move |&t| x as i64 * n + t)).collect();
-        (
-            Tensor::from_slice(&sel.topk).view([n, k as i64]).to_device(device),
-            en(&sel.mask),
-            en(&sel.log_mask),
-            en(&sel.thresholds),
-            Tensor::from_slice(&sel.served.concat()).to_device(device),
-            Tensor::from_slice(&weight_pos).to_device(device),
-            sel.served.iter().map(|s| s.len() as i64).collect(),
-        )
-    }
-    if z.kind() == Kind::Double {
-        run::<f64>(z, k)
-    } else {
-        run::<f32>(&z.to_kind(Kind::Float), k)
+        Selected {
+            topk: Tensor::from_slice(&sel.topk).view([n, k as i64]).to_device(device),
+            mask: en(&sel.mask),
+            log_mask: en(&sel.log_mask),
+            thresholds: en(&sel.thresholds),
+            served: Tensor::from_slice(&sel.served.concat()).to_device(device),
+            served_weights: Tensor::from_slice(&weight_pos).to_device(device),
+            counts: sel.served.iter().map(|s| s.len() as i64).collect(),
+        }
     }
 }
 
@@ -219,7 +228,7 @@ impl MoeActor {
             Some(eps) => &logits + eps.tr() / e as f64,
             None => logits.shallow_clone(),
         };
-        let (topk, mask, log_mask, thresholds, served, served_weights, counts) = select(&noisy, k);
+        let Selected { topk, mask, log_mask, thresholds, served, served_weights, counts } = Selected::of(&noisy, k);
         // probs / (sum of the chosen probs) on the chosen experts is the softmax over the chosen
         // logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
         let weights = (&noisy + log_mask).softmax(0, kind);
