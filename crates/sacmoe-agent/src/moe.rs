@@ -30,13 +30,11 @@ pub struct Routing {
     pub logits: Tensor,
     /// Logits with routing noise `z~` (equal to `logits` without noise), `[N, E]`.
     pub noisy: Tensor,
-    /// `softmax(z~)`, `[N, E]`, detached (for statistics; the weights carry the gradient).
-    pub probs: Tensor,
     /// The chosen experts, best first, `[N, k]` (int64).
     pub topk: Tensor,
     /// 1 for chosen experts, else 0, `[N, E]`.
     pub mask: Tensor,
-    /// Renormalised weights: `probs / sum of chosen probs` on chosen experts, exactly 0 elsewhere.
+    /// Renormalised weights: `softmax(z~)` over the chosen experts only, exactly 0 elsewhere.
     pub weights: Tensor,
     /// The load loss's thresholds, `[N, E]`, constants (see [`MoeActor::load_thresholds`]).
     thresholds: Tensor,
@@ -56,8 +54,6 @@ struct Selection<T> {
     topk: Vec<i64>,
     /// `[E, N]`: 1 where chosen, else 0.
     mask: Vec<T>,
-    /// `[E, N]`: 0 where chosen, else -inf (added to the logits, a softmax over the chosen).
-    log_mask: Vec<T>,
     /// `[E, N]`: the (k+1)-th largest logit of the token where chosen, else the k-th.
     thresholds: Vec<T>,
     /// Per expert, the tokens it serves, in token order.
@@ -70,9 +66,8 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
         let mut sel = Selection {
             topk: Vec::with_capacity(n * k),
             mask: vec![zero; e * n],
-            log_mask: vec![neg_inf; e * n],
             thresholds: vec![zero; e * n],
-            served: vec![Vec::with_capacity(n * k / e + 1); e],
+            served: (0..e).map(|_| Vec::with_capacity(n * k / e + 1)).collect(),
         };
         let mut order: Vec<usize> = (0..e).collect();
         let mut vals = vec![zero; e];
@@ -80,9 +75,7 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
             for (x, v) in vals.iter_mut().enumerate() {
                 let zx = z[x * n + t];
                 // A NaN logit (a diverged network) ranks last, so the order stays a permutation.
-                #[allow(clippy::eq_op)]
-                let is_number = zx == zx;
-                *v = if is_number { zx } else { neg_inf };
+                *v = if zx.partial_cmp(&zx).is_some() { zx } else { neg_inf };
             }
             // Descending rank without branches (the comparisons of random logits mispredict):
             // expert x is preceded by every larger logit and by equal ones of lower index.
@@ -99,7 +92,6 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
                 if rank < k {
                     sel.topk.push(x as i64);
                     sel.mask[at] = one;
-                    sel.log_mask[at] = zero;
                     sel.thresholds[at] = kplus1;
                     sel.served[x].push(t as i64);
                 } else {
@@ -115,7 +107,6 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
 struct Selected {
     topk: Tensor,
     mask: Tensor,
-    log_mask: Tensor,
     thresholds: Tensor,
     served: Tensor,
     served_weights: Tensor,
@@ -144,7 +135,6 @@ impl Selected {
         Selected {
             topk: Tensor::from_slice(&sel.topk).view([n, k as i64]).to_device(device),
             mask: en(&sel.mask),
-            log_mask: en(&sel.log_mask),
             thresholds: en(&sel.thresholds),
             served: Tensor::from_slice(&sel.served.concat()).to_device(device),
             served_weights: Tensor::from_slice(&weight_pos).to_device(device),
@@ -228,15 +218,13 @@ impl MoeActor {
             Some(eps) => &logits + eps.tr() / e as f64,
             None => logits.shallow_clone(),
         };
-        let Selected { topk, mask, log_mask, thresholds, served, served_weights, counts } = Selected::of(&noisy, k);
+        let Selected { topk, mask, thresholds, served, served_weights, counts } = Selected::of(&noisy, k);
         // probs / (sum of the chosen probs) on the chosen experts is the softmax over the chosen
         // logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
-        let weights = (&noisy + log_mask).softmax(0, kind);
-        let probs = noisy.detach().softmax(0, kind);
+        let weights = (&noisy + mask.log()).softmax(0, kind);
         Routing {
             logits: logits.tr(),
             noisy: noisy.tr(),
-            probs: probs.tr(),
             topk,
             mask: mask.tr(),
             weights: weights.tr(),
@@ -343,13 +331,15 @@ impl MoeActor {
     }
 }
 
-/// Routing statistics of a batch: the fraction of token slots routed to each expert, and the
-/// mean entropy of the router's softmax.
-pub fn routing_stats(mask: &Tensor, probs: &Tensor) -> (Vec<f64>, f64) {
+/// Routing statistics of a batch from its mask and noisy logits `z~` (a routing's `[N, E]`
+/// fields): the fraction of token slots routed to each expert, and the mean entropy of the
+/// router's softmax (computed here, when a log row needs it, not in every forward pass).
+pub fn routing_stats(mask: &Tensor, noisy: &Tensor) -> (Vec<f64>, f64) {
     let slots = mask.sum(mask.kind()).double_value(&[]).max(1.0);
     let per = mask.sum_dim_intlist(0, false, mask.kind());
     let fracs = crate::params::tensor_to_vec(&per).iter().map(|&c| f64::from(c) / slots).collect();
-    let probs = probs.detach();
+    // Over experts, in the router's [E, N] layout (`noisy` is its transposed view).
+    let probs = noisy.detach().tr().softmax(0, noisy.kind()).tr();
     let entropy = -(&probs * (&probs + 1e-12).log()).sum_dim_intlist(-1, false, probs.kind()).mean(probs.kind());
     (fracs, entropy.double_value(&[]))
 }

@@ -23,7 +23,7 @@ pub struct UpdateStats {
 /// The detached parts of a routing that the logs need.
 pub struct RoutingSnapshot {
     pub mask: Tensor,
-    pub probs: Tensor,
+    pub noisy: Tensor,
 }
 
 /// Logged numbers of one update.
@@ -45,7 +45,7 @@ impl UpdateStats {
             ent_coef: self.ent_coef,
             ent_coef_loss: self.ent_coef_loss.double_value(&[]),
             moe: self.moe.as_ref().map(|(l, r)| {
-                let (fracs, entropy) = routing_stats(&r.mask, &r.probs);
+                let (fracs, entropy) = routing_stats(&r.mask, &r.noisy);
                 (l.double_value(&[]), fracs, entropy)
             }),
         }
@@ -188,7 +188,7 @@ impl Sac {
             ent_coef_loss: ent_coef_loss.detach(),
             moe: load_loss
                 .zip(routing)
-                .map(|(l, r)| (l.detach(), RoutingSnapshot { mask: r.mask.detach(), probs: r.probs.detach() })),
+                .map(|(l, r)| (l.detach(), RoutingSnapshot { mask: r.mask.detach(), noisy: r.noisy.detach() })),
         }
     }
 
