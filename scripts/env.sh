@@ -60,8 +60,9 @@ if [ ! -e "$SACMOE_MUJOCO_LIB/libmujoco.so" ]; then
     ln -sf "libmujoco.so.$SACMOE_MUJOCO_VERSION" "$SACMOE_MUJOCO_LIB/libmujoco.so"
 fi
 export MUJOCO_DYNAMIC_LINK_DIR="$SACMOE_MUJOCO_LIB"
-# The Walker2d environment reads Gymnasium's model from here (not a copy in the repository).
-export SACMOE_WALKER2D_XML="$SACMOE_SITE/gymnasium/envs/mujoco/assets/walker2d_v5.xml"
+# The Walker2d environment reads Gymnasium's model from here (not a copy in the repository),
+# unless the user points it at another model.
+export SACMOE_WALKER2D_XML="${SACMOE_WALKER2D_XML:-$SACMOE_SITE/gymnasium/envs/mujoco/assets/walker2d_v5.xml}"
 # The cargo features the launcher and the test command build with.
 export SACMOE_FEATURES=mujoco
 

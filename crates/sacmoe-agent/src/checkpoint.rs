@@ -20,8 +20,10 @@ pub const FORMAT_VERSION: u32 = 1;
 
 #[derive(Debug, Error)]
 pub enum CheckpointError {
-    #[error("cannot read checkpoint {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("cannot read checkpoint {path}: {err}")]
+    Read { path: String, err: std::io::Error },
+    #[error("cannot write checkpoint {path}: {err}")]
+    Write { path: String, err: std::io::Error },
     #[error(
         "checkpoint {path} is not a sacmoe checkpoint (wrong magic bytes); pass a run folder written by `sacmoe train`"
     )]
@@ -146,12 +148,12 @@ impl Checkpoint {
 
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
         sacmoe_core::logs::write_atomic(path, &self.to_bytes())
-            .map_err(|source| CheckpointError::Io { path: path.display().to_string(), source })
+            .map_err(|err| CheckpointError::Write { path: path.display().to_string(), err })
     }
 
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
         let p = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io { path: p.clone(), source })?;
+        let bytes = std::fs::read(path).map_err(|err| CheckpointError::Read { path: p.clone(), err })?;
         Self::from_bytes(&bytes, &p)
     }
 

@@ -98,7 +98,8 @@ fn run_episodes(
 
 /// The summary of [`evaluate_episodes`]: SB3's mean/std return and mean length, then every
 /// quantity's mean with a 95% confidence interval. A metric is averaged over the episodes that
-/// report it (`lap_time` only exists for episodes that completed a lap; `crashed`'s mean is
+/// report it with a finite value (`lap_time` is NaN for episodes without a completed lap, and its
+/// entry has `n = 0` and null mean when no episode completed one; `crashed`'s mean is
 /// the crash rate).
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalSummary {
@@ -125,7 +126,10 @@ impl EvalSummary {
         let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
         for e in &eps {
             for (k, v) in &e.metrics {
-                values.entry(k.clone()).or_default().push(*v);
+                let seen = values.entry(k.clone()).or_default();
+                if v.is_finite() {
+                    seen.push(*v);
+                }
             }
         }
         Self {
@@ -171,11 +175,17 @@ pub fn eval_run(
         let (cfg, sac, _) = crate::train::load_agent(run, device)?;
         (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)))
     };
+    let trained_on = cfg.raw.clone();
+    let dims = {
+        let own = crate::train::make_env(&cfg)?;
+        (own.observation_space().dim(), own.action_space().dim())
+    };
     if let Some(name) = env {
         cfg.raw.env.name = name.to_string();
     }
     let set = contexts.map(|spec| sacmoe_envs::resolve_contexts(&cfg.env, spec)).transpose()?;
     let mut e = crate::train::make_env(&cfg)?;
+    crate::train::check_policy_fits(run, &trained_on, dims, &cfg.env.name, &*e)?;
     let eps = evaluate_episodes(&mut *e, &mut *policy, episodes, crate::train::eval_seed_base(seed), set.as_ref())?;
     Ok(EvalSummary::new(set.map(|s| s.name().to_string()), eps))
 }

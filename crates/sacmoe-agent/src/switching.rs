@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::sac::Sac;
 use crate::train::{self, load_agent, train_contexts, Progress, RunOptions, TrainError, TrainSummary};
 use sacmoe_core::config::{Algo, Config, RawConfig};
+use sacmoe_core::runlock::RunLock;
 use sacmoe_core::Info;
 
 pub const SW_FILE: &str = "sw.json";
@@ -34,7 +35,7 @@ pub fn is_sw_run(run: &Path) -> bool {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io { path: path.display().to_string(), source }
+    move |err| TrainError::Io { path: path.display().to_string(), err }
 }
 
 /// Starts a SAC-Sw run in `opts.out`: checks the config, writes `config.toml`, `command.txt`
@@ -47,12 +48,19 @@ pub fn train_sw(
     on_progress: &mut dyn FnMut(usize, usize, Progress),
 ) -> Result<Vec<TrainSummary>, TrainError> {
     let out = opts.out.clone();
+    let early_lock = if out.is_dir() { Some(RunLock::acquire(&out)?) } else { None };
     if out.join(CONFIG_FILE).exists() {
         return Err(TrainError::RunExists(out.display().to_string()));
     }
     members(&cfg)?;
     train::make_env(&cfg)?;
-    std::fs::create_dir_all(&out).map_err(io(&out))?;
+    let _lock = match early_lock {
+        Some(lock) => lock,
+        None => {
+            std::fs::create_dir_all(&out).map_err(io(&out))?;
+            RunLock::acquire(&out)?
+        }
+    };
     let put = |name: &str, text: String| -> Result<(), TrainError> {
         let p = out.join(name);
         std::fs::write(&p, text).map_err(io(&p))
@@ -80,6 +88,7 @@ pub fn resume_sw(
     on_progress: &mut dyn FnMut(usize, usize, Progress),
 ) -> Result<Vec<TrainSummary>, TrainError> {
     let out = &opts.out;
+    let _lock = RunLock::acquire(out)?;
     let mut cfg =
         sw_config(out).ok_or_else(|| TrainError::Resume(format!("{} is not a SAC-Sw run folder", out.display())))?;
     if let Some(steps) = total_steps {
@@ -121,12 +130,8 @@ fn train_members(
         let sub = raw.validate()?;
         let sub_opts = RunOptions { out: out.join(&m.dir), ..opts.clone() };
         let report = &mut |p: Progress| on_progress(i, n, p);
-        let ckpt = sub_opts.out.join(train::CHECKPOINT_FILE);
-        if !ckpt.exists() && sub_opts.out.exists() {
-            // Killed before its first checkpoint: nothing to continue from.
-            std::fs::remove_dir_all(&sub_opts.out).map_err(io(&sub_opts.out))?;
-        }
-        let summary = if ckpt.exists() {
+        // A member killed before its first checkpoint restarts from step 0.
+        let summary = if train::has_checkpoint(&sub_opts.out) || train::restartable(&sub_opts.out) {
             match train::resume(sub_opts, Some(cfg.train.steps), report) {
                 Err(TrainError::Resume(msg)) if msg.contains("already at step") => continue,
                 other => other?,

@@ -22,6 +22,7 @@ use sacmoe_core::config::{Algo, Config, ConfigError, RawConfig};
 use sacmoe_core::curriculum::Curriculum;
 use sacmoe_core::logs::CsvLog;
 use sacmoe_core::replay::{Batch, ReplayBuffer, ReplayError};
+use sacmoe_core::runlock::{LockError, RunLock};
 use sacmoe_core::seed::{self, streams, Rng};
 use sacmoe_core::{Env, EnvError, ResetOptions};
 
@@ -114,6 +115,66 @@ pub const MONITOR_COLUMNS: &[&str] = &["r", "l", "t"];
 
 pub const CHECKPOINT_FILE: &str = "checkpoint.ckpt";
 
+/// Checkpoints by wall time: at most every `train.checkpoint_minutes`, and never more often
+/// than this many times the last checkpoint's own duration (so writing a large replay buffer
+/// costs under 2% of the run).
+const CHECKPOINT_COST_FACTOR: f64 = 50.0;
+
+/// Whether `dir` holds a run that has written its first checkpoint.
+pub fn has_checkpoint(dir: &Path) -> bool {
+    dir.join(CHECKPOINT_FILE).exists()
+}
+
+/// Whether `dir` holds a run started by `train` that has no checkpoint yet (killed before its
+/// first one): `resume` restarts it from step 0 with its own config and seed.
+pub fn restartable(dir: &Path) -> bool {
+    !has_checkpoint(dir) && dir.join("config.toml").exists() && dir.join("meta.json").exists()
+}
+
+/// Removes what killed or failed writers left in a run folder: temporary files of atomic
+/// writes, and replay files the checkpoint does not name (`keep`). Call it holding the lock.
+fn clean_run_folder(dir: &Path, keep: Option<&str>) -> Result<(), TrainError> {
+    sacmoe_core::logs::remove_stale_temporaries(dir).map_err(io(dir))?;
+    for entry in std::fs::read_dir(dir).map_err(io(dir))? {
+        let name = entry.map_err(io(dir))?.file_name().to_string_lossy().into_owned();
+        let replay = name.starts_with("replay-") && name.ends_with(".bin");
+        if replay && Some(name.as_str()) != keep {
+            std::fs::remove_file(dir.join(&name)).map_err(io(dir))?;
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a run that cannot fit in the machine's memory, naming the key to lower.
+fn check_memory(cfg: &RawConfig, obs: usize, act: usize, device: tch::Device) -> Result<(), TrainError> {
+    match crate::memory::available_bytes() {
+        Some(avail) => crate::memory::check(cfg, obs, act, avail, device != tch::Device::Cpu).map_err(TrainError::Memory),
+        None => Ok(()),
+    }
+}
+
+/// Refuses to run a policy on an environment whose observation or action size it does not
+/// have (it would fail inside the first forward pass).
+pub fn check_policy_fits(
+    run: &Path,
+    trained_on: &RawConfig,
+    policy_dims: (usize, usize),
+    env_name: &str,
+    env: &dyn Env,
+) -> Result<(), TrainError> {
+    let (o, a) = (env.observation_space().dim(), env.action_space().dim());
+    if (o, a) == policy_dims {
+        return Ok(());
+    }
+    Err(TrainError::Resume(format!(
+        "run {} was trained on {} (obs {}, act {}); {env_name} has obs {o}, act {a}: evaluate it on an environment of the same sizes",
+        run.display(),
+        trained_on.env.name,
+        policy_dims.0,
+        policy_dims.1
+    )))
+}
+
 #[derive(Debug, Error)]
 pub enum TrainError {
     #[error(transparent)]
@@ -126,16 +187,33 @@ pub enum TrainError {
     Env(#[from] EnvError),
     #[error(transparent)]
     Make(#[from] sacmoe_envs::MakeError),
-    #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("{path}: {err}")]
+    Io { path: String, err: std::io::Error },
     #[error("run folder {0} already holds a run; continue it with `sacmoe train --resume {0}` or pick another --out")]
     RunExists(String),
     #[error("{0}")]
     Resume(String),
+    #[error(transparent)]
+    Lock(#[from] LockError),
+    /// A stop was asked for (SIGINT, SIGTERM, SIGUSR1); the checkpoint is written.
+    #[error("interrupted by {} at step {step} of {total}; checkpoint written in {dir}", sacmoe_core::interrupt::signal_name(*.signal))]
+    Interrupted { signal: i32, step: usize, total: usize, dir: String },
+    #[error("{0}")]
+    Memory(String),
+}
+
+impl TrainError {
+    /// The signal of an interrupted run.
+    pub fn interrupted(&self) -> Option<i32> {
+        match self {
+            TrainError::Interrupted { signal, .. } => Some(*signal),
+            _ => None,
+        }
+    }
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io { path: path.display().to_string(), source }
+    move |err| TrainError::Io { path: path.display().to_string(), err }
 }
 
 /// How to run, beside the config: where, with which seed, on what.
@@ -248,6 +326,10 @@ struct Trainer {
     steps_at_start: usize,
     t_start: f64,
     contexts: Option<TrainContexts>,
+    /// When the last checkpoint was written and how long it took (s).
+    last_checkpoint: (Instant, f64),
+    /// Held for the run's life: no second writer in the folder.
+    _lock: RunLock,
 }
 
 /// The three log files of a run.
@@ -293,30 +375,72 @@ fn unix_now() -> f64 {
 /// Trains from scratch into `opts.out` (which must not hold a run yet).
 pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
-    if out.join(CHECKPOINT_FILE).exists() || out.join("progress.csv").exists() {
+    // A folder in use is reported as such, before anything else is said about it.
+    let early_lock = if out.is_dir() { Some(RunLock::acquire(&out)?) } else { None };
+    if has_checkpoint(&out) || out.join("progress.csv").exists() {
         return Err(TrainError::RunExists(out.display().to_string()));
     }
     // Everything that can be wrong with the config fails here, before the run folder exists.
-    let contexts = train_contexts(&cfg)?;
-    let mut env = make_env(&cfg)?;
-    let eval_env = make_env(&cfg)?;
-    std::fs::create_dir_all(&out).map_err(io(&out))?;
+    let setup = Setup::new(&cfg, &opts)?;
+    let lock = match early_lock {
+        Some(lock) => lock,
+        None => {
+            std::fs::create_dir_all(&out).map_err(io(&out))?;
+            RunLock::acquire(&out)?
+        }
+    };
+    // Checked again under the lock: another process may have started here meanwhile.
+    if has_checkpoint(&out) || out.join("progress.csv").exists() {
+        return Err(TrainError::RunExists(out.display().to_string()));
+    }
+    clean_run_folder(&out, None)?;
+    start(cfg, opts, setup, lock, on_progress)
+}
+
+/// What a fresh run builds before it writes anything: its contexts, environments and first
+/// observation (each of which may fail on a bad config).
+struct Setup {
+    contexts: Option<TrainContexts>,
+    env: Box<dyn Env>,
+    eval_env: Box<dyn Env>,
+    schedule: Option<Schedule>,
+    obs: Vec<f32>,
+}
+
+impl Setup {
+    fn new(cfg: &Config, opts: &RunOptions) -> Result<Self, TrainError> {
+        let contexts = train_contexts(cfg)?;
+        let mut env = make_env(cfg)?;
+        let eval_env = make_env(cfg)?;
+        check_memory(cfg, env.observation_space().dim(), env.action_space().dim(), opts.device)?;
+        let (schedule, options) = match &contexts {
+            Some(tc) => {
+                let (s, o) = Schedule::start(tc, cfg, opts.seed);
+                (Some(s), o)
+            }
+            None => (None, ResetOptions::default()),
+        };
+        let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
+        let (obs, _) = env.reset(Some(first_seed), &options)?;
+        Ok(Self { contexts, env, eval_env, schedule, obs })
+    }
+}
+
+/// Starts the run in the locked, clean folder `opts.out` from step 0.
+fn start(
+    cfg: Config,
+    opts: RunOptions,
+    setup: Setup,
+    lock: RunLock,
+    on_progress: &mut dyn FnMut(Progress),
+) -> Result<TrainSummary, TrainError> {
+    let out = opts.out.clone();
     crate::device::set_threads(opts.threads);
     tch::manual_seed(opts.seed as i64);
-
+    let Setup { contexts, env, eval_env, schedule, obs } = setup;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
     let sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(opts.seed, streams::INIT), opts.device);
     let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
-
-    let (schedule, options) = match &contexts {
-        Some(tc) => {
-            let (s, o) = Schedule::start(tc, &cfg, opts.seed);
-            (Some(s), o)
-        }
-        None => (None, ResetOptions::default()),
-    };
-    let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
-    let (obs, _) = env.reset(Some(first_seed), &options)?;
 
     write_run_files(&cfg, &opts)?;
     let t_start = unix_now();
@@ -339,8 +463,37 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         last_losses: None,
         schedule,
     };
-    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, t_start);
+    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, t_start, lock);
     trainer.run(on_progress)
+}
+
+/// Restarts, from step 0, a run that was killed before its first checkpoint: its own config
+/// (`config.toml`, with `total_steps` when given) and seed (`meta.json`); the old logs go.
+fn restart(opts: RunOptions, total_steps: Option<usize>, lock: RunLock, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
+    let out = opts.out.clone();
+    let cfg_path = out.join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
+    let mut raw = RawConfig::from_toml(&text, &cfg_path.display().to_string())?;
+    if let Some(total) = total_steps {
+        raw.train.steps = total;
+    }
+    let cfg = raw.validate()?;
+    let meta_path = out.join("meta.json");
+    let meta = std::fs::read_to_string(&meta_path).map_err(io(&meta_path))?;
+    let seed = serde_json::from_str::<serde_json::Value>(&meta)
+        .ok()
+        .and_then(|v| v["seed"].as_u64())
+        .ok_or_else(|| TrainError::Resume(format!("{}: no seed in it; start a new run with `sacmoe train --out`", meta_path.display())))?;
+    let opts = RunOptions { seed, ..opts };
+    let setup = Setup::new(&cfg, &opts)?;
+    for name in ["progress.csv", "monitor.csv", "eval.csv"] {
+        match std::fs::remove_file(out.join(name)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(&out)(e)),
+            _ => {}
+        }
+    }
+    clean_run_folder(&out, None)?;
+    start(cfg, opts, setup, lock, on_progress)
 }
 
 /// Continues the run in `opts.out` from its checkpoint, up to `total_steps` (the run's
@@ -351,7 +504,20 @@ pub fn resume(
     on_progress: &mut dyn FnMut(Progress),
 ) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
+    if !out.is_dir() {
+        return Err(TrainError::Resume(format!("{} is not a run folder; start a run with `sacmoe train --out`", out.display())));
+    }
+    let lock = RunLock::acquire(&out)?;
+    if restartable(&out) {
+        return restart(opts, total_steps, lock, on_progress);
+    }
     let ckpt_path = out.join(CHECKPOINT_FILE);
+    if !ckpt_path.exists() {
+        return Err(TrainError::Resume(format!(
+            "{} holds no run to resume (no {CHECKPOINT_FILE}, no config.toml); start one with `sacmoe train --out`",
+            out.display()
+        )));
+    }
     let ckpt = Checkpoint::load(&ckpt_path)?;
     let mut raw = RawConfig::from_toml(&ckpt.header.config, &ckpt_path.display().to_string())?;
     if let Some(total) = total_steps {
@@ -379,6 +545,8 @@ pub fn resume(
     let eval_env = make_env(&cfg)?;
     env.load_state(&st.env)?;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
+    check_memory(&cfg, obs_dim, act_dim, opts.device)?;
+    clean_run_folder(&out, st.replay_file.as_deref())?;
     let mut sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(st.seed, streams::INIT), opts.device);
     ckpt.restore_agent(&mut sac, &ckpt_path)?;
 
@@ -416,7 +584,7 @@ pub fn resume(
     text.push_str(&format!("{}\n", opts.command_line));
     std::fs::write(&cmd, text).map_err(io(&cmd))?;
     st.env = serde_json::Value::Null;
-    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, unix_now());
+    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, unix_now(), lock);
     trainer.run(on_progress)
 }
 
@@ -453,9 +621,12 @@ impl Trainer {
         logs: Logs,
         contexts: Option<TrainContexts>,
         t_start: f64,
+        lock: RunLock,
     ) -> Self {
         let steps_at_start = st.steps;
         Self {
+            last_checkpoint: (Instant::now(), 0.0),
+            _lock: lock,
             contexts,
             cfg,
             opts,
@@ -532,8 +703,15 @@ impl Trainer {
                 final_eval = Some(self.evaluate()?);
                 self.st.eval_lines = self.logs.eval.lines();
             }
-            if tcfg.checkpoint_every > 0 && s.is_multiple_of(tcfg.checkpoint_every) && s < total {
+            let by_steps = tcfg.checkpoint_every > 0 && s.is_multiple_of(tcfg.checkpoint_every);
+            if (by_steps || self.checkpoint_due()) && s < total {
                 self.save_checkpoint()?;
+            }
+            if let Some(signal) = sacmoe_core::interrupt::requested() {
+                if s < total {
+                    self.save_checkpoint()?;
+                    return Err(TrainError::Interrupted { signal, step: s, total, dir: self.opts.out.display().to_string() });
+                }
             }
             if s.is_multiple_of(100) || s == total {
                 on_progress(Progress { step: s, total, recent_return: self.recent_mean().map(|m| m.0) });
@@ -621,26 +799,55 @@ impl Trainer {
         Ok(res)
     }
 
+    /// Whether the wall-time checkpoint interval has passed (see [`CHECKPOINT_COST_FACTOR`]).
+    fn checkpoint_due(&self) -> bool {
+        let minutes = self.cfg.train.checkpoint_minutes;
+        if minutes <= 0.0 {
+            return false;
+        }
+        let (at, cost) = self.last_checkpoint;
+        at.elapsed().as_secs_f64() >= (minutes * 60.0).max(CHECKPOINT_COST_FACTOR * cost)
+    }
+
     fn save_checkpoint(&mut self) -> Result<(), TrainError> {
+        let t = Instant::now();
         let out = self.opts.out.clone();
         let old = self.st.replay_file.clone();
+        let mut new_replay = None;
         if self.cfg.train.save_replay {
             // A new file per checkpoint; the old one is removed only after the checkpoint that
             // names the new one is in place, so a crash at any point leaves a consistent pair.
             let name = format!("replay-{}.bin", self.st.steps);
-            self.buffer.save(&out.join(&name))?;
+            if Some(&name) != old.as_ref() {
+                self.buffer.save(&out.join(&name))?;
+                new_replay = Some(name.clone());
+            }
             self.st.replay_file = Some(name);
         }
         if let Some(stats) = self.last.take() {
             self.st.last_losses = Some(stats.values());
         }
         self.st.env = self.env.save_state();
-        let trainer = serde_json::to_value(&self.st).map_err(|e| TrainError::Resume(e.to_string()))?;
+        let trainer = serde_json::to_value(&self.st).map_err(|e| TrainError::Resume(e.to_string()));
         self.st.env = serde_json::Value::Null;
-        Checkpoint::from_agent(&self.sac, self.cfg.raw.to_toml(), trainer).save(&out.join(CHECKPOINT_FILE))?;
+        let saved = trainer.and_then(|trainer| {
+            Checkpoint::from_agent(&self.sac, self.cfg.raw.to_toml(), trainer)
+                .save(&out.join(CHECKPOINT_FILE))
+                .map_err(TrainError::from)
+        });
+        if let Err(e) = saved {
+            // The old checkpoint still names the old replay file: drop the new one, so that a
+            // failed write (a full disk) leaves no orphan behind.
+            if let Some(name) = new_replay {
+                let _ = std::fs::remove_file(out.join(name));
+            }
+            self.st.replay_file = old;
+            return Err(e);
+        }
         if let Some(old) = old.filter(|o| Some(o) != self.st.replay_file.as_ref()) {
             let _ = std::fs::remove_file(out.join(old));
         }
+        self.last_checkpoint = (Instant::now(), t.elapsed().as_secs_f64());
         Ok(())
     }
 }

@@ -82,6 +82,7 @@ const WALKER_SIGNALS: Signals = Signals {
 /// run's own set when `None`), each episode to its end.
 #[cfg(feature = "mujoco")]
 fn walker_rollouts(
+    run: &std::path::Path,
     cfg: &sacmoe_core::config::Config,
     sac: &sacmoe_agent::sac::Sac,
     contexts: Option<&str>,
@@ -94,6 +95,7 @@ fn walker_rollouts(
         opts.contexts = c.to_string();
     }
     let mut env = sacmoe_envs::walker2d::Walker2d::new(&opts)?;
+    sacmoe_agent::train::check_policy_fits(run, cfg, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
     let limit = env.max_episode_steps().unwrap_or(usize::MAX);
@@ -136,6 +138,7 @@ fn racetrack_rollouts(
     base: u64,
 ) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet, (Racetrack, sacmoe_core::env::Context))> {
     let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
+    sacmoe_agent::train::check_policy_fits(&a.run, cfg, (sac.obs_dim, sac.act_dim), env_name, &env)?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
     let mut visits: Vec<Visit> = Vec::new();
@@ -180,7 +183,7 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
     let walker = env_name.starts_with("walker2d");
     #[cfg(feature = "mujoco")]
     let (visits, set, signals, racetrack) = if walker {
-        let (visits, set) = walker_rollouts(&cfg, &sac, a.contexts.as_deref(), a.episodes, base)?;
+        let (visits, set) = walker_rollouts(&a.run, &cfg, &sac, a.contexts.as_deref(), a.episodes, base)?;
         (visits, set, WALKER_SIGNALS, None)
     } else {
         let (visits, set, rt) = racetrack_rollouts(&a, &cfg, &sac, &env_name, base)?;

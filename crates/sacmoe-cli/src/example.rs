@@ -92,7 +92,7 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, device: tch::Device) -> Result
     let mut eval_cfg = configs[0].raw.clone();
     eval_cfg.env.name = spec.eval_env.clone();
     train::make_env(&eval_cfg).with_context(|| format!("eval_env {}", spec.eval_env))?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let _lock = crate::reproduce::lock_out(&a.out)?;
     let run_dir = |p: usize, seed: u64| a.out.join("runs").join(&spec.policy[p].name).join(format!("seed_{seed}"));
 
     // Trainings not finished yet.

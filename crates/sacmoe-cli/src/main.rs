@@ -98,9 +98,9 @@ struct TrainArgs {
     /// Total environment steps (train.steps).
     #[arg(long)]
     steps: Option<usize>,
-    /// Run seed: every random stream is derived from it.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    /// Run seed: every random stream is derived from it (default 0; a resumed run keeps its own).
+    #[arg(long, conflicts_with = "resume")]
+    seed: Option<u64>,
     /// Run folder to create.
     #[arg(long, required_unless_present = "resume")]
     out: Option<PathBuf>,
@@ -166,13 +166,59 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     keep_freed_memory();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    let reproducing = matches!(cli.command, Command::Reproduce(_));
+    if let Err(e) = sacmoe_core::interrupt::install() {
+        eprintln!("sacmoe: warning: cannot install the signal handlers ({e}); Ctrl-C will stop without a checkpoint");
+    }
+    match run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("sacmoe: error: {e:#}");
+            let message = error_message(&e);
+            if let Some(signal) = interrupted(&e) {
+                let hint = if reproducing {
+                    "rerun the same command to continue".to_string()
+                } else {
+                    e.chain()
+                        .find_map(|c| match c.downcast_ref::<train::TrainError>() {
+                            Some(train::TrainError::Interrupted { dir, .. }) => {
+                                Some(format!("continue with `sacmoe train --resume {dir}`"))
+                            }
+                            _ => None,
+                        })
+                        .unwrap_or_else(|| "rerun the command to continue".into())
+                };
+                eprintln!("sacmoe: {message}; {hint}");
+                return ExitCode::from((128 + signal).clamp(0, 255) as u8);
+            }
+            eprintln!("sacmoe: error: {message}");
             ExitCode::from(2)
         }
     }
+}
+
+/// The signal that interrupted a run somewhere in the error's chain (or a pending one).
+fn interrupted(e: &anyhow::Error) -> Option<i32> {
+    e.chain()
+        .find_map(|c| c.downcast_ref::<train::TrainError>().and_then(train::TrainError::interrupted))
+        .or_else(|| e.chain().find_map(|c| c.downcast_ref::<reproduce::Interrupted>().map(|i| i.0)))
+}
+
+/// The error and its causes joined by ": ", each cause once: a cause whose text the message
+/// already holds (an error that prints its source) is not repeated.
+fn error_message(e: &anyhow::Error) -> String {
+    let mut message = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if message.contains(&text) {
+            continue;
+        }
+        if !message.is_empty() {
+            message.push_str(": ");
+        }
+        message.push_str(&text);
+    }
+    message
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -213,7 +259,29 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
     if args.threads == 0 {
         bail!("--threads must be at least 1");
     }
-    let bar_cell = std::cell::RefCell::new(None::<(ProgressBar, std::time::Instant, usize)>);
+    let bar_cell: BarCell = std::cell::RefCell::new(None);
+    let result = train_with_bar(args, device, &bar_cell);
+    if let Some((bar, _, _)) = bar_cell.borrow_mut().take() {
+        bar.finish_and_clear();
+    }
+    for summary in &result? {
+        let ev = summary.final_eval.as_ref();
+        eprintln!(
+            "trained {} steps ({} episodes) in {:.1} s ({:.0} steps/s); final evaluation: mean return {}",
+            summary.steps,
+            summary.episodes,
+            summary.elapsed_s,
+            summary.steps as f64 / summary.elapsed_s.max(1e-9),
+            ev.map(|e| format!("{:.2} +- {:.2}", e.mean_return, e.std_return)).unwrap_or_else(|| "n/a".into())
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The progress bar of `train`, created at the first report (it knows the total then).
+type BarCell = std::cell::RefCell<Option<(ProgressBar, std::time::Instant, usize)>>;
+
+fn train_with_bar(args: TrainArgs, device: tch::Device, bar_cell: &BarCell) -> Result<Vec<train::TrainSummary>> {
     let mut on_progress = |p: Progress| {
         let mut cell = bar_cell.borrow_mut();
         let (bar, start, first) =
@@ -227,41 +295,35 @@ fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
     let mut sw_progress = |i: usize, n: usize, p: Progress| {
         on_progress(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
     };
-    let summaries = if let Some(run) = args.resume {
+    if let Some(run) = args.resume {
         let opts =
             RunOptions { out: run.clone(), seed: 0, device, threads: args.threads, command_line: command_line() };
         let resumed = if switching::sw_config(&run).is_some() {
             switching::resume_sw(opts, args.steps, &mut sw_progress)
         } else {
+            if train::restartable(&run) && sacmoe_core::runlock::RunLock::holder(&run).is_none() {
+                eprintln!(
+                    "sacmoe: {} was stopped before its first checkpoint: restarting it from step 0 with its own config and seed",
+                    run.display()
+                );
+            }
             train::resume(opts, args.steps, &mut on_progress).map(|s| vec![s])
         };
-        resumed.with_context(|| format!("resuming {}", run.display()))?
+        return Ok(resumed.with_context(|| format!("resuming {}", run.display()))?);
+    }
+    let out = args.out.clone().context("--out is required")?;
+    let cfg = build_config(&args)?;
+    for warning in cfg.unused_keys() {
+        eprintln!("sacmoe: warning: {warning}");
+    }
+    let seed = args.seed.unwrap_or(0);
+    let opts = RunOptions { out, seed, device, threads: args.threads, command_line: command_line() };
+    // Both check the config before they create the run folder.
+    Ok(if cfg.algo == Algo::SacSw {
+        switching::train_sw(cfg, opts, &mut sw_progress)?
     } else {
-        let out = args.out.clone().context("--out is required")?;
-        let cfg = build_config(&args)?;
-        let opts = RunOptions { out, seed: args.seed, device, threads: args.threads, command_line: command_line() };
-        // Both check the config before they create the run folder.
-        if cfg.algo == Algo::SacSw {
-            switching::train_sw(cfg, opts, &mut sw_progress)?
-        } else {
-            vec![train::train(cfg, opts, &mut on_progress)?]
-        }
-    };
-    if let Some((bar, _, _)) = bar_cell.borrow_mut().take() {
-        bar.finish_and_clear();
-    }
-    for summary in &summaries {
-        let ev = summary.final_eval.as_ref();
-        eprintln!(
-            "trained {} steps ({} episodes) in {:.1} s ({:.0} steps/s); final evaluation: mean return {}",
-            summary.steps,
-            summary.episodes,
-            summary.elapsed_s,
-            summary.steps as f64 / summary.elapsed_s.max(1e-9),
-            ev.map(|e| format!("{:.2} +- {:.2}", e.mean_return, e.std_return)).unwrap_or_else(|| "n/a".into())
-        );
-    }
-    Ok(ExitCode::SUCCESS)
+        vec![train::train(cfg, opts, &mut on_progress)?]
+    })
 }
 
 /// The config of a `train` command line: the file (or the defaults), then --env, --algo,
@@ -311,7 +373,7 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
             "train.eval_every=0".into(),
         ],
         steps: Some(steps),
-        seed,
+        seed: Some(seed),
         out: Some(out.clone()),
         resume: None,
         device: "cpu".into(),

@@ -39,7 +39,16 @@ pub(crate) fn racetrack(env: &str, opts: &RacetrackOptions, contexts: Option<&st
         opts.contexts = c.to_string();
     }
     let key = if contexts.is_some() { "--contexts" } else { "env.racetrack.contexts" };
-    Racetrack::new(track_id(env)?, &opts).with_context(|| format!("{key}: cannot use it"))
+    Racetrack::new(track_id(env)?, &opts).with_context(|| key.to_string())
+}
+
+/// A result is never printed as NaN: a non-finite return means the simulation left its valid
+/// range, which is an error.
+fn finite_episode(episode: usize, ret: f64) -> Result<()> {
+    if !ret.is_finite() {
+        bail!("episode {episode}: the simulation produced a non-finite return ({ret}); frictions must lie in (0, 2]");
+    }
+    Ok(())
 }
 
 #[derive(clap::Args)]
@@ -101,8 +110,8 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    if !(a.assumed_mu > 0.0 && a.assumed_mu.is_finite()) {
-        bail!("--assumed-mu {} must be a positive friction (1.0 dry asphalt, 0.3 wet ice)", a.assumed_mu);
+    if let Err(m) = sacmoe_envs::contexts::check_friction(a.assumed_mu) {
+        bail!("--assumed-mu: {m}");
     }
     let mut env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
     let set = env.contexts().clone();
@@ -112,6 +121,7 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     let (mut eps, mut outcomes) = (Vec::new(), Vec::new());
     for i in 0..a.episodes {
         let ep = drive_episode(&mut env, &mut driver, base.wrapping_add(i as u64), Some(set.episode_context(base, i)))?;
+        finite_episode(i, ep.ret)?;
         outcomes.push(EpisodeOutcome {
             context_id: Some(ep.context_id),
             ret: ep.ret,
@@ -175,8 +185,8 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
     if drivers.is_empty() && a.policy.is_none() {
         drivers.push(1.0);
     }
-    if let Some(mu) = drivers.iter().find(|mu| !(**mu > 0.0 && mu.is_finite())) {
-        bail!("--assumed-mu {mu} must be a positive friction (1.0 dry asphalt, 0.3 wet ice)");
+    if let Some(m) = drivers.iter().find_map(|&mu| sacmoe_envs::contexts::check_friction(mu).err()) {
+        bail!("--assumed-mu: {m}");
     }
     // The environment: the policy's observation options when there is one.
     let (mut env, mut actors): (Racetrack, Vec<(Actor, String)>) = match &a.policy {
@@ -184,6 +194,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
             set_threads(1);
             let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
             let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
+            sacmoe_agent::train::check_policy_fits(run, &cfg, (sac.obs_dim, sac.act_dim), &a.env, &env)?;
             let space = env.action_space().clone();
             let act = move |_: &Racetrack, obs: &[f32]| {
                 let u = space.unscale(&sac.act(obs, None));
@@ -204,6 +215,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
     let mut episodes = Vec::new();
     for (act, who) in &mut actors {
         let ep = run_episode(&mut env, base.wrapping_add(a.episode as u64), Some(ctx.clone()), &mut **act)?;
+        finite_episode(a.episode, ep.ret)?;
         let summary = format!(
             "{} lap{}{}, {}",
             ep.laps,

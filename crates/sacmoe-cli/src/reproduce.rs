@@ -216,17 +216,14 @@ pub(crate) fn run_train(
         } else {
             switching::train_sw(cfg, opts, &mut sw)?;
         }
-    } else if dir.join(train::CHECKPOINT_FILE).exists() {
+    } else if train::has_checkpoint(dir) || train::restartable(dir) {
+        // A run killed before its first checkpoint restarts from step 0 (its own seed and config).
         match train::resume(opts, Some(steps), report) {
             Ok(_) => {}
             Err(TrainError::Resume(m)) if m.contains("already at step") => {}
             Err(e) => return Err(e.into()),
         }
     } else {
-        // Killed before its first checkpoint: nothing to continue from.
-        if dir.exists() {
-            std::fs::remove_dir_all(dir).with_context(|| format!("clearing {}", dir.display()))?;
-        }
         train::train(cfg, opts, report)?;
     }
     let wall = t.elapsed().as_secs_f64();
@@ -313,7 +310,7 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     for set in &spec.eval_sets {
         sacmoe_envs::resolve_contexts(&eval_cfg.env, set).with_context(|| format!("eval set {set}"))?;
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let _lock = lock_out(&a.out)?;
     let run_dir = |cell: usize, seed: u64| a.out.join("runs").join(&spec.cell[cell].name).join(format!("seed_{seed}"));
     let eval_file = |cell: usize, seed: u64, set: usize| {
         a.out
@@ -341,19 +338,27 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     run_tasks(jobs, a.jobs)?;
     let walls = walls.into_inner().unwrap_or_default();
 
-    // Phase 2: evaluations not cached yet.
+    // Phase 2: evaluations not cached yet, or whose cache does not match the run (a damaged
+    // or edited file, a retrained run).
     let mut jobs = VecDeque::new();
     for seed in 0..a.seeds {
         for cell in 0..spec.cell.len() {
             for set in 0..spec.eval_sets.len() {
                 let file = eval_file(cell, seed, set);
-                if !file.exists() {
-                    let (run, spec) = (run_dir(cell, seed), &spec);
-                    jobs.push_back(Task {
-                        name: format!("eval {} seed {seed} on {}", spec.cell[cell].name, spec.eval_sets[set]),
-                        work: Box::new(move |_| eval_one(spec, &run, set, preset.eval_episodes, device, &file)),
-                    });
+                let run = run_dir(cell, seed);
+                let key = EvalKey::of(&run, &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)?;
+                match read_cache(&file, &key) {
+                    Ok(_) => continue,
+                    Err(CacheMiss::Absent) => {}
+                    Err(CacheMiss::Invalid(why)) => {
+                        eprintln!("reproduce: re-evaluating {}: {why}", file.display());
+                    }
                 }
+                let spec = &spec;
+                jobs.push_back(Task {
+                    name: format!("eval {} seed {seed} on {}", spec.cell[cell].name, spec.eval_sets[set]),
+                    work: Box::new(move |_| eval_one(spec, &run, set, preset.eval_episodes, device, &file, &key)),
+                });
             }
         }
     }
@@ -370,8 +375,8 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
             let mut per_seed = Vec::new();
             for seed in 0..a.seeds {
                 let file = eval_file(cell, seed, set);
-                let text = std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
-                let v: serde_json::Value = serde_json::from_str(&text)?;
+                let key = EvalKey::of(&run_dir(cell, seed), &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)?;
+                let v = read_cache(&file, &key).map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
                 let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
                 let mut values: Vec<f64> = spec.metrics.iter().map(|metric| m(&metric.key)).collect();
                 values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
@@ -454,6 +459,10 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize) -> Result<()>
                     if lock(&failure).is_some() {
                         break;
                     }
+                    if let Some(signal) = sacmoe_core::interrupt::requested() {
+                        lock(&failure).get_or_insert(anyhow::Error::new(Interrupted(signal)));
+                        break;
+                    }
                     let Some(task) = lock(&queue).pop_front() else { break };
                     bar.set_message(task.name.clone());
                     bar.set_length(1);
@@ -492,7 +501,15 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize) -> Result<()>
     }
 }
 
-fn eval_one(spec: &TableSpec, run: &Path, set: usize, episodes: usize, device: tch::Device, file: &Path) -> Result<()> {
+fn eval_one(
+    spec: &TableSpec,
+    run: &Path,
+    set: usize,
+    episodes: usize,
+    device: tch::Device,
+    file: &Path,
+    key: &EvalKey,
+) -> Result<()> {
     let res: EvalSummary =
         eval_run(run, Some(&spec.eval_env), Some(&spec.eval_sets[set]), episodes, EVAL_SEED, device)?;
     let mut v = serde_json::to_value(&res)?;
@@ -500,11 +517,116 @@ fn eval_one(spec: &TableSpec, run: &Path, set: usize, episodes: usize, device: t
     if let Some(o) = v.as_object_mut() {
         o.remove("per_episode");
     }
-    if let Some(dir) = file.parent() {
-        std::fs::create_dir_all(dir)?;
+    write_cache(file, key, v)
+}
+
+/// What an evaluation's result depends on: the run's checkpoints (their CRC-32), the
+/// environment, the context set, the episodes and the evaluation seed. A cache entry is used
+/// only when its key is this one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct EvalKey {
+    checkpoints: String,
+    env: String,
+    contexts: String,
+    episodes: usize,
+    seed: u64,
+}
+
+impl EvalKey {
+    pub(crate) fn of(run: &Path, env: &str, contexts: &str, episodes: usize) -> Result<Self> {
+        Ok(Self { checkpoints: checkpoints_crc(run)?, env: env.into(), contexts: contexts.into(), episodes, seed: EVAL_SEED })
     }
-    write_atomic(file, serde_json::to_string_pretty(&v)?.as_bytes())?;
-    Ok(())
+}
+
+/// The CRC-32 of every checkpoint of a run (its own, or a SAC-Sw run's members'), in path
+/// order; "none" before the run has one.
+fn checkpoints_crc(run: &Path) -> Result<String> {
+    let mut files = vec![run.join(train::CHECKPOINT_FILE)];
+    if let Ok(entries) = std::fs::read_dir(run) {
+        let mut members: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path().join(train::CHECKPOINT_FILE)))
+            .filter(|p| p.exists())
+            .collect();
+        members.sort();
+        files.extend(members);
+    }
+    let mut hasher = crc32fast::Hasher::new();
+    let mut any = false;
+    for f in files.iter().filter(|f| f.exists()) {
+        let bytes = std::fs::read(f).with_context(|| format!("reading {}", f.display()))?;
+        hasher.update(&bytes);
+        any = true;
+    }
+    Ok(if any { format!("{:08x}", hasher.finalize()) } else { "none".into() })
+}
+
+/// Why a cached evaluation is not used.
+#[derive(Debug)]
+pub(crate) enum CacheMiss {
+    Absent,
+    Invalid(String),
+}
+
+impl CacheMiss {
+    fn reason(&self) -> String {
+        match self {
+            CacheMiss::Absent => "no cached evaluation".into(),
+            CacheMiss::Invalid(why) => why.clone(),
+        }
+    }
+}
+
+/// The cache file: `{"key": ..., "crc32": ..., "summary": ...}`, the CRC-32 over the summary's
+/// compact JSON, so an edited or truncated file is noticed.
+pub(crate) fn write_cache(file: &Path, key: &EvalKey, summary: serde_json::Value) -> Result<()> {
+    let crc = crc32fast::hash(serde_json::to_string(&summary)?.as_bytes());
+    let entry = serde_json::json!({ "key": key, "crc32": format!("{crc:08x}"), "summary": summary });
+    if let Some(dir) = file.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    write_atomic(file, serde_json::to_string_pretty(&entry)?.as_bytes())
+        .with_context(|| format!("cannot write {}", file.display()))
+}
+
+/// The cached summary in `file` when it is intact and made from `key`'s inputs.
+pub(crate) fn read_cache(file: &Path, key: &EvalKey) -> Result<serde_json::Value, CacheMiss> {
+    let text = match std::fs::read_to_string(file) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(CacheMiss::Absent),
+        Err(e) => return Err(CacheMiss::Invalid(format!("unreadable ({e})"))),
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| CacheMiss::Invalid(format!("not valid JSON ({e})")))?;
+    let stored: EvalKey = serde_json::from_value(v["key"].clone())
+        .map_err(|_| CacheMiss::Invalid("no inputs recorded (an older or foreign file)".into()))?;
+    if &stored != key {
+        return Err(CacheMiss::Invalid("made from other inputs (the run or the evaluation changed)".into()));
+    }
+    let summary = v["summary"].clone();
+    let crc = serde_json::to_string(&summary).map(|s| format!("{:08x}", crc32fast::hash(s.as_bytes()))).unwrap_or_default();
+    if v["crc32"].as_str() != Some(crc.as_str()) || !summary.is_object() {
+        return Err(CacheMiss::Invalid("checksum mismatch (the file was edited or damaged)".into()));
+    }
+    Ok(summary)
+}
+
+/// A stop asked for by a signal while `reproduce` ran its queue (between tasks).
+#[derive(Debug)]
+pub(crate) struct Interrupted(pub i32);
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "interrupted by {}; finished runs and checkpoints are kept", sacmoe_core::interrupt::signal_name(self.0))
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// Locks `out` (creating it) for this process: two `reproduce` commands on one folder would
+/// train the same runs twice and race on its caches.
+pub(crate) fn lock_out(out: &Path) -> Result<sacmoe_core::runlock::RunLock> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    Ok(sacmoe_core::runlock::RunLock::acquire(out)?)
 }
 
 /// `{H}` from `track1-eval:H`, `{L, M}` from `...:LM`, `{0.1, 1.0}` from `walker-eval:0.1,1.0`.

@@ -169,7 +169,8 @@ fn racetrack_bad_input_is_a_clear_error() {
     assert_clean_error(&sacmoe(&["drive", "--assumed-mu", "0"]), &["--assumed-mu"]);
     let dir = tempfile::tempdir().unwrap();
     let layout = dir.path().join("bad.toml");
-    std::fs::write(&layout, "[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 1.0 }]\n").unwrap();
+    std::fs::write(&layout, "track = \"track1\"\n[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 1.0 }]\n")
+        .unwrap();
     assert_clean_error(&sacmoe(&["drive", "--context", layout.to_str().unwrap()]), &["bad.toml", "not covered"]);
     let o = sacmoe(&[
         "train",

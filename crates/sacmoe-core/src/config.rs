@@ -332,8 +332,12 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Environment steps between rows of progress.csv.
     pub log_every: usize,
-    /// Environment steps between checkpoints (0: only at the end).
+    /// Environment steps between checkpoints (0: none by steps).
     pub checkpoint_every: usize,
+    /// Minutes of wall time between checkpoints (0: none by time). Never more often than 50
+    /// times the last checkpoint's own duration, so that checkpointing costs under 2% of a run.
+    /// A run also checkpoints at its end and when interrupted (SIGINT, SIGTERM, SIGUSR1).
+    pub checkpoint_minutes: f64,
     /// Save the replay buffer beside the checkpoint (needed for an exact resume).
     pub save_replay: bool,
     /// How episodes pick their context from a finite context set (the racetrack's
@@ -349,6 +353,7 @@ impl Default for TrainConfig {
             eval_episodes: 5,
             log_every: 1_000,
             checkpoint_every: 0,
+            checkpoint_minutes: 10.0,
             save_replay: true,
             curriculum: crate::curriculum::CurriculumKind::Uniform,
         }
@@ -418,6 +423,16 @@ impl RawConfig {
         }
         if !(0.0..=1.0).contains(&s.tau) {
             return bad("sac.tau", &s.tau, "must be in [0, 1] (1 copies the critics into the targets)");
+        }
+        if s.batch_size > s.buffer_size {
+            return bad(
+                "sac.batch_size",
+                &s.batch_size,
+                &format!("must not exceed sac.buffer_size = {} (batches are sampled from the buffer)", s.buffer_size),
+            );
+        }
+        if s.gradient_steps == 0 {
+            return bad("sac.gradient_steps", &s.gradient_steps, "must be at least 1 (0 would learn nothing)");
         }
         if s.train_freq == 0 {
             return bad("sac.train_freq", &s.train_freq, "must be at least 1");
@@ -501,11 +516,60 @@ impl RawConfig {
         if t.log_every == 0 {
             return bad("train.log_every", &t.log_every, "must be at least 1");
         }
+        if !(t.checkpoint_minutes >= 0.0 && t.checkpoint_minutes.is_finite()) {
+            return bad("train.checkpoint_minutes", &t.checkpoint_minutes, "must be a finite number of minutes >= 0 (0: no checkpoints by time)");
+        }
         if t.eval_episodes == 0 {
             return bad("train.eval_episodes", &t.eval_episodes, "must be at least 1");
         }
         Ok(Config { raw: self })
     }
+}
+
+impl RawConfig {
+    /// Warnings for keys that are set (differ from their defaults) but that this run does not
+    /// use: `[moe]` without the MoE actor, `env.racetrack.*` or `env.walker2d.*` on another
+    /// environment, a curriculum without a context set. They are ignored, not refused, so
+    /// that one base config can serve several algorithms and environments.
+    pub fn unused_keys(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let racetrack = self.env.name.starts_with("racetrack");
+        let walker = self.env.is_walker2d();
+        let mut section = |set: Vec<String>, why: String| {
+            if !set.is_empty() {
+                out.push(format!("{} {} ignored: {why}", set.join(", "), if set.len() == 1 { "is" } else { "are" }));
+            }
+        };
+        if !self.algo.is_moe() {
+            section(changed_keys("moe", &self.moe, &MoeConfig::default()), format!("algo = {:?} has no MoE actor", self.algo.name()));
+        }
+        if !racetrack {
+            let set = changed_keys("env.racetrack", &self.env.racetrack, &RacetrackOptions::default());
+            section(set, format!("env.name = {:?} is not a racetrack", self.env.name));
+        }
+        if !walker {
+            let set = changed_keys("env.walker2d", &self.env.walker2d, &Walker2dOptions::default());
+            section(set, format!("env.name = {:?} is not walker2d", self.env.name));
+        }
+        if !racetrack && !walker && self.train.curriculum != crate::curriculum::CurriculumKind::Uniform {
+            out.push(format!(
+                "train.curriculum is ignored: {:?} has no finite context set to pick from (the racetracks and walker2d have)",
+                self.env.name
+            ));
+        }
+        out
+    }
+}
+
+/// The dotted keys under `prefix` whose values in `a` differ from `b`'s.
+fn changed_keys<T: Serialize>(prefix: &str, a: &T, b: &T) -> Vec<String> {
+    let (Ok(toml::Value::Table(a)), Ok(toml::Value::Table(b))) = (toml::Value::try_from(a), toml::Value::try_from(b)) else {
+        return Vec::new();
+    };
+    let mut keys: Vec<String> = a.iter().filter(|(k, v)| b.get(*k) != Some(*v)).map(|(k, _)| format!("{prefix}.{k}")).collect();
+    keys.extend(b.keys().filter(|k| !a.contains_key(*k)).map(|k| format!("{prefix}.{k}")));
+    keys.sort();
+    keys
 }
 
 fn set_path(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), ConfigError> {
@@ -571,6 +635,23 @@ mod tests {
     }
 
     #[test]
+    fn keys_a_run_does_not_use_are_reported() {
+        assert!(RawConfig::default().unused_keys().is_empty());
+        let c = RawConfig::default()
+            .with_overrides(&["moe.experts=8".into(), "env.racetrack.v_ref=12.0".into(), "train.curriculum=\"C\"".into()])
+            .unwrap();
+        let w = c.unused_keys();
+        assert_eq!(w.len(), 3, "{w:?}");
+        assert!(w[0].contains("moe.experts") && w[0].contains("no MoE actor"), "{w:?}");
+        assert!(w[1].contains("env.racetrack.v_ref") && w[1].contains("not a racetrack"), "{w:?}");
+        assert!(w[2].contains("train.curriculum"), "{w:?}");
+        let used = RawConfig::default()
+            .with_overrides(&["algo=sac-moe".into(), "moe.experts=8".into(), "env.name=racetrack-track1".into(), "env.racetrack.v_ref=12.0".into(), "train.curriculum=\"C\"".into()])
+            .unwrap();
+        assert!(used.unused_keys().is_empty(), "{:?}", used.unused_keys());
+    }
+
+    #[test]
     fn impossible_values_are_named() {
         for (set, key) in [
             ("sac.gamma=1.5", "sac.gamma"),
@@ -583,6 +664,9 @@ mod tests {
             ("moe.top_k=5", "moe.top_k"),
             ("moe.experts=0", "moe.experts"),
             ("moe.lambda_load=-1", "moe.lambda_load"),
+            ("sac.gradient_steps=0", "sac.gradient_steps"),
+            ("sac.batch_size=2000000", "sac.buffer_size"),
+            ("train.checkpoint_minutes=-1", "train.checkpoint_minutes"),
         ] {
             let err = RawConfig::default().with_overrides(&[set.into()]).unwrap().validate().unwrap_err().to_string();
             assert!(err.contains(key), "{set}: {err}");

@@ -8,19 +8,63 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, fsync, rename.
-/// A reader sees the old file or the new one, never a torn one.
+/// A reader sees the old file or the new one, never a torn one; on any failure (a full disk)
+/// the partial temporary file is removed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    {
+    let tmp = dir.join(format!(".{name}.{}{TMP_SUFFIX}", std::process::id()));
+    let written = (|| {
         let mut f = File::create(&tmp)?;
+        if injected_write_failure(&name) {
+            f.write_all(&bytes[..bytes.len() / 2])?;
+            return Err(std::io::Error::from_raw_os_error(28)); // ENOSPC
+        }
         f.write_all(bytes)?;
         f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path).inspect_err(|_| {
+        std::fs::rename(&tmp, path)
+    })();
+    written.inspect_err(|_| {
         let _ = std::fs::remove_file(&tmp);
     })
+}
+
+/// The suffix of [`write_atomic`]'s temporary files (`.NAME.PID.tmp`).
+pub const TMP_SUFFIX: &str = ".tmp";
+
+/// Removes the temporary files that writers killed mid-write left in `dir` (`.NAME.PID.tmp`),
+/// except this process's own; returns the names removed. Call it only while holding the
+/// folder's [`crate::runlock::RunLock`], so no live writer's file is touched.
+pub fn remove_stale_temporaries(dir: &Path) -> std::io::Result<Vec<String>> {
+    let own = format!(".{}{TMP_SUFFIX}", std::process::id());
+    let mut removed = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let name = entry?.file_name().to_string_lossy().into_owned();
+        let stale = name.starts_with('.')
+            && name.ends_with(TMP_SUFFIX)
+            && !name.ends_with(&own)
+            && name[..name.len() - TMP_SUFFIX.len()].rsplit('.').next().is_some_and(|pid| pid.parse::<u32>().is_ok());
+        if stale {
+            std::fs::remove_file(dir.join(&name))?;
+            removed.push(name);
+        }
+    }
+    removed.sort();
+    Ok(removed)
+}
+
+/// A test hook for the full-disk path: `SACMOE_TEST_FAIL_WRITE=PREFIX:N` makes the N-th atomic
+/// write (1-based, in this process) of a file whose name starts with PREFIX fail with ENOSPC
+/// after writing half its bytes, as a full disk does.
+fn injected_write_failure(name: &str) -> bool {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static COUNT: AtomicUsize = AtomicUsize::new(0);
+    let Ok(spec) = std::env::var("SACMOE_TEST_FAIL_WRITE") else { return false };
+    let Some((prefix, n)) = spec.rsplit_once(':') else { return false };
+    if !name.starts_with(prefix) {
+        return false;
+    }
+    COUNT.fetch_add(1, Ordering::SeqCst) + 1 == n.parse::<usize>().unwrap_or(0)
 }
 
 /// Keeps the first `lines` lines of a text file (used when resuming: rows written after the
@@ -150,5 +194,21 @@ mod tests {
         write_atomic(&p, b"second").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"second");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left behind");
+    }
+
+    #[test]
+    fn stale_temporaries_are_removed_but_not_other_files() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in [".checkpoint.ckpt.4242.tmp", ".replay-100.bin.17.tmp", "keep.tmp", ".hidden", "progress.csv"] {
+            std::fs::write(dir.path().join(name), b"x").unwrap();
+        }
+        let own = format!(".x.{}.tmp", std::process::id());
+        std::fs::write(dir.path().join(&own), b"x").unwrap();
+        let removed = remove_stale_temporaries(dir.path()).unwrap();
+        assert_eq!(removed, vec![".checkpoint.ckpt.4242.tmp", ".replay-100.bin.17.tmp"]);
+        let mut left: Vec<String> =
+            std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into()).collect();
+        left.sort();
+        assert_eq!(left, vec![".hidden".to_string(), own, "keep.tmp".into(), "progress.csv".into()]);
     }
 }

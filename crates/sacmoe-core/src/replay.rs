@@ -27,8 +27,10 @@ pub enum ReplayError {
     Empty,
     #[error("replay buffer file {path}: {reason}")]
     Corrupt { path: String, reason: String },
-    #[error("replay buffer file {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("cannot read replay buffer file {path}: {err}")]
+    Read { path: String, err: std::io::Error },
+    #[error("cannot write replay buffer file {path}: {err}")]
+    Write { path: String, err: std::io::Error },
 }
 
 /// A sampled minibatch, row-major: `obs` is `[batch, obs_dim]`, and so on.
@@ -179,7 +181,7 @@ impl ReplayBuffer {
 
     /// Writes the buffer to `path` atomically (a temporary file, then a rename).
     pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
-        let io = |source| ReplayError::Io { path: path.display().to_string(), source };
+        let io = |err| ReplayError::Write { path: path.display().to_string(), err };
         let mut bytes = Vec::with_capacity(64 + self.len * (2 * self.obs_dim + self.act_dim + 2) * 4);
         bytes.extend_from_slice(MAGIC);
         bytes.extend_from_slice(&VERSION.to_le_bytes());
@@ -205,7 +207,7 @@ impl ReplayBuffer {
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
-            .map_err(|source| ReplayError::Io { path: name.clone(), source })?;
+            .map_err(|err| ReplayError::Read { path: name.clone(), err })?;
         if bytes.len() < 8 + 4 + 40 + 4 || &bytes[..8] != MAGIC {
             return Err(corrupt("not a sacmoe replay buffer (bad magic or too short)"));
         }

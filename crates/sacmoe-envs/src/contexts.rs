@@ -231,10 +231,24 @@ impl ContextSet {
         c
     }
 
-    /// Reads a layout file (see [`Layout`]) for a lap of length `lap`.
-    pub fn from_toml(text: &str, source_name: &str, lap: f64) -> Result<Self, ContextError> {
+    /// Reads a layout file (see [`Layout`]) for track `track` with a lap of length `lap`; a
+    /// layout written for another track is refused.
+    pub fn from_toml(text: &str, source_name: &str, track: &str, lap: f64) -> Result<Self, ContextError> {
         let err = |message: String| ContextError::Layout { source_name: source_name.into(), message };
         let layout: Layout = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        match layout.track.as_deref() {
+            None => {
+                return Err(err(format!(
+                    "say which track the layout is for: add `track = \"{track}\"` at the top (its lap is {lap:.2} m)"
+                )))
+            }
+            Some(t) if t != track => {
+                return Err(err(format!(
+                    "the layout is for {t}, not {track} (whose lap is {lap:.2} m): write one for {track}"
+                )))
+            }
+            Some(_) => {}
+        }
         let name = source_name.to_string();
         match (layout.context.is_empty(), layout.sampler) {
             (false, None) => {
@@ -274,10 +288,31 @@ impl ContextSet {
     }
 }
 
-/// Checks a context given at reset: at least one segment, every friction positive and finite.
+/// The largest friction coefficient the models are valid for. The tyre model's 60 Hz
+/// integration stays stable and physical up to here (racing slicks reach about 1.7); above it
+/// the car's forces outgrow the step (at mu = 100 it leaves the road every time, at 1e30 the
+/// state turns NaN). Walker2d shares the range.
+pub const MAX_FRICTION: f64 = 2.0;
+
+/// A friction coefficient in the models' range (0, [`MAX_FRICTION`]], or a message saying so.
+pub fn check_friction(mu: f64) -> Result<f64, String> {
+    if mu > 0.0 && mu <= MAX_FRICTION {
+        Ok(mu)
+    } else {
+        let shown = if mu.abs() >= 1e6 || (mu != 0.0 && mu.abs() < 1e-4) { format!("{mu:e}") } else { format!("{mu}") };
+        Err(format!(
+            "friction {shown} is outside the models' range (0, {MAX_FRICTION}] (dry asphalt is about 1.0, ice 0.1)"
+        ))
+    }
+}
+
+/// Checks a context given at reset: at least one segment, every friction in (0, 2].
 pub fn check_context(c: &Context) -> Result<(), sacmoe_core::EnvError> {
-    if c.segments.is_empty() || c.segments.iter().any(|g| !(g.mode > 0.0 && g.mode.is_finite())) {
-        return Err(sacmoe_core::EnvError::Context("every segment needs a positive, finite friction".into()));
+    if c.segments.is_empty() {
+        return Err(sacmoe_core::EnvError::Context("a context needs at least one segment".into()));
+    }
+    for g in &c.segments {
+        check_friction(g.mode).map_err(sacmoe_core::EnvError::Context)?;
     }
     Ok(())
 }
@@ -295,12 +330,16 @@ pub fn walker_set(spec: &str, extent: (f64, f64), stretch: (f64, f64)) -> Result
     } else if let Some(list) = spec.strip_prefix(WALKER_EVAL) {
         let values: Option<Vec<f64>> = list.split(',').map(|v| v.trim().parse::<f64>().ok()).collect();
         match values {
-            Some(v) if !v.is_empty() && v.iter().all(|mu| *mu > 0.0 && mu.is_finite()) => vec![v],
+            Some(v) if !v.is_empty() => {
+                if let Some(m) = v.iter().find_map(|&mu| check_friction(mu).err()) {
+                    return Err(ContextError::Layout { source_name: spec.into(), message: m });
+                }
+                vec![v]
+            }
             _ => {
                 return Err(ContextError::Layout {
                     source_name: spec.into(),
-                    message: "give positive frictions after walker-eval:, separated by commas (walker-eval:0.1,1.0)"
-                        .into(),
+                    message: "give frictions after walker-eval:, separated by commas (walker-eval:0.1,1.0)".into(),
                 })
             }
         }
@@ -403,6 +442,8 @@ pub fn boundary_distance(segments: &[Segment], s: f64, lap: f64) -> f64 {
 /// A context layout file:
 ///
 /// ```toml
+/// track = "track1"   # required: the regions' positions are metres along this track's lap
+///
 /// # A finite set: one [[context]] per context, each cutting the lap into regions. A region
 /// # gives exactly one of: mu (fixed), surface ("L", "M" or "H": drawn from its range at each
 /// # reset), or range = [lo, hi].
@@ -420,6 +461,8 @@ pub fn boundary_distance(segments: &[Segment], s: f64, lap: f64) -> f64 {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Layout {
+    /// The track the regions are measured on (`track1`, `track2`).
+    track: Option<String>,
     #[serde(default)]
     context: Vec<LayoutContext>,
     sampler: Option<LayoutSampler>,
@@ -450,13 +493,7 @@ struct LayoutRegion {
 
 impl LayoutRegion {
     fn friction(&self) -> Result<Friction, String> {
-        let positive = |mu: f64| {
-            if mu > 0.0 && mu.is_finite() {
-                Ok(mu)
-            } else {
-                Err(format!("friction {mu} must be a positive number (dry asphalt is about 1.0, ice 0.1)"))
-            }
-        };
+        let positive = check_friction;
         match (self.mu, self.surface, self.range) {
             (Some(mu), None, None) => Ok(Friction::Fixed(positive(mu)?)),
             (None, Some(s), None) => {
@@ -526,12 +563,13 @@ mod tests {
     #[test]
     fn layout_files_parse_and_bad_ones_name_the_problem() {
         let ok = r#"
+            track = "t"
             [[context]]
             regions = [{ start = 0.0, end = 50.0, mu = 1.0 }, { start = 50.0, end = 0.0, surface = "L" }]
             [[context]]
             regions = [{ start = 0.0, end = 100.0, range = [0.2, 0.4] }]
         "#;
-        let set = ContextSet::from_toml(ok, "ok.toml", 100.0).unwrap();
+        let set = ContextSet::from_toml(ok, "ok.toml", "t", 100.0).unwrap();
         assert_eq!(set.len(), Some(2));
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let c = set.draw(Some(0), &mut rng);
@@ -541,8 +579,10 @@ mod tests {
         assert_eq!(mode_at(&c.segments, 10.0), 1.0);
 
         let cases = [
-            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 0.0 }]", "must be a positive number"),
-            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = -1.0 }]", "must be a positive number"),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 0.0 }]", "outside the models' range (0, 2]"),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = -1.0 }]", "outside the models' range"),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 1e30 }]", "outside the models' range"),
+            ("[[context]]\nregions = [{ start = 0.0, end = 100.0, range = [0.5, 100.0] }]", "friction 100 is outside"),
             ("[[context]]\nregions = [{ start = 0.0, end = 100.0, mu = 1.0, surface = \"L\" }]", "exactly one of"),
             (
                 "[[context]]\nregions = [{ start = 0.0, end = 60.0, mu = 1.0 }, { start = 50.0, end = 0.0, mu = 1.0 }]",
@@ -557,8 +597,19 @@ mod tests {
             ("[sampler]\ncuts = [0.0, 50.0]\nsurfaces = \"LX\"", "letters L, M, H"),
             ("", "no contexts"),
         ];
+        let wrong = ContextSet::from_toml(
+            "track = \"track2\"\n[[context]]\nregions = [{ start = 0.0, end = 0.0, mu = 1.0 }]",
+            "w.toml",
+            "track1",
+            345.3,
+        );
+        let wrong = wrong.unwrap_err().to_string();
+        assert!(wrong.contains("is for track2, not track1") && wrong.contains("345.30 m"), "{wrong}");
+        let unsaid =
+            ContextSet::from_toml("[[context]]\nregions = [{ start = 0.0, end = 0.0, mu = 1.0 }]", "u.toml", "track1", 345.3);
+        assert!(unsaid.unwrap_err().to_string().contains("add `track = \"track1\"`"));
         for (text, want) in cases {
-            let e = ContextSet::from_toml(text, "bad.toml", 100.0).unwrap_err().to_string();
+            let e = ContextSet::from_toml(&format!("track = \"t\"\n{text}"), "bad.toml", "t", 100.0).unwrap_err().to_string();
             assert!(e.contains("bad.toml") && e.contains(want), "{text}: {e}");
         }
     }

@@ -21,8 +21,8 @@ use crate::racetrack::{Racetrack, TrackId};
 pub enum MakeError {
     #[error("unknown environment {name:?}; known: {}", NAMES.join(", "))]
     Unknown { name: String },
-    #[error("{key}: {source}")]
-    Contexts { key: &'static str, source: contexts::ContextError },
+    #[error("{key}: {err}")]
+    Contexts { key: &'static str, err: contexts::ContextError },
     #[error(
         "{name} needs MuJoCo, and this binary was built without it: run through ./sacmoe (it installs MuJoCo 3.17.0 and builds with it), or `source scripts/env.sh && cargo build --release --features mujoco`"
     )]
@@ -33,8 +33,8 @@ pub enum MakeError {
 }
 
 impl From<contexts::ContextError> for MakeError {
-    fn from(source: contexts::ContextError) -> Self {
-        MakeError::Contexts { key: "env.racetrack.contexts", source }
+    fn from(err: contexts::ContextError) -> Self {
+        MakeError::Contexts { key: "env.racetrack.contexts", err }
     }
 }
 
@@ -62,7 +62,7 @@ pub const NAMES: &[&str] = &[
 fn walker_set(cfg: &EnvConfig, spec: &str) -> Result<contexts::ContextSet, MakeError> {
     let w = &cfg.walker2d;
     contexts::walker_set(spec, WALKER_FLOOR_EXTENT, (w.stretch[0], w.stretch[1]))
-        .map_err(|source| MakeError::Contexts { key: "env.walker2d.contexts", source })
+        .map_err(|err| MakeError::Contexts { key: "env.walker2d.contexts", err })
 }
 
 /// The stretch of x (m) the Walker2d floor tiles cover; the walker starts at 0.
@@ -97,19 +97,19 @@ pub fn finite_contexts(cfg: &EnvConfig) -> Result<Option<contexts::ContextSet>, 
     Ok(set.len().is_some().then_some(set))
 }
 
-/// Resolves a context-set spec (a named set or a layout file) for the environment of `cfg`.
+/// Resolves a context-set spec (a named set or a layout file) for the environment of `cfg`;
+/// errors name `--contexts`, where such a spec comes from.
 pub fn resolve_contexts(cfg: &EnvConfig, spec: &str) -> Result<contexts::ContextSet, MakeError> {
+    let named = |err| MakeError::Contexts { key: "--contexts", err };
     if cfg.is_walker2d() {
-        return walker_set(cfg, spec);
+        let w = &cfg.walker2d;
+        return contexts::walker_set(spec, WALKER_FLOOR_EXTENT, (w.stretch[0], w.stretch[1])).map_err(named);
     }
     let id = racetrack_id(&cfg.name).ok_or_else(|| {
         let message = format!("{} has no friction contexts (the racetracks and walker2d have)", cfg.name);
-        MakeError::Contexts {
-            key: "env.racetrack.contexts",
-            source: contexts::ContextError::Layout { source_name: spec.to_string(), message },
-        }
+        named(contexts::ContextError::Layout { source_name: spec.to_string(), message })
     })?;
-    Ok(racetrack::regions::resolve(spec, &id.track())?)
+    racetrack::regions::resolve(spec, &id.track()).map_err(named)
 }
 
 /// Builds the environment a run's `[env]` table describes, wrapped as [`make`] does.

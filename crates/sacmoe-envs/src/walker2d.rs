@@ -52,8 +52,8 @@ pub enum Walker2dError {
         "{XML_VAR} is not set: it names Gymnasium's walker2d_v5.xml, which the set-up installs; run through ./sacmoe, or `source scripts/env.sh` first"
     )]
     NoModelPath,
-    #[error("cannot read the Walker2d model {path} ({source}): run `source scripts/env.sh` to (re)install Gymnasium")]
-    Read { path: String, source: std::io::Error },
+    #[error("cannot read the Walker2d model {path} ({err}): run `source scripts/env.sh` to (re)install Gymnasium")]
+    Read { path: String, err: std::io::Error },
     #[error(
         "the Walker2d model {path} has no geom named \"floor\" to replace by tiles: is it Gymnasium's walker2d_v5.xml?"
     )]
@@ -131,7 +131,7 @@ impl Walker2d {
     pub fn new(opts: &Walker2dOptions) -> Result<Self, Walker2dError> {
         let path = std::env::var(XML_VAR).map_err(|_| Walker2dError::NoModelPath)?;
         let stock =
-            std::fs::read_to_string(&path).map_err(|source| Walker2dError::Read { path: path.clone(), source })?;
+            std::fs::read_to_string(&path).map_err(|err| Walker2dError::Read { path: path.clone(), err })?;
         Self::from_xml(&stock, &path, opts)
     }
 

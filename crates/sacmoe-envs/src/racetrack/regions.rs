@@ -114,16 +114,12 @@ pub fn resolve(spec: &str, track: &Track) -> Result<ContextSet, ContextError> {
             source_name: spec.to_string(),
             message: format!("cannot read it: {e}"),
         })?;
-        return ContextSet::from_toml(&text, spec, lap);
+        return ContextSet::from_toml(&text, spec, track.name, lap);
     }
     if let Some(mu) = spec.strip_prefix("uniform:") {
         let mu: f64 = mu.parse().map_err(|_| unknown())?;
-        if !(mu > 0.0 && mu.is_finite()) {
-            return Err(ContextError::Layout {
-                source_name: spec.to_string(),
-                message: format!("friction {mu} must be a positive number"),
-            });
-        }
+        crate::contexts::check_friction(mu)
+            .map_err(|message| ContextError::Layout { source_name: spec.to_string(), message })?;
         let region = Region { start: 0.0, end: 0.0 };
         return Ok(ContextSet::Templates {
             name: spec.to_string(),

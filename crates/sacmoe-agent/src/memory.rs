@@ -1,0 +1,152 @@
+//! How much memory a run needs, checked against the machine before anything is allocated, so
+//! that an absurd size (`sac.buffer_size = 1e11`, `sac.actor_hidden = [1e10]`) is a message
+//! naming the key and the bytes instead of an abort on a failed allocation.
+
+use sacmoe_core::config::RawConfig;
+
+/// The main consumers of a run's memory, in bytes (estimates, on the high side).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MemoryNeed {
+    /// The replay buffer's preallocated rows, twice: a checkpoint serialises it into one buffer.
+    pub replay: f64,
+    /// Parameters, gradients and Adam moments of the actor and critics, and the target critics.
+    pub networks: f64,
+    /// Activations of one gradient step (forward and backward of actor and critics).
+    pub batch: f64,
+}
+
+impl MemoryNeed {
+    pub fn total(&self) -> f64 {
+        self.replay + self.networks + self.batch
+    }
+}
+
+fn mlp_params(input: usize, hidden: &[usize], output: usize) -> f64 {
+    let mut widths = vec![input as f64];
+    widths.extend(hidden.iter().map(|&h| h as f64));
+    widths.push(output as f64);
+    widths.windows(2).map(|w| (w[0] + 1.0) * w[1]).sum()
+}
+
+/// The estimate for a run of `cfg` on an environment with these observation and action sizes.
+pub fn estimate(cfg: &RawConfig, obs: usize, act: usize) -> MemoryNeed {
+    let s = &cfg.sac;
+    let capacity = s.buffer_size.min(cfg.train.steps.max(1)) as f64;
+    // obs, next_obs, action, reward as f32; two flags as bytes.
+    let row = ((2 * obs + act + 1) * 4 + 2) as f64;
+    let replay = 2.0 * capacity * row;
+    let critic = 2.0 * mlp_params(obs + act, &s.critic_hidden, 1);
+    let (actor, actor_width) = if cfg.algo.is_moe() {
+        let m = &cfg.moe;
+        let td = (m.tokens * m.token_dim) as f64;
+        let params = mlp_params(obs, &m.encoder_hidden, m.tokens * m.token_dim)
+            + (m.tokens * (m.token_dim + 1) * m.experts) as f64
+            + m.experts as f64 * (mlp_params(m.token_dim, &[m.expert_hidden], m.token_dim))
+            + (td + 1.0) * (2 * act) as f64;
+        let width = m.encoder_hidden.iter().sum::<usize>() as f64
+            + td * 4.0
+            + (m.tokens * m.top_k * m.expert_hidden) as f64
+            + (m.tokens * m.experts) as f64 * 2.0;
+        (params, width)
+    } else {
+        (mlp_params(obs, &s.actor_hidden, 2 * act), s.actor_hidden.iter().sum::<usize>() as f64)
+    };
+    // f32 values: actor with gradient and two Adam moments; critics the same plus targets.
+    let networks = 4.0 * (4.0 * actor + 5.0 * critic);
+    let critic_width = 2.0 * s.critic_hidden.iter().sum::<usize>() as f64;
+    // Forward and backward of the actor and the critics (online and target), with slack for
+    // the element-wise temporaries.
+    let batch = 4.0 * 8.0 * s.batch_size as f64 * (actor_width + 2.0 * critic_width + (obs + act) as f64);
+    MemoryNeed { replay, networks, batch }
+}
+
+/// Memory the OS can give this process now (`MemAvailable`), in bytes; `None` where unknown.
+pub fn available_bytes() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib: f64 = text.lines().find_map(|l| l.strip_prefix("MemAvailable:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kib * 1024.0)
+}
+
+/// Bytes as "3.2 GiB".
+pub fn human(bytes: f64) -> String {
+    const UNITS: [&str; 6] = ["B", "KiB", "MiB", "GiB", "TiB", "PiB"];
+    let mut v = bytes;
+    let mut i = 0;
+    while v >= 1024.0 && i + 1 < UNITS.len() {
+        v /= 1024.0;
+        i += 1;
+    }
+    if i == 0 {
+        format!("{v:.0} B")
+    } else {
+        format!("{v:.1} {}", UNITS[i])
+    }
+}
+
+/// An error message when the run cannot fit in `available` bytes: it names the largest
+/// consumer's config key and the bytes. `on_gpu`: the networks and batch live on the device.
+pub fn check(cfg: &RawConfig, obs: usize, act: usize, available: f64, on_gpu: bool) -> Result<(), String> {
+    let need = estimate(cfg, obs, act);
+    let host = if on_gpu { need.replay } else { need.total() };
+    if host <= available {
+        return Ok(());
+    }
+    let s = &cfg.sac;
+    let capacity = s.buffer_size.min(cfg.train.steps.max(1));
+    let (key, what) = if need.replay >= need.networks.max(need.batch) || on_gpu {
+        (
+            "sac.buffer_size",
+            format!(
+                "a replay buffer of {capacity} transitions ({} with the copy a checkpoint writes)",
+                human(need.replay)
+            ),
+        )
+    } else if need.networks >= need.batch {
+        let key = if cfg.algo.is_moe() { "sac.critic_hidden / moe.*" } else { "sac.actor_hidden / sac.critic_hidden" };
+        (key, format!("networks with their gradients and Adam moments ({})", human(need.networks)))
+    } else {
+        ("sac.batch_size", format!("the activations of a batch of {} ({})", s.batch_size, human(need.batch)))
+    };
+    Err(format!(
+        "this run needs about {} of memory, mostly {what}, but the machine has {} available: lower {key}",
+        human(host),
+        human(available)
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn replay_bytes_by_hand() {
+        let mut cfg = RawConfig::default();
+        cfg.train.steps = 1000;
+        cfg.sac.buffer_size = 500;
+        // Pendulum: obs 3, act 1 -> (6 + 1 + 1) * 4 + 2 = 34 bytes a row, twice.
+        assert_eq!(estimate(&cfg, 3, 1).replay, 2.0 * 500.0 * 34.0);
+        // The buffer never holds more than the run's steps.
+        cfg.sac.buffer_size = 100_000_000_000;
+        assert_eq!(estimate(&cfg, 3, 1).replay, 2.0 * 1000.0 * 34.0);
+    }
+
+    #[test]
+    fn the_largest_consumer_is_named() {
+        let mut cfg = RawConfig::default();
+        cfg.train.steps = 100_000_000_000;
+        cfg.sac.buffer_size = 100_000_000_000;
+        let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
+        assert!(err.contains("lower sac.buffer_size") && err.contains("TiB"), "{err}");
+        let mut cfg = RawConfig::default();
+        cfg.sac.actor_hidden = vec![10_000_000_000];
+        let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
+        assert!(err.contains("sac.actor_hidden"), "{err}");
+        let mut cfg = RawConfig::default();
+        cfg.sac.batch_size = 1_000_000_000;
+        cfg.sac.buffer_size = 1_000_000_000;
+        cfg.train.steps = 1000;
+        let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
+        assert!(err.contains("lower sac.batch_size"), "{err}");
+        assert!(check(&RawConfig::default(), 294, 2, 16e9, false).is_ok());
+    }
+}

@@ -1,0 +1,130 @@
+//! One writer per run folder: an exclusive OS file lock (`flock` on Linux, through
+//! `std::fs::File::try_lock`) on `DIR/.sacmoe.lock`, held for as long as the [`RunLock`] lives
+//! and released by the OS when the process ends in any way (kill -9 included), so there is
+//! never a stale lock to clean up by hand. The file also records who holds it (process id,
+//! start time, command line) for the message a second writer gets.
+//!
+//! Readers (`eval`, `analyze`, `render`, `plot`) take no lock: every file they read is either
+//! written atomically (checkpoints, caches) or appended row by row (the CSV logs).
+
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+/// The lock file inside a run folder.
+pub const LOCK_FILE: &str = ".sacmoe.lock";
+
+#[derive(Debug, Error)]
+pub enum LockError {
+    #[error("run folder {dir} is in use by {holder}; wait for it to finish (or stop it) and retry, or pick another folder")]
+    InUse { dir: String, holder: String },
+    #[error("cannot lock run folder {dir}: {err}")]
+    Io { dir: String, err: std::io::Error },
+}
+
+/// An exclusive lock on a folder; dropping it releases the lock.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: File,
+    dir: PathBuf,
+}
+
+impl RunLock {
+    /// Locks `dir` (which must exist) or reports who holds it.
+    pub fn acquire(dir: &Path) -> Result<Self, LockError> {
+        let io = |err| LockError::Io { dir: dir.display().to_string(), err };
+        let path = dir.join(LOCK_FILE);
+        // Not truncated on open: the holder's record must survive a failed attempt.
+        let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(TryLockError::WouldBlock) => {
+                let mut text = String::new();
+                let _ = file.read_to_string(&mut text);
+                let holder = holder_line(&text);
+                return Err(LockError::InUse { dir: dir.display().to_string(), holder });
+            }
+            Err(TryLockError::Error(e)) => return Err(io(e)),
+        }
+        let record = format!(
+            "pid {}\nstarted {}\ncommand {}\n",
+            std::process::id(),
+            now_utc(),
+            std::env::args().collect::<Vec<_>>().join(" ")
+        );
+        file.set_len(0).and_then(|()| file.seek(SeekFrom::Start(0))).map_err(io)?;
+        file.write_all(record.as_bytes()).and_then(|()| file.flush()).map_err(io)?;
+        Ok(Self { _file: file, dir: dir.to_path_buf() })
+    }
+
+    /// Who holds the lock on `dir` now, if anyone (for messages; the answer may be stale by
+    /// the time it is read).
+    pub fn holder(dir: &Path) -> Option<String> {
+        match Self::acquire(dir) {
+            Err(LockError::InUse { holder, .. }) => Some(holder),
+            _ => None,
+        }
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+}
+
+/// "process N (started T: command)" from a lock file's record.
+fn holder_line(text: &str) -> String {
+    let field = |name: &str| {
+        text.lines().find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_string())).filter(|v| !v.is_empty())
+    };
+    match (field("pid "), field("started ")) {
+        (Some(pid), Some(t)) => {
+            let cmd = field("command ").map(|c| format!(": {c}")).unwrap_or_default();
+            format!("process {pid} (started {t}{cmd})")
+        }
+        (Some(pid), None) => format!("process {pid}"),
+        _ => "another process".into(),
+    }
+}
+
+/// The current time as `YYYY-MM-DD HH:MM:SS UTC` (civil-from-days, no time crate needed).
+pub fn now_utc() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    // Howard Hinnant's days_from_civil inverse.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_lock_names_the_holder_and_dropping_releases() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = RunLock::acquire(dir.path()).unwrap();
+        let err = RunLock::acquire(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("is in use by process") && err.contains(&std::process::id().to_string()), "{err}");
+        assert!(err.contains("started 20"), "{err}");
+        drop(first);
+        let again = RunLock::acquire(dir.path()).unwrap();
+        assert_eq!(again.dir(), dir.path());
+    }
+
+    #[test]
+    fn civil_time_is_formatted() {
+        let t = now_utc();
+        assert_eq!(t.len(), "2026-12-16 13:52:08 UTC".len(), "{t}");
+        assert!(t.ends_with(" UTC") && t.starts_with("20"), "{t}");
+    }
+}
