@@ -63,7 +63,14 @@ pub fn estimate(cfg: &RawConfig, obs: usize, act: usize) -> MemoryNeed {
 /// Memory the OS can give this process now (`MemAvailable`), in bytes; `None` where unknown.
 pub fn available_bytes() -> Option<f64> {
     let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let kib: f64 = text.lines().find_map(|l| l.strip_prefix("MemAvailable:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
+    let kib: f64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
     Some(kib * 1024.0)
 }
 
@@ -105,7 +112,24 @@ pub fn check(cfg: &RawConfig, obs: usize, act: usize, available: f64, on_gpu: bo
         let key = if cfg.algo.is_moe() { "sac.critic_hidden / moe.*" } else { "sac.actor_hidden / sac.critic_hidden" };
         (key, format!("networks with their gradients and Adam moments ({})", human(need.networks)))
     } else {
-        ("sac.batch_size", format!("the activations of a batch of {} ({})", s.batch_size, human(need.batch)))
+        // The batch's activations grow with its size and with the widest layer: name the larger.
+        let widest = [
+            ("sac.actor_hidden", &s.actor_hidden),
+            ("sac.critic_hidden", &s.critic_hidden),
+            ("moe.encoder_hidden", &cfg.moe.encoder_hidden),
+        ]
+        .into_iter()
+        .filter(|(k, _)| cfg.algo.is_moe() || *k != "moe.encoder_hidden")
+        .map(|(k, w)| (k, w.iter().copied().max().unwrap_or(0)))
+        .max_by_key(|&(_, w)| w)
+        .unwrap_or(("sac.critic_hidden", 0));
+        let what = format!(
+            "the activations of a batch of {} through layers up to {} wide ({})",
+            s.batch_size,
+            widest.1,
+            human(need.batch)
+        );
+        (if widest.1 > s.batch_size { widest.0 } else { "sac.batch_size" }, what)
     };
     Err(format!(
         "this run needs about {} of memory, mostly {what}, but the machine has {} available: lower {key}",

@@ -148,7 +148,9 @@ fn clean_run_folder(dir: &Path, keep: Option<&str>) -> Result<(), TrainError> {
 /// Refuses a run that cannot fit in the machine's memory, naming the key to lower.
 fn check_memory(cfg: &RawConfig, obs: usize, act: usize, device: tch::Device) -> Result<(), TrainError> {
     match crate::memory::available_bytes() {
-        Some(avail) => crate::memory::check(cfg, obs, act, avail, device != tch::Device::Cpu).map_err(TrainError::Memory),
+        Some(avail) => {
+            crate::memory::check(cfg, obs, act, avail, device != tch::Device::Cpu).map_err(TrainError::Memory)
+        }
         None => Ok(()),
     }
 }
@@ -469,7 +471,12 @@ fn start(
 
 /// Restarts, from step 0, a run that was killed before its first checkpoint: its own config
 /// (`config.toml`, with `total_steps` when given) and seed (`meta.json`); the old logs go.
-fn restart(opts: RunOptions, total_steps: Option<usize>, lock: RunLock, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
+fn restart(
+    opts: RunOptions,
+    total_steps: Option<usize>,
+    lock: RunLock,
+    on_progress: &mut dyn FnMut(Progress),
+) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
     let cfg_path = out.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
@@ -480,10 +487,13 @@ fn restart(opts: RunOptions, total_steps: Option<usize>, lock: RunLock, on_progr
     let cfg = raw.validate()?;
     let meta_path = out.join("meta.json");
     let meta = std::fs::read_to_string(&meta_path).map_err(io(&meta_path))?;
-    let seed = serde_json::from_str::<serde_json::Value>(&meta)
-        .ok()
-        .and_then(|v| v["seed"].as_u64())
-        .ok_or_else(|| TrainError::Resume(format!("{}: no seed in it; start a new run with `sacmoe train --out`", meta_path.display())))?;
+    let seed =
+        serde_json::from_str::<serde_json::Value>(&meta).ok().and_then(|v| v["seed"].as_u64()).ok_or_else(|| {
+            TrainError::Resume(format!(
+                "{}: no seed in it; start a new run with `sacmoe train --out`",
+                meta_path.display()
+            ))
+        })?;
     let opts = RunOptions { seed, ..opts };
     let setup = Setup::new(&cfg, &opts)?;
     for name in ["progress.csv", "monitor.csv", "eval.csv"] {
@@ -505,7 +515,10 @@ pub fn resume(
 ) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
     if !out.is_dir() {
-        return Err(TrainError::Resume(format!("{} is not a run folder; start a run with `sacmoe train --out`", out.display())));
+        return Err(TrainError::Resume(format!(
+            "{} is not a run folder; start a run with `sacmoe train --out`",
+            out.display()
+        )));
     }
     let lock = RunLock::acquire(&out)?;
     if restartable(&out) {
@@ -710,7 +723,12 @@ impl Trainer {
             if let Some(signal) = sacmoe_core::interrupt::requested() {
                 if s < total {
                     self.save_checkpoint()?;
-                    return Err(TrainError::Interrupted { signal, step: s, total, dir: self.opts.out.display().to_string() });
+                    return Err(TrainError::Interrupted {
+                        signal,
+                        step: s,
+                        total,
+                        dir: self.opts.out.display().to_string(),
+                    });
                 }
             }
             if s.is_multiple_of(100) || s == total {

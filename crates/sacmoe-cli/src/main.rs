@@ -309,7 +309,7 @@ fn train_with_bar(args: TrainArgs, device: tch::Device, bar_cell: &BarCell) -> R
             }
             train::resume(opts, args.steps, &mut on_progress).map(|s| vec![s])
         };
-        return Ok(resumed.with_context(|| format!("resuming {}", run.display()))?);
+        return resumed.with_context(|| format!("resuming {}", run.display()));
     }
     let out = args.out.clone().context("--out is required")?;
     let cfg = build_config(&args)?;

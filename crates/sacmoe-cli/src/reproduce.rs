@@ -375,7 +375,8 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
             let mut per_seed = Vec::new();
             for seed in 0..a.seeds {
                 let file = eval_file(cell, seed, set);
-                let key = EvalKey::of(&run_dir(cell, seed), &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)?;
+                let key =
+                    EvalKey::of(&run_dir(cell, seed), &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)?;
                 let v = read_cache(&file, &key).map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
                 let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
                 let mut values: Vec<f64> = spec.metrics.iter().map(|metric| m(&metric.key)).collect();
@@ -534,7 +535,13 @@ pub(crate) struct EvalKey {
 
 impl EvalKey {
     pub(crate) fn of(run: &Path, env: &str, contexts: &str, episodes: usize) -> Result<Self> {
-        Ok(Self { checkpoints: checkpoints_crc(run)?, env: env.into(), contexts: contexts.into(), episodes, seed: EVAL_SEED })
+        Ok(Self {
+            checkpoints: checkpoints_crc(run)?,
+            env: env.into(),
+            contexts: contexts.into(),
+            episodes,
+            seed: EVAL_SEED,
+        })
     }
 }
 
@@ -603,7 +610,8 @@ pub(crate) fn read_cache(file: &Path, key: &EvalKey) -> Result<serde_json::Value
         return Err(CacheMiss::Invalid("made from other inputs (the run or the evaluation changed)".into()));
     }
     let summary = v["summary"].clone();
-    let crc = serde_json::to_string(&summary).map(|s| format!("{:08x}", crc32fast::hash(s.as_bytes()))).unwrap_or_default();
+    let crc =
+        serde_json::to_string(&summary).map(|s| format!("{:08x}", crc32fast::hash(s.as_bytes()))).unwrap_or_default();
     if v["crc32"].as_str() != Some(crc.as_str()) || !summary.is_object() {
         return Err(CacheMiss::Invalid("checksum mismatch (the file was edited or damaged)".into()));
     }
@@ -616,7 +624,11 @@ pub(crate) struct Interrupted(pub i32);
 
 impl std::fmt::Display for Interrupted {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "interrupted by {}; finished runs and checkpoints are kept", sacmoe_core::interrupt::signal_name(self.0))
+        write!(
+            f,
+            "interrupted by {}; finished runs and checkpoints are kept",
+            sacmoe_core::interrupt::signal_name(self.0)
+        )
     }
 }
 

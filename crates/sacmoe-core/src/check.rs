@@ -126,9 +126,12 @@ pub fn check_env(make: &dyn Fn() -> Box<dyn Env>, options: &ResetOptions) -> Vec
         "same seed gives the same trajectory",
         match (a, b, c) {
             (Ok(a), Ok(b), Ok(c)) => {
+                // Compared through their exact printed form, so that a NaN metric (a lap time
+                // without a lap) equals itself.
+                let (a, b, c) = (format!("{a:?}"), format!("{b:?}"), format!("{c:?}"));
                 if a != b {
                     Outcome::Fail("two runs with seed 42 differ".into())
-                } else if a == c && !a.is_empty() {
+                } else if a == c && a != "[]" {
                     Outcome::Fail("seeds 42 and 43 give the same trajectory: reset ignores the seed".into())
                 } else {
                     Outcome::Pass
@@ -211,7 +214,11 @@ pub fn check_env(make: &dyn Fn() -> Box<dyn Env>, options: &ResetOptions) -> Vec
         let mut fresh = make();
         fresh.load_state(&state)?;
         let second = run(&mut *fresh)?;
-        Ok(if first == second { Outcome::Pass } else { Outcome::Fail("continuations differ".into()) })
+        Ok(if format!("{first:?}") == format!("{second:?}") {
+            Outcome::Pass
+        } else {
+            Outcome::Fail("continuations differ".into())
+        })
     })()
     .unwrap_or_else(|e| Outcome::Fail(e.to_string()));
     push("save_state / load_state restores the exact continuation", outcome);

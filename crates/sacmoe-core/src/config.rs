@@ -448,9 +448,16 @@ impl RawConfig {
         if s.log_std_min.partial_cmp(&s.log_std_max) != Some(std::cmp::Ordering::Less) {
             return bad("sac.log_std_min", &s.log_std_min, "must be below sac.log_std_max");
         }
-        for (key, widths) in [("sac.actor_hidden", &s.actor_hidden), ("sac.critic_hidden", &s.critic_hidden)] {
+        for (key, widths) in [
+            ("sac.actor_hidden", &s.actor_hidden),
+            ("sac.critic_hidden", &s.critic_hidden),
+            ("moe.encoder_hidden", &self.moe.encoder_hidden),
+        ] {
             if widths.contains(&0) {
                 return bad(key, &format!("{widths:?}"), "layer widths must be positive");
+            }
+            if widths.iter().any(|&w| w > MAX_WIDTH) {
+                return bad(key, &format!("{widths:?}"), &format!("layer widths must be at most {MAX_WIDTH}"));
             }
         }
         let m = &self.moe;
@@ -468,8 +475,15 @@ impl RawConfig {
         if m.top_k > m.experts {
             return bad("moe.top_k", &m.top_k, &format!("must not exceed moe.experts = {}", m.experts));
         }
-        if m.encoder_hidden.contains(&0) {
-            return bad("moe.encoder_hidden", &format!("{:?}", m.encoder_hidden), "layer widths must be positive");
+        for (key, v) in [
+            ("moe.tokens", m.tokens),
+            ("moe.token_dim", m.token_dim),
+            ("moe.experts", m.experts),
+            ("moe.expert_hidden", m.expert_hidden),
+        ] {
+            if v > MAX_WIDTH {
+                return bad(key, &v, &format!("must be at most {MAX_WIDTH}"));
+            }
         }
         if !(m.lambda_load >= 0.0 && m.lambda_load.is_finite()) {
             return bad("moe.lambda_load", &m.lambda_load, "must be a non-negative number");
@@ -517,7 +531,11 @@ impl RawConfig {
             return bad("train.log_every", &t.log_every, "must be at least 1");
         }
         if !(t.checkpoint_minutes >= 0.0 && t.checkpoint_minutes.is_finite()) {
-            return bad("train.checkpoint_minutes", &t.checkpoint_minutes, "must be a finite number of minutes >= 0 (0: no checkpoints by time)");
+            return bad(
+                "train.checkpoint_minutes",
+                &t.checkpoint_minutes,
+                "must be a finite number of minutes >= 0 (0: no checkpoints by time)",
+            );
         }
         if t.eval_episodes == 0 {
             return bad("train.eval_episodes", &t.eval_episodes, "must be at least 1");
@@ -541,7 +559,10 @@ impl RawConfig {
             }
         };
         if !self.algo.is_moe() {
-            section(changed_keys("moe", &self.moe, &MoeConfig::default()), format!("algo = {:?} has no MoE actor", self.algo.name()));
+            section(
+                changed_keys("moe", &self.moe, &MoeConfig::default()),
+                format!("algo = {:?} has no MoE actor", self.algo.name()),
+            );
         }
         if !racetrack {
             let set = changed_keys("env.racetrack", &self.env.racetrack, &RacetrackOptions::default());
@@ -563,14 +584,20 @@ impl RawConfig {
 
 /// The dotted keys under `prefix` whose values in `a` differ from `b`'s.
 fn changed_keys<T: Serialize>(prefix: &str, a: &T, b: &T) -> Vec<String> {
-    let (Ok(toml::Value::Table(a)), Ok(toml::Value::Table(b))) = (toml::Value::try_from(a), toml::Value::try_from(b)) else {
+    let (Ok(toml::Value::Table(a)), Ok(toml::Value::Table(b))) = (toml::Value::try_from(a), toml::Value::try_from(b))
+    else {
         return Vec::new();
     };
-    let mut keys: Vec<String> = a.iter().filter(|(k, v)| b.get(*k) != Some(*v)).map(|(k, _)| format!("{prefix}.{k}")).collect();
+    let mut keys: Vec<String> =
+        a.iter().filter(|(k, v)| b.get(*k) != Some(*v)).map(|(k, _)| format!("{prefix}.{k}")).collect();
     keys.extend(b.keys().filter(|k| !a.contains_key(*k)).map(|k| format!("{prefix}.{k}")));
     keys.sort();
     keys
 }
+
+/// The widest layer a config may ask for (absurd sizes are refused before anything is
+/// allocated; what fits the machine's memory is checked when a run starts).
+pub const MAX_WIDTH: usize = 1 << 20;
 
 fn set_path(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), ConfigError> {
     let mut node = root;
@@ -638,7 +665,11 @@ mod tests {
     fn keys_a_run_does_not_use_are_reported() {
         assert!(RawConfig::default().unused_keys().is_empty());
         let c = RawConfig::default()
-            .with_overrides(&["moe.experts=8".into(), "env.racetrack.v_ref=12.0".into(), "train.curriculum=\"C\"".into()])
+            .with_overrides(&[
+                "moe.experts=8".into(),
+                "env.racetrack.v_ref=12.0".into(),
+                "train.curriculum=\"C\"".into(),
+            ])
             .unwrap();
         let w = c.unused_keys();
         assert_eq!(w.len(), 3, "{w:?}");
@@ -646,7 +677,13 @@ mod tests {
         assert!(w[1].contains("env.racetrack.v_ref") && w[1].contains("not a racetrack"), "{w:?}");
         assert!(w[2].contains("train.curriculum"), "{w:?}");
         let used = RawConfig::default()
-            .with_overrides(&["algo=sac-moe".into(), "moe.experts=8".into(), "env.name=racetrack-track1".into(), "env.racetrack.v_ref=12.0".into(), "train.curriculum=\"C\"".into()])
+            .with_overrides(&[
+                "algo=sac-moe".into(),
+                "moe.experts=8".into(),
+                "env.name=racetrack-track1".into(),
+                "env.racetrack.v_ref=12.0".into(),
+                "train.curriculum=\"C\"".into(),
+            ])
             .unwrap();
         assert!(used.unused_keys().is_empty(), "{:?}", used.unused_keys());
     }

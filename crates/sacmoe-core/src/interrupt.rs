@@ -64,5 +64,8 @@ pub fn clear() {
 
 /// "SIGINT" for 2, and so on (the number for signals this module does not handle).
 pub fn signal_name(signal: i32) -> String {
-    signal_numbers().iter().find(|(s, _)| *s == signal).map_or_else(|| format!("signal {signal}"), |(_, n)| n.to_string())
+    signal_numbers()
+        .iter()
+        .find(|(s, _)| *s == signal)
+        .map_or_else(|| format!("signal {signal}"), |(_, n)| n.to_string())
 }

@@ -18,7 +18,9 @@ pub const LOCK_FILE: &str = ".sacmoe.lock";
 
 #[derive(Debug, Error)]
 pub enum LockError {
-    #[error("run folder {dir} is in use by {holder}; wait for it to finish (or stop it) and retry, or pick another folder")]
+    #[error(
+        "run folder {dir} is in use by {holder}; wait for it to finish (or stop it) and retry, or pick another folder"
+    )]
     InUse { dir: String, holder: String },
     #[error("cannot lock run folder {dir}: {err}")]
     Io { dir: String, err: std::io::Error },
@@ -37,7 +39,8 @@ impl RunLock {
         let io = |err| LockError::Io { dir: dir.display().to_string(), err };
         let path = dir.join(LOCK_FILE);
         // Not truncated on open: the holder's record must survive a failed attempt.
-        let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+        let mut file =
+            OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
         match file.try_lock() {
             Ok(()) => {}
             Err(TryLockError::WouldBlock) => {

@@ -605,11 +605,17 @@ mod tests {
         );
         let wrong = wrong.unwrap_err().to_string();
         assert!(wrong.contains("is for track2, not track1") && wrong.contains("345.30 m"), "{wrong}");
-        let unsaid =
-            ContextSet::from_toml("[[context]]\nregions = [{ start = 0.0, end = 0.0, mu = 1.0 }]", "u.toml", "track1", 345.3);
+        let unsaid = ContextSet::from_toml(
+            "[[context]]\nregions = [{ start = 0.0, end = 0.0, mu = 1.0 }]",
+            "u.toml",
+            "track1",
+            345.3,
+        );
         assert!(unsaid.unwrap_err().to_string().contains("add `track = \"track1\"`"));
         for (text, want) in cases {
-            let e = ContextSet::from_toml(&format!("track = \"t\"\n{text}"), "bad.toml", "t", 100.0).unwrap_err().to_string();
+            let e = ContextSet::from_toml(&format!("track = \"t\"\n{text}"), "bad.toml", "t", 100.0)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("bad.toml") && e.contains(want), "{text}: {e}");
         }
     }

@@ -130,8 +130,7 @@ impl Walker2d {
     /// Builds the environment from the model file `SACMOE_WALKER2D_XML` names.
     pub fn new(opts: &Walker2dOptions) -> Result<Self, Walker2dError> {
         let path = std::env::var(XML_VAR).map_err(|_| Walker2dError::NoModelPath)?;
-        let stock =
-            std::fs::read_to_string(&path).map_err(|err| Walker2dError::Read { path: path.clone(), err })?;
+        let stock = std::fs::read_to_string(&path).map_err(|err| Walker2dError::Read { path: path.clone(), err })?;
         Self::from_xml(&stock, &path, opts)
     }
 

@@ -222,9 +222,11 @@ fn friction_changes_the_dynamics_and_the_same_actions_replay_exactly() {
 fn a_context_with_bad_friction_is_refused() {
     let mut e = env(TrackId::Track1, "");
     let mut ctx = context(&e, "track1-train", 0);
-    ctx.segments[0].mode = 0.0;
-    let err = e.reset(Some(0), &ResetOptions { context: Some(ctx) }).unwrap_err().to_string();
-    assert!(err.contains("positive"), "{err}");
+    for bad in [0.0, 2.5, 1e30, f64::NAN] {
+        ctx.segments[0].mode = bad;
+        let err = e.reset(Some(0), &ResetOptions { context: Some(ctx.clone()) }).unwrap_err().to_string();
+        assert!(err.contains("outside the models' range (0, 2]"), "{err}");
+    }
     let err = Racetrack::new(TrackId::Track1, &opts(RacetrackObservation::Grid, "track1-eval:Q")).err().unwrap();
     assert!(err.to_string().contains("track1-eval:LMH"), "{err}");
 }

@@ -377,8 +377,11 @@ impl Env for Racetrack {
             ("mean_speed".to_string(), if st.time > 0.0 { st.distance / st.time } else { 0.0 }),
         ];
         // NaN (null in JSON) without a completed lap, so every episode reports the same metrics.
-        let lap_time =
-            if st.lap_times.is_empty() { f64::NAN } else { st.lap_times.iter().sum::<f64>() / st.lap_times.len() as f64 };
+        let lap_time = if st.lap_times.is_empty() {
+            f64::NAN
+        } else {
+            st.lap_times.iter().sum::<f64>() / st.lap_times.len() as f64
+        };
         out.push(("lap_time".to_string(), lap_time));
         out
     }

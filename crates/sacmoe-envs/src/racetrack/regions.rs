@@ -209,7 +209,7 @@ mod tests {
             let e = resolve(bad, &t).unwrap_err().to_string();
             assert!(e.contains("track1-eval:LMH") && e.contains("track1-train"), "{bad}: {e}");
         }
-        assert!(resolve("uniform:0", &t).unwrap_err().to_string().contains("positive"));
+        assert!(resolve("uniform:0", &t).unwrap_err().to_string().contains("outside the models' range (0, 2]"));
         let e = resolve("/nonexistent/layout.toml", &t).unwrap_err().to_string();
         assert!(e.contains("cannot read"), "{e}");
     }

@@ -1,0 +1,448 @@
+//! What we promise when people and machines misbehave, one test per promise: a signal
+//! (SIGINT, SIGTERM) leaves a checkpoint and the resumed run writes exactly the rows of an
+//! uninterrupted one; kill -9 before the first checkpoint leaves a run that `--resume`
+//! restarts; a full disk (an injected ENOSPC: `SACMOE_TEST_FAIL_WRITE`) says "cannot write",
+//! leaves no partial or orphan file, and the run resumes; two writers on one folder: one runs,
+//! the other exits 2 naming it; stale temporaries are cleaned; a corrupted checkpoint, replay
+//! buffer or evaluation cache is noticed; a policy on an environment of other sizes, absurd
+//! sizes, frictions outside the models' range and keys that do nothing get a clear message.
+//! Every error exits with code 2 and one message, never a backtrace.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::{assert_clean_error, sacmoe, small_train, stderr};
+
+use sacmoe_core::logs::read_csv;
+
+/// A Pendulum SAC run with small networks, logging every 500 steps.
+fn pendulum_args(out: &Path, steps: usize, extra: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "train",
+        "--env",
+        "pendulum",
+        "--steps",
+        &steps.to_string(),
+        "--seed",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "sac.actor_hidden=[32]",
+        "--set",
+        "sac.critic_hidden=[32]",
+        "--set",
+        "sac.batch_size=32",
+        "--set",
+        "train.log_every=500",
+        "--set",
+        "train.eval_every=0",
+        "--set",
+        "train.eval_episodes=2",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args
+}
+
+fn run(args: &[String]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sacmoe")).args(args).output().expect("run sacmoe")
+}
+
+fn spawn(args: &[String]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn sacmoe")
+}
+
+/// Waits until the run in `out` has logged at least `rows` rows of progress.csv.
+fn wait_for_rows(out: &Path, rows: usize, child: &mut Child) {
+    let t = Instant::now();
+    loop {
+        let n = std::fs::read_to_string(out.join("progress.csv")).map(|s| s.lines().count()).unwrap_or(0);
+        if n > rows {
+            return;
+        }
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before it logged {rows} rows");
+        assert!(t.elapsed() < Duration::from_secs(120), "no progress in {}", out.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: sending a signal to our own child process.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
+}
+
+fn finish(child: Child) -> (Option<i32>, String) {
+    let o = child.wait_with_output().unwrap();
+    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// The logs of a run without their wall-time columns: progress.csv, monitor.csv's r and l,
+/// eval.csv.
+fn logs(out: &Path) -> Vec<Vec<Vec<Option<f64>>>> {
+    let (cols, rows) = read_csv(&out.join("progress.csv")).unwrap();
+    let keep: Vec<usize> =
+        (0..cols.len()).filter(|&i| !["time/fps", "time/time_elapsed"].contains(&&*cols[i])).collect();
+    let progress = rows.iter().map(|r| keep.iter().map(|&i| r[i]).collect()).collect();
+    let (_, monitor) = read_csv(&out.join("monitor.csv")).unwrap();
+    let monitor = monitor.iter().map(|r| r[..2].to_vec()).collect();
+    let (_, eval) = read_csv(&out.join("eval.csv")).unwrap();
+    vec![progress, monitor, eval]
+}
+
+fn files(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names
+}
+
+fn temporaries(dir: &Path) -> Vec<String> {
+    files(dir).into_iter().filter(|n| n.ends_with(".tmp")).collect()
+}
+
+fn replays(dir: &Path) -> Vec<String> {
+    files(dir).into_iter().filter(|n| n.starts_with("replay-")).collect()
+}
+
+const LONG: usize = 60_000;
+
+#[test]
+fn sigint_and_sigterm_checkpoint_and_the_resumed_run_equals_an_uninterrupted_one() {
+    let d = tempfile::tempdir().unwrap();
+    for (sig, name, code) in [(libc::SIGINT, "SIGINT", 130), (libc::SIGTERM, "SIGTERM", 143)] {
+        let out = d.path().join(name);
+        let mut child = spawn(&pendulum_args(&out, LONG, &[]));
+        wait_for_rows(&out, 3, &mut child);
+        signal(&child, sig);
+        let (status, err) = finish(child);
+        assert_eq!(status, Some(code), "{err}");
+        assert!(err.contains(&format!("interrupted by {name} at step")), "{err}");
+        assert!(err.contains(&format!("sacmoe train --resume {}", out.display())), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(out.join("checkpoint.ckpt").exists() && temporaries(&out).is_empty(), "{:?}", files(&out));
+        // Continued a little past the step it stopped at, it has the rows of an uninterrupted
+        // run of that many steps.
+        let at: usize = err.split("at step ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+        let total = (at / 500 + 2) * 500;
+        let o = sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", &total.to_string()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let whole = d.path().join(format!("{name}-whole"));
+        let o = run(&pendulum_args(&whole, total, &[]));
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(logs(&out), logs(&whole), "{name}: resumed logs differ from an uninterrupted run's");
+        assert_eq!(replays(&out).len(), 1, "{:?}", files(&out));
+    }
+}
+
+#[test]
+fn a_run_killed_before_its_first_checkpoint_is_restarted_by_resume() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("killed");
+    let mut child = spawn(&pendulum_args(&out, LONG, &["--set", "train.checkpoint_minutes=0"]));
+    wait_for_rows(&out, 2, &mut child);
+    signal(&child, libc::SIGKILL);
+    let _ = finish(child);
+    assert!(!out.join("checkpoint.ckpt").exists());
+    // `train --out` points to --resume, and --resume restarts from step 0 with the run's seed.
+    assert_clean_error(&run(&pendulum_args(&out, 2000, &[])), &["--resume"]);
+    let o = sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", "2000"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("restarting it from step 0"), "{}", stderr(&o));
+    let whole = d.path().join("whole");
+    assert!(run(&pendulum_args(&whole, 2000, &[])).status.success());
+    assert_eq!(logs(&out), logs(&whole));
+}
+
+#[test]
+fn a_second_writer_is_refused_naming_the_first() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("busy");
+    let mut child = spawn(&pendulum_args(&out, LONG, &[]));
+    wait_for_rows(&out, 1, &mut child);
+    let pid = format!("in use by process {}", child.id());
+    assert_clean_error(&run(&pendulum_args(&out, 1000, &[])), &[&pid, "started"]);
+    assert_clean_error(&sacmoe(&["train", "--resume", out.to_str().unwrap()]), &[&pid]);
+    // Two `reproduce` on one folder: the second is refused the same way.
+    let results = d.path().join("results");
+    let mut first = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(["reproduce", "--table", "1", "--preset", "smoke", "--seeds", "1", "--out", results.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while !results.join(".sacmoe.lock").exists() && t.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let second =
+        sacmoe(&["reproduce", "--table", "1", "--preset", "smoke", "--seeds", "1", "--out", results.to_str().unwrap()]);
+    if first.try_wait().unwrap().is_none() {
+        assert_clean_error(&second, &["is in use by process"]);
+    }
+    let _ = first.kill();
+    let _ = first.wait();
+    signal(&child, libc::SIGTERM);
+    let (status, err) = finish(child);
+    assert_eq!(status, Some(143), "{err}");
+    // Once the first is gone, the folder is free again (the OS released the lock).
+    let o = sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", "3000"]);
+    assert!(o.status.success() || stderr(&o).contains("already at step"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_full_disk_says_cannot_write_leaves_no_partial_file_and_the_run_resumes() {
+    let d = tempfile::tempdir().unwrap();
+    let whole = d.path().join("whole");
+    let every = ["--set", "train.checkpoint_every=1000"];
+    assert!(run(&pendulum_args(&whole, 3000, &every)).status.success());
+    for (hook, needle) in
+        [("replay-:2", "cannot write replay buffer file"), ("checkpoint.ckpt:2", "cannot write checkpoint")]
+    {
+        let out = d.path().join(hook.replace(':', "_"));
+        let o = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+            .args(pendulum_args(&out, 3000, &every))
+            .env("SACMOE_TEST_FAIL_WRITE", hook)
+            .output()
+            .unwrap();
+        assert_clean_error(&o, &[needle, "No space left on device"]);
+        assert!(!stderr(&o).contains("cannot read"), "{}", stderr(&o));
+        // The second checkpoint failed: the first one and its replay file are what is left.
+        assert!(temporaries(&out).is_empty(), "{:?}", files(&out));
+        assert_eq!(replays(&out), vec!["replay-1000.bin"], "{hook}");
+        // A killed writer's temporaries and an orphan replay file are cleaned on resume.
+        for junk in [".checkpoint.ckpt.999999.tmp", ".replay-2000.bin.999999.tmp", "replay-1500.bin"] {
+            std::fs::write(out.join(junk), b"partial").unwrap();
+        }
+        let o = sacmoe(&["train", "--resume", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{hook}: {}", stderr(&o));
+        assert!(temporaries(&out).is_empty(), "{:?}", files(&out));
+        assert_eq!(replays(&out), vec!["replay-3000.bin"]);
+        assert_eq!(logs(&out), logs(&whole), "{hook}");
+    }
+}
+
+#[test]
+fn a_corrupted_replay_buffer_is_named() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    assert!(run(&pendulum_args(&out, 600, &[])).status.success());
+    let replay = out.join(&replays(&out)[0]);
+    let mut bytes = std::fs::read(&replay).unwrap();
+    bytes[100] ^= 0xff;
+    std::fs::write(&replay, bytes).unwrap();
+    assert_clean_error(
+        &sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", "900"]),
+        &["replay-600.bin", "checksum"],
+    );
+}
+
+/// A table of one cell and three evaluation sets, smoke-sized, for the cache checks.
+fn tiny_table(dir: &Path) -> PathBuf {
+    let base = dir.join("base.toml");
+    std::fs::write(
+        &base,
+        "algo = \"sac\"\n[env]\nname = \"racetrack-track1\"\n[env.racetrack]\nobservation = \"state\"\n",
+    )
+    .unwrap();
+    let table = dir.join("tiny.toml");
+    std::fs::write(
+        &table,
+        r#"title = "tiny"
+base = "base.toml"
+layout = "rows"
+eval_env = "racetrack-track1"
+eval_sets = ["track1-eval:H", "track1-eval:L", "track1-eval:LM"]
+[[cell]]
+name = "sac-C"
+label = "SAC"
+algo = "sac"
+curriculum = "C"
+[preset.smoke]
+steps = 200
+eval_episodes = 2
+set = ["sac.actor_hidden = [16]", "sac.critic_hidden = [16]", "sac.batch_size = 16", "train.eval_every = 0", "train.eval_episodes = 1", "train.log_every = 100"]
+"#,
+    )
+    .unwrap();
+    table
+}
+
+#[test]
+fn a_damaged_or_edited_evaluation_cache_is_re_evaluated() {
+    let d = tempfile::tempdir().unwrap();
+    let table = tiny_table(d.path());
+    let out = d.path().join("results");
+    let args = [
+        "reproduce",
+        "--table",
+        table.to_str().unwrap(),
+        "--preset",
+        "smoke",
+        "--seeds",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table_csv = std::fs::read_to_string(out.join("tiny.csv")).unwrap();
+    let cache = out.join("evals/racetrack-track1/sac-C-ep2/seed_0");
+    let [h, l, lm] = ["track1-eval_H.json", "track1-eval_L.json", "track1-eval_LM.json"].map(|f| cache.join(f));
+    let text = std::fs::read_to_string(&h).unwrap();
+    std::fs::write(&h, &text[..text.len() / 2]).unwrap(); // truncated
+    std::fs::write(&l, "{}").unwrap(); // empty object
+    let edited = std::fs::read_to_string(&lm).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&edited).unwrap();
+    let mean = v["summary"]["mean_return"].as_f64().unwrap();
+    let changed = edited.replace(&format!("{mean}"), &format!("{}", mean + 100.0));
+    assert_ne!(changed, edited);
+    std::fs::write(&lm, changed).unwrap(); // edited
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert_eq!(err.matches("re-evaluating").count(), 3, "{err}");
+    for needle in ["not valid JSON", "no inputs recorded", "checksum mismatch"] {
+        assert!(err.contains(needle), "{needle}: {err}");
+    }
+    assert_eq!(std::fs::read_to_string(out.join("tiny.csv")).unwrap(), table_csv);
+    // The rewritten entries are trusted again.
+    let o = sacmoe(&args);
+    assert!(!stderr(&o).contains("re-evaluating"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_policy_on_an_environment_of_other_sizes_is_refused_before_the_first_forward_pass() {
+    let d = tempfile::tempdir().unwrap();
+    let r = d.path().join("pendulum");
+    assert!(small_train(&r, &[]).status.success());
+    let want = "was trained on pendulum (obs 3, act 1); racetrack-track1 has obs 294, act 2";
+    assert_clean_error(&sacmoe(&["eval", "--run", r.to_str().unwrap(), "--env", "racetrack-track1"]), &[want]);
+    let png = d.path().join("x.png");
+    let render = sacmoe(&["render", "--policy", r.to_str().unwrap(), "--out", png.to_str().unwrap()]);
+    assert_clean_error(&render, &[want]);
+    assert!(!png.exists());
+}
+
+#[test]
+fn absurd_sizes_name_the_key_and_the_bytes_and_create_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("absurd");
+    for (sets, needles) in [
+        (vec!["sac.buffer_size=100000000000", "train.steps=100000000000"], ["lower sac.buffer_size", "B of memory"]),
+        (
+            vec!["sac.batch_size=1000000000", "sac.buffer_size=1000000000", "train.steps=1000000000"],
+            ["lower sac.batch_size", "available"],
+        ),
+        (vec!["sac.actor_hidden=[10000000000]"], ["sac.actor_hidden", "at most 1048576"]),
+        (vec!["moe.encoder_hidden=[10000000000]"], ["moe.encoder_hidden", "at most 1048576"]),
+    ] {
+        let mut args = vec!["train", "--env", "pendulum", "--out", out.to_str().unwrap()];
+        for s in &sets {
+            args.extend(["--set", s]);
+        }
+        assert_clean_error(&sacmoe(&args), &needles);
+        assert!(!out.exists(), "{sets:?} left a folder");
+    }
+}
+
+#[test]
+fn frictions_outside_the_models_range_and_layouts_for_another_track_are_refused() {
+    for mu in ["1e30", "100", "0"] {
+        let o = sacmoe(&["drive", "--contexts", &format!("uniform:{mu}"), "--episodes", "2"]);
+        assert_clean_error(&o, &["outside the models' range (0, 2]", "--contexts"]);
+        assert!(!String::from_utf8_lossy(&o.stdout).contains("NaN"));
+    }
+    assert_clean_error(&sacmoe(&["drive", "--assumed-mu", "50"]), &["--assumed-mu", "(0, 2]"]);
+    let layout = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/contexts/track1-example.toml");
+    assert_clean_error(
+        &sacmoe(&["drive", "--env", "racetrack-track2", "--contexts", layout]),
+        &["is for track1, not track2", "track1-example.toml"],
+    );
+    let o = sacmoe(&["drive", "--contexts", layout, "--episodes", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn settings_that_do_nothing_are_refused_or_warned_and_messages_are_said_once() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("x");
+    let o = out.to_str().unwrap();
+    let train = |sets: &[&str]| {
+        let mut args = vec!["train", "--env", "pendulum", "--steps", "300", "--out", o];
+        for s in sets {
+            args.extend(["--set", s]);
+        }
+        sacmoe(&args)
+    };
+    assert_clean_error(&train(&["sac.buffer_size=100"]), &["sac.batch_size", "sac.buffer_size = 100"]);
+    assert_clean_error(&train(&["sac.gradient_steps=0"]), &["sac.gradient_steps"]);
+    assert!(!out.exists());
+    let uptrue = sacmoe(&["train", "--env", "pendulum", "--algo", "sac-uptrue", "--steps", "300", "--out", o]);
+    assert_eq!(uptrue.status.code(), Some(2), "{}", stderr(&uptrue));
+    assert!(!out.exists(), "sac-uptrue on pendulum left {}", out.display());
+    let warned = train(&["moe.experts=8", "sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);
+    assert!(warned.status.success(), "{}", stderr(&warned));
+    assert!(
+        stderr(&warned).contains("warning: moe.experts is ignored: algo = \"sac\" has no MoE actor"),
+        "{}",
+        stderr(&warned)
+    );
+    assert_clean_error(&sacmoe(&["train", "--resume", o, "--seed", "3"]), &["--seed"]);
+    // An OS error is said once, not once per layer of the error chain.
+    let e = stderr(&sacmoe(&["train", "--env", "pendulum", "--steps", "300", "--out", "/dev/null/run"]));
+    assert_eq!(e.matches("Not a directory").count(), 1, "{e}");
+    assert_eq!(e.matches("sacmoe: error").count(), 1, "{e}");
+    // eval --json and drive --json write the same null lap time when no lap was completed.
+    let rt = d.path().join("rt");
+    let o = sacmoe(&[
+        "train",
+        "--env",
+        "racetrack-track1",
+        "--steps",
+        "50",
+        "--out",
+        rt.to_str().unwrap(),
+        "--set",
+        "env.racetrack.observation=\"state\"",
+        "--set",
+        "sac.actor_hidden=[8]",
+        "--set",
+        "sac.critic_hidden=[8]",
+        "--set",
+        "sac.batch_size=8",
+        "--set",
+        "train.eval_episodes=1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ev = sacmoe(&["eval", "--run", rt.to_str().unwrap(), "--episodes", "1", "--contexts", "uniform:0.3", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+    assert_eq!(v["metrics"]["lap_time"]["n"], 0, "{v}");
+    assert!(v["metrics"]["lap_time"]["mean"].is_null(), "{v}");
+    let dr = sacmoe(&["drive", "--contexts", "uniform:0.3", "--assumed-mu", "1.0", "--episodes", "1", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&dr.stdout).unwrap();
+    assert!(v["summary"]["lap_time"]["mean"].is_null() && v["summary"]["lap_time"]["n"] == 0, "{v}");
+}
+
+#[test]
+fn the_launcher_keeps_a_walker2d_model_the_user_chose() {
+    let env_sh = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/env.sh");
+    let o = Command::new("bash")
+        .args(["-c", &format!("source {env_sh} >/dev/null 2>&1; printf %s \"$SACMOE_WALKER2D_XML\"")])
+        .env("SACMOE_WALKER2D_XML", "/my/walker.xml")
+        .output()
+        .unwrap();
+    assert_eq!(String::from_utf8_lossy(&o.stdout), "/my/walker.xml");
+}
