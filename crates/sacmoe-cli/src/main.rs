@@ -8,6 +8,7 @@ mod plot;
 mod race;
 mod render;
 mod reproduce;
+mod serve;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -79,6 +80,9 @@ enum Command {
     /// Router analysis of a SAC-MoE racetrack run: expert activations per friction, traces,
     /// the trajectory coloured by the dominant expert (PNG and CSV).
     Analyze(analyze::AnalyzeArgs),
+    /// Serve one environment over a JSON line protocol on stdin/stdout (the bridge that
+    /// benches/sacmoe_bridge.py wraps as a Gymnasium environment for stable-baselines3).
+    ServeEnv(serve::ServeEnvArgs),
 }
 
 #[derive(clap::Args)]
@@ -234,6 +238,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Reproduce(args) => reproduce::cmd_reproduce(args).map(|()| ExitCode::SUCCESS),
         Command::Plot(args) => plot::cmd_plot(args).map(|()| ExitCode::SUCCESS),
         Command::Analyze(args) => analyze::cmd_analyze(args).map(|()| ExitCode::SUCCESS),
+        Command::ServeEnv(args) => serve::cmd_serve_env(args).map(|()| ExitCode::SUCCESS),
     }
 }
 

@@ -559,3 +559,41 @@ fn walker2d_without_mujoco_says_how_to_get_it() {
     let o = sacmoe(&["check-env", "--env", "walker2d"]);
     assert_clean_error(&o, &["needs MuJoCo", "./sacmoe", "--features mujoco"]);
 }
+
+#[test]
+fn serve_env_answers_the_line_protocol() {
+    use std::io::{BufRead, BufReader, Write};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(["serve-env", "--env", "racetrack-track1", "--set", "env.racetrack.observation=\"state\""])
+        .args(["--eval-contexts", "track1-eval:LMH"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut ask = |req: &str| -> serde_json::Value {
+        writeln!(stdin, "{req}").unwrap();
+        serde_json::from_str(&lines.next().unwrap().unwrap()).unwrap()
+    };
+    let sp = ask(r#"{"cmd": "spaces"}"#);
+    assert_eq!(sp["obs_low"].as_array().unwrap().len(), 14);
+    assert_eq!(sp["act_low"], serde_json::json!([-1.0, -1.0]));
+    let r = ask(r#"{"cmd": "reset", "seed": 3}"#);
+    assert_eq!(r["obs"].as_array().unwrap().len(), 14);
+    let s = ask(r#"{"cmd": "step", "action": [0.5, 0.0]}"#);
+    let terms = s["info"]["terms"].as_object().unwrap();
+    let sum: f64 = terms.values().map(|v| v.as_f64().unwrap()).sum();
+    assert_eq!(sum, s["reward"].as_f64().unwrap(), "the reward is the sum of its terms");
+    assert!(s["info"]["mode"].as_f64().unwrap() > 0.0);
+    // The same evaluation episode twice gives the same start and context.
+    let (a, b) = (
+        ask(r#"{"cmd": "eval_reset", "seed": 0, "episode": 2}"#),
+        ask(r#"{"cmd": "eval_reset", "seed": 0, "episode": 2}"#),
+    );
+    assert_eq!(a, b);
+    assert!(ask(r#"{"cmd": "step", "action": [1.0]}"#)["error"].as_str().unwrap().contains("components"));
+    assert!(ask(r#"{"cmd": "fly"}"#)["error"].as_str().unwrap().contains("unknown cmd"));
+    writeln!(stdin, r#"{{"cmd": "close"}}"#).unwrap();
+    assert!(child.wait().unwrap().success());
+}

@@ -7,6 +7,12 @@
 //! - **C, performance aware**: G = mean of the context's last 10 returns; with probability 0.95
 //!   the context with the lowest G, otherwise uniform; contexts never visited come first, in
 //!   random order.
+//! - **D, relative performance aware** [ours]: as C, but G = the mean of the last 10 returns
+//!   minus the best such mean the context has had. C's raw returns rank contexts by what they
+//!   allow (an all-ice lap earns less than a dry one however well it is driven), so C keeps
+//!   choosing the context whose best possible return is lowest; D picks the context where the
+//!   agent is furthest below its own best there. The best is a mean of 10, not one episode, so
+//!   that a single lucky episode does not set the bar.
 //!
 //! The whole state (statistics, visits, generator) serialises into checkpoints.
 
@@ -29,6 +35,9 @@ pub enum CurriculumKind {
     /// C: performance aware.
     #[serde(rename = "C", alias = "c", alias = "performance")]
     Performance,
+    /// D: performance relative to the context's own best [ours].
+    #[serde(rename = "D", alias = "d", alias = "relative")]
+    Relative,
 }
 
 impl CurriculumKind {
@@ -37,6 +46,7 @@ impl CurriculumKind {
             CurriculumKind::Uniform => "A",
             CurriculumKind::Balance => "B",
             CurriculumKind::Performance => "C",
+            CurriculumKind::Relative => "D",
         }
     }
 }
@@ -55,6 +65,9 @@ pub struct Curriculum {
     pub steps: Vec<f64>,
     /// The last [`WINDOW`] returns per context (C's G is their mean).
     pub returns: Vec<VecDeque<f64>>,
+    /// The best mean of [`WINDOW`] returns each context has had (D's reference).
+    #[serde(default)]
+    pub best: Vec<f64>,
     rng: Rng,
 }
 
@@ -62,7 +75,14 @@ impl Curriculum {
     /// A scheduler over `n >= 1` contexts drawing from `rng` (the run's curriculum stream).
     pub fn new(kind: CurriculumKind, n: usize, rng: Rng) -> Self {
         assert!(n >= 1, "a curriculum needs at least one context");
-        Self { kind, visits: vec![0; n], steps: vec![0.0; n], returns: vec![VecDeque::new(); n], rng }
+        Self {
+            kind,
+            visits: vec![0; n],
+            steps: vec![0.0; n],
+            returns: vec![VecDeque::new(); n],
+            best: vec![f64::NEG_INFINITY; n],
+            rng,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -78,14 +98,18 @@ impl Curriculum {
         match self.kind {
             CurriculumKind::Uniform => f64::NAN,
             CurriculumKind::Balance => self.steps[c],
-            CurriculumKind::Performance => {
-                let r = &self.returns[c];
-                if r.is_empty() {
-                    f64::NAN
-                } else {
-                    r.iter().sum::<f64>() / r.len() as f64
-                }
-            }
+            CurriculumKind::Performance => self.recent_mean(c),
+            CurriculumKind::Relative => self.recent_mean(c) - self.best.get(c).copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    /// The mean of context `c`'s last [`WINDOW`] returns (NaN before its first episode).
+    fn recent_mean(&self, c: usize) -> f64 {
+        let r = &self.returns[c];
+        if r.is_empty() {
+            f64::NAN
+        } else {
+            r.iter().sum::<f64>() / r.len() as f64
         }
     }
 
@@ -106,7 +130,7 @@ impl Curriculum {
         match self.kind {
             CurriculumKind::Uniform => self.uniform(),
             CurriculumKind::Balance => self.argmin_by(|s, c| s.steps[c]),
-            CurriculumKind::Performance => {
+            CurriculumKind::Performance | CurriculumKind::Relative => {
                 let unvisited: Vec<usize> = (0..self.len()).filter(|&c| self.visits[c] == 0).collect();
                 if !unvisited.is_empty() {
                     return unvisited[self.rng.random_range(0..unvisited.len())];
@@ -128,6 +152,9 @@ impl Curriculum {
         r.push_back(ret);
         if r.len() > WINDOW {
             r.pop_front();
+        }
+        if self.best.len() == self.visits.len() {
+            self.best[c] = self.best[c].max(self.recent_mean(c));
         }
     }
 }
@@ -201,6 +228,26 @@ mod tests {
         assert_eq!(cur.g(0), 9.5);
         assert!(cur.g(1).is_nan());
         assert_eq!(cur.returns[0].len(), WINDOW);
+    }
+
+    #[test]
+    fn d_picks_the_context_furthest_below_its_own_best() {
+        let mut cur = Curriculum::new(CurriculumKind::Relative, 3, stream(7, "curriculum"));
+        // Context 0: always 10 (low, but at its best); 1: 100 then falls to 60; 2: steady 80.
+        for k in 0..20 {
+            cur.update(0, 10.0, 1);
+            cur.update(1, if k < 10 { 100.0 } else { 60.0 }, 1);
+            cur.update(2, 80.0, 1);
+        }
+        assert_eq!((cur.g(0), cur.g(1), cur.g(2)), (0.0, -40.0, 0.0));
+        let draws = 10_000;
+        let picked = (0..draws).filter(|_| cur.pick() == 1).count() as f64 / draws as f64;
+        let expect = GREEDY + (1.0 - GREEDY) / 3.0;
+        assert!((picked - expect).abs() < 0.02, "picked the fallen context {picked}, expected {expect}");
+        // C, on the same returns, picks the intrinsically low context 0 instead.
+        let mut c = Curriculum { kind: CurriculumKind::Performance, ..cur.clone() };
+        assert_eq!(c.g(0), 10.0);
+        assert!((0..100).filter(|_| c.pick() == 0).count() > 80);
     }
 
     #[test]
