@@ -71,6 +71,10 @@ pub struct DriveArgs {
     /// Print one JSON object (summary and episodes) instead of a table.
     #[arg(long)]
     json: bool,
+    /// Also report the mean discounted return from the start with this discount (SAC's gamma
+    /// is 0.99): how the learner's objective ranks the plan.
+    #[arg(long)]
+    gamma: Option<f64>,
 }
 
 /// What `drive` and `eval` report for a context set.
@@ -131,20 +135,34 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
         eps.push(ep);
     }
     let summary = RaceSummary::of(&EvalSummary::new(Some(set.name().to_string()), outcomes));
+    if let Some(g) = a.gamma {
+        if !(0.0..=1.0).contains(&g) {
+            bail!("--gamma {g} must be in [0, 1]");
+        }
+    }
+    let discounted = a.gamma.map(|g| MeanCi::of(&eps.iter().map(|e| e.discounted_return(g)).collect::<Vec<_>>()));
     if a.json {
         let out = json!({
             "env": a.env, "contexts": set.name(), "assumed_mu": a.assumed_mu, "seed": a.seed,
-            "summary": summary, "episodes": eps,
+            "summary": summary, "discounted_return": discounted, "gamma": a.gamma, "episodes": eps,
         });
         println!("{out}");
     } else {
         println!(
-            "{} on {}, reference driver assuming mu {}, {} episodes:\n  {}",
+            "{} on {}, reference driver assuming mu {}, {} episodes:\n  {}{}",
             a.env,
             set.name(),
             a.assumed_mu,
             a.episodes,
-            summary.line()
+            summary.line(),
+            discounted
+                .map(|d| format!(
+                    " | discounted return (gamma {}) {:.1} ± {:.1}",
+                    a.gamma.unwrap_or(0.0),
+                    d.mean,
+                    d.ci95
+                ))
+                .unwrap_or_default()
         );
     }
     Ok(())

@@ -255,3 +255,15 @@ fn a_reused_driver_drives_each_episode_as_a_fresh_one() {
         assert_eq!((a.steps, a.crashed, &a.path), (b.steps, b.crashed, &b.path), "episode {k}");
     }
 }
+
+#[test]
+fn the_discounted_return_of_an_episode_is_its_rewards_discounted() {
+    let mut e = env(TrackId::Track1, "track1-eval:LMH");
+    let mut driver = Driver::new(&e, 0.5);
+    let ep = drive_episode(&mut e, &mut driver, 3, None).unwrap();
+    assert_eq!(ep.rewards.len(), ep.steps);
+    assert!((ep.discounted_return(1.0) - ep.ret).abs() < 1e-9);
+    assert_eq!(ep.discounted_return(0.0), ep.rewards[0]);
+    let by_hand: f64 = ep.rewards.iter().enumerate().map(|(t, r)| 0.9f64.powi(t as i32) * r).sum();
+    assert!((ep.discounted_return(0.9) - by_hand).abs() < 1e-9);
+}

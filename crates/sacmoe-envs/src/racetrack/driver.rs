@@ -135,6 +135,17 @@ pub struct DriveEpisode {
     /// The car's heading after every step.
     #[serde(skip)]
     pub yaw: Vec<f64>,
+    /// Every step's reward.
+    #[serde(skip)]
+    pub rewards: Vec<f64>,
+}
+
+impl DriveEpisode {
+    /// The discounted return from the start, `sum_t gamma^t r_t` (what SAC's critic estimates
+    /// for the first state, up to the bootstrap at a time limit).
+    pub fn discounted_return(&self, gamma: f64) -> f64 {
+        self.rewards.iter().rev().fold(0.0, |acc, r| r + gamma * acc)
+    }
 }
 
 /// Drives one episode from `seed` in `context` (or one the env draws) with the reference
@@ -163,10 +174,12 @@ pub fn run_episode(
     let (mut path, mut mu, mut yaw) = (vec![[car.x, car.y]], vec![info.mode.unwrap_or(f64::NAN)], vec![car.yaw]);
     let mut ret = 0.0;
     let mut steps = 0;
+    let mut rewards = Vec::new();
     loop {
         let a = act(env, &obs);
         let step = env.step(&a)?;
         ret += step.reward;
+        rewards.push(step.reward);
         steps += 1;
         if let Some(st) = env.state() {
             path.push([st.car.x, st.car.y]);
@@ -190,5 +203,6 @@ pub fn run_episode(
         path,
         mu,
         yaw,
+        rewards,
     })
 }
