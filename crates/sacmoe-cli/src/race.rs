@@ -17,7 +17,7 @@ use sacmoe_agent::train::{eval_seed_base, load_agent};
 use sacmoe_core::config::{EnvConfig, RacetrackObservation, RacetrackOptions};
 use sacmoe_core::stats::MeanCi;
 use sacmoe_core::Env;
-use sacmoe_envs::racetrack::driver::{drive_episode, run_episode, Driver};
+use sacmoe_envs::racetrack::driver::{drive_episode, run_episode, Driver, Plan};
 use sacmoe_envs::racetrack::{Racetrack, TrackId};
 
 use crate::bench::{ensure_python_packages, peak_rss_mib, python};
@@ -71,10 +71,29 @@ pub struct DriveArgs {
     /// Print one JSON object (summary and episodes) instead of a table.
     #[arg(long)]
     json: bool,
+    /// What the driver knows of the friction: `fixed` (--assumed-mu everywhere), `oracle` (the
+    /// true friction everywhere: it reads the context), `sensing` (the friction under the car,
+    /// trusted for --horizon metres, --worst-mu beyond: the best a policy that feels its grip
+    /// but cannot see ahead could do).
+    #[arg(long, value_enum, default_value_t = PlanArg::Fixed)]
+    plan: PlanArg,
+    /// The sensing plan's friction beyond its horizon.
+    #[arg(long, default_value_t = 0.25)]
+    worst_mu: f64,
+    /// The sensing plan's horizon (m).
+    #[arg(long, default_value_t = 10.0)]
+    horizon: f64,
     /// Also report the mean discounted return from the start with this discount (SAC's gamma
     /// is 0.99): how the learner's objective ranks the plan.
     #[arg(long)]
     gamma: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum PlanArg {
+    Fixed,
+    Oracle,
+    Sensing,
 }
 
 /// What `drive` and `eval` report for a context set.
@@ -119,7 +138,26 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     }
     let mut env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
     let set = env.contexts().clone();
-    let mut driver = Driver::new(&env, a.assumed_mu);
+    let mut driver = match a.plan {
+        PlanArg::Fixed => Driver::new(&env, a.assumed_mu),
+        PlanArg::Oracle => Driver::with_plan(&env, Plan::Oracle),
+        PlanArg::Sensing => {
+            if let Err(m) = sacmoe_envs::contexts::check_friction(a.worst_mu) {
+                bail!("--worst-mu: {m}");
+            }
+            if !(a.horizon >= 0.0 && a.horizon.is_finite()) {
+                bail!("--horizon {} must be a distance in m >= 0", a.horizon);
+            }
+            Driver::with_plan(&env, Plan::Sensing { worst: a.worst_mu, horizon_m: a.horizon })
+        }
+    };
+    let who = match a.plan {
+        PlanArg::Fixed => format!("reference driver assuming mu {}", a.assumed_mu),
+        PlanArg::Oracle => "reference driver knowing the friction everywhere (oracle)".to_string(),
+        PlanArg::Sensing => {
+            format!("reference driver feeling its friction, {} m ahead, assuming mu {} beyond", a.horizon, a.worst_mu)
+        }
+    };
     // The evaluation episodes of `eval`: the same contexts and starts for every policy.
     let base = eval_seed_base(a.seed);
     let (mut eps, mut outcomes) = (Vec::new(), Vec::new());
@@ -143,16 +181,15 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     let discounted = a.gamma.map(|g| MeanCi::of(&eps.iter().map(|e| e.discounted_return(g)).collect::<Vec<_>>()));
     if a.json {
         let out = json!({
-            "env": a.env, "contexts": set.name(), "assumed_mu": a.assumed_mu, "seed": a.seed,
+            "env": a.env, "contexts": set.name(), "assumed_mu": a.assumed_mu, "plan": format!("{:?}", a.plan).to_lowercase(), "seed": a.seed,
             "summary": summary, "discounted_return": discounted, "gamma": a.gamma, "episodes": eps,
         });
         println!("{out}");
     } else {
         println!(
-            "{} on {}, reference driver assuming mu {}, {} episodes:\n  {}{}",
+            "{} on {}, {who}, {} episodes:\n  {}{}",
             a.env,
             set.name(),
-            a.assumed_mu,
             a.episodes,
             summary.line(),
             discounted

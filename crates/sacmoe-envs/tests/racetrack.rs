@@ -267,3 +267,30 @@ fn the_discounted_return_of_an_episode_is_its_rewards_discounted() {
     let by_hand: f64 = ep.rewards.iter().enumerate().map(|(t, r)| 0.9f64.powi(t as i32) * r).sum();
     assert!((ep.discounted_return(0.9) - by_hand).abs() < 1e-9);
 }
+
+#[test]
+fn the_oracle_and_sensing_plans_reduce_to_fixed_plans_on_one_friction() {
+    use sacmoe_envs::racetrack::driver::Plan;
+    let lap_time = |plan: Option<Plan>, mu: f64, surface: &str| {
+        let mut e = env(TrackId::Track1, surface);
+        let mut d = match plan {
+            Some(p) => Driver::with_plan(&e, p),
+            None => Driver::new(&e, mu),
+        };
+        let ctx = e.contexts().episode_context(0, 0);
+        let ep = drive_episode(&mut e, &mut d, 11, Some(ctx)).unwrap();
+        assert!(!ep.crashed && !ep.lap_times.is_empty(), "{plan:?} {mu} {surface}: {ep:?}");
+        ep.lap_times[0]
+    };
+    // Knowing mu = 0.5 everywhere is planning for 0.5 (the friction-circle braking changes
+    // nothing on a single friction but the last digits).
+    let (oracle, fixed) = (lap_time(Some(Plan::Oracle), 0.0, "uniform:0.5"), lap_time(None, 0.5, "uniform:0.5"));
+    assert!((oracle - fixed).abs() < 0.02 * fixed, "oracle {oracle} s, fixed {fixed} s");
+    // Trusting its grip 0 m ahead on dry asphalt, the sensing plan drives the worst case.
+    let sensing = lap_time(Some(Plan::Sensing { worst: 0.3, horizon_m: 0.0 }), 0.0, "uniform:1.0");
+    let cautious = lap_time(None, 0.3, "uniform:1.0");
+    assert!((sensing - cautious).abs() < 0.03 * cautious, "sensing {sensing} s, fixed 0.3 {cautious} s");
+    // A longer horizon is faster on asphalt.
+    let trusting = lap_time(Some(Plan::Sensing { worst: 0.3, horizon_m: 10.0 }), 0.0, "uniform:1.0");
+    assert!(trusting < 0.8 * sensing, "{trusting} s against {sensing} s");
+}

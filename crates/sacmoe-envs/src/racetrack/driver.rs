@@ -20,43 +20,90 @@ pub const BRAKE_SHARE: f64 = 0.5;
 pub const TOP_SPEED: f64 = 20.0;
 const PROFILE_STEP: f64 = 0.5;
 
+/// What the driver knows of the friction it plans its speeds with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Plan {
+    /// One assumed friction everywhere (`assumed_mu`).
+    Fixed,
+    /// The true friction at every point of the lap (it reads the context): a bound that no
+    /// policy that cannot see the context reaches.
+    Oracle,
+    /// Feels the friction under the car, trusts it for `horizon_m` metres ahead and assumes
+    /// `worst` beyond: the best a policy could do that senses the grip it is on (through slip)
+    /// but cannot see the surface ahead.
+    Sensing { worst: f64, horizon_m: f64 },
+}
+
 #[derive(Debug, Clone)]
 pub struct Driver {
     pub assumed_mu: f64,
+    pub plan: Plan,
     /// Hold this speed instead of following the profile (for physics tests).
     pub fixed_speed: Option<f64>,
     lane: Option<usize>,
     hint: usize,
     /// Per lane: target speed every `PROFILE_STEP` m of its arc length.
     profiles: Vec<Vec<f64>>,
+    /// Per lane: lane 0's arc length at each profile point (for the oracle and sensing plans).
+    lane0_s: Vec<Vec<f64>>,
 }
 
 fn profile(lane: &Lane, mu: f64) -> Vec<f64> {
     let n = (lane.length() / PROFILE_STEP).ceil() as usize;
+    profile_with(lane, &vec![mu; n], false)
+}
+
+/// The speed profile of `lane` for the friction `mu[i]` at each of its profile points. With
+/// `circle`, braking in a corner gets only what the lateral demand leaves of the friction
+/// circle (needed where the friction drops inside a corner; the fixed plans keep their
+/// simpler profile, which the README's driver table was made with).
+fn profile_with(lane: &Lane, mu: &[f64], circle: bool) -> Vec<f64> {
+    let n = mu.len();
     let ds = lane.length() / n as f64;
     let mut v: Vec<f64> = (0..n)
         .map(|i| {
             let k = lane.curvature(i as f64 * ds).abs();
             if k > 0.0 {
-                (LATERAL_SAFETY * mu * G / k).sqrt().min(TOP_SPEED)
+                (LATERAL_SAFETY * mu[i] * G / k).sqrt().min(TOP_SPEED)
             } else {
                 TOP_SPEED
             }
         })
         .collect();
     // Backward pass (twice round the closed lap): reachable by braking at BRAKE_SHARE mu g.
-    let decel = BRAKE_SHARE * mu * G;
     for j in (0..2 * n).rev() {
         let (i, next) = (j % n, (j + 1) % n);
+        let mut decel = BRAKE_SHARE * mu[i] * G;
+        if circle {
+            let lateral = v[next] * v[next] * lane.curvature(i as f64 * ds).abs();
+            let left = ((0.85 * mu[i] * G).powi(2) - lateral * lateral).max(0.0).sqrt();
+            decel = decel.min(0.8 * left).max(0.05 * mu[i] * G);
+        }
         v[i] = v[i].min((v[next] * v[next] + 2.0 * decel * ds).sqrt());
     }
     v
 }
 
+/// Lane 0's arc length at each profile point of `lane` (contexts are laid out on lane 0).
+fn lane0_positions(lane: &Lane, lane0: &Lane) -> Vec<f64> {
+    let n = (lane.length() / PROFILE_STEP).ceil() as usize;
+    let ds = lane.length() / n as f64;
+    (0..n).map(|i| lane0.local(lane.position(i as f64 * ds, 0.0)).0.rem_euclid(lane0.length())).collect()
+}
+
 impl Driver {
     pub fn new(env: &Racetrack, assumed_mu: f64) -> Self {
         let profiles = env.track().lanes.iter().map(|lane| profile(lane, assumed_mu)).collect();
-        Self { assumed_mu, fixed_speed: None, lane: None, hint: 0, profiles }
+        Self { assumed_mu, plan: Plan::Fixed, fixed_speed: None, lane: None, hint: 0, profiles, lane0_s: Vec::new() }
+    }
+
+    /// A driver with another [`Plan`] (its `assumed_mu` is unused).
+    pub fn with_plan(env: &Racetrack, plan: Plan) -> Self {
+        let mut d = Self::new(env, 1.0);
+        d.plan = plan;
+        let lanes = &env.track().lanes;
+        d.lane0_s = lanes.iter().map(|lane| lane0_positions(lane, &lanes[0])).collect();
+        d
     }
 
     /// Forgets the lane (call at every reset).
@@ -70,6 +117,7 @@ impl Driver {
         let car = &st.car;
         let track = env.track();
         let p = [car.x, car.y];
+        let new_episode = self.lane.is_none();
         let lane_index = match self.lane {
             Some(k) => k,
             None => {
@@ -85,6 +133,33 @@ impl Driver {
         let lane = &track.lanes[lane_index];
         let (s, _) = lane.local_near(p, &mut self.hint);
         let v = car.speed();
+        let segments = &st.context.segments;
+        let mu_here = crate::contexts::mode_at(segments, st.s);
+        match self.plan {
+            Plan::Fixed => {}
+            Plan::Oracle => {
+                if new_episode {
+                    let mu: Vec<f64> =
+                        self.lane0_s[lane_index].iter().map(|&s0| crate::contexts::mode_at(segments, s0)).collect();
+                    self.profiles[lane_index] = profile_with(lane, &mu, true);
+                }
+            }
+            Plan::Sensing { worst, horizon_m } => {
+                let n = self.lane0_s[lane_index].len();
+                let ds = lane.length() / n as f64;
+                let mu: Vec<f64> = (0..n)
+                    .map(|i| {
+                        let ahead = (i as f64 * ds - s).rem_euclid(lane.length());
+                        if ahead <= horizon_m {
+                            mu_here
+                        } else {
+                            worst
+                        }
+                    })
+                    .collect();
+                self.profiles[lane_index] = profile_with(lane, &mu, true);
+            }
+        }
 
         // Pure pursuit: steer onto the arc through a point on the centre line ahead.
         let lookahead = (0.8 * v).max(5.0);
@@ -106,7 +181,7 @@ impl Driver {
         // Longitudinal demand capped at the share of the assumed friction the profile plans
         // with: the friction circle gives the tyres' lateral grip only what braking leaves.
         // In a corner, only what the lateral demand leaves of the friction circle.
-        let mu_g = self.assumed_mu * G;
+        let mu_g = if self.plan == Plan::Fixed { self.assumed_mu } else { mu_here } * G;
         let lateral = v * v * lane.curvature(s).abs();
         let left = ((0.85 * mu_g).powi(2) - lateral * lateral).max((0.1 * mu_g).powi(2)).sqrt();
         let cap = (BRAKE_SHARE * mu_g).min(left);
