@@ -19,6 +19,8 @@ pub const BRAKE_SHARE: f64 = 0.5;
 /// Top speed of the profile (m/s).
 pub const TOP_SPEED: f64 = 20.0;
 const PROFILE_STEP: f64 = 0.5;
+/// How many policy steps ahead the oracle and sensing plans read their speed profile.
+const ANTICIPATION_STEPS: f64 = 4.0;
 
 /// What the driver knows of the friction it plans its speeds with.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -174,7 +176,10 @@ impl Driver {
         // Speed: the profile a little ahead (the car reacts within a step).
         let v_target = self.fixed_speed.unwrap_or_else(|| {
             let prof = &self.profiles[lane_index];
-            let ahead = s + v * DT;
+            // The plans with varying friction look further ahead: the speed controller lags
+            // by a few steps, which a fixed plan's margins absorb but a drop from asphalt to
+            // ice at a corner's entry does not.
+            let ahead = s + v * DT * if self.plan == Plan::Fixed { 1.0 } else { ANTICIPATION_STEPS };
             let i = ((ahead.rem_euclid(lane.length())) / lane.length() * prof.len() as f64) as usize;
             prof[i.min(prof.len() - 1)]
         });
