@@ -1,0 +1,59 @@
+"""The learning-quality table: per run tag and evaluation set, the mean over seeds (and the 95%
+CI over seeds, Student's t) of laps, lap time, crash rate and return, from OUT/results.jsonl
+(benches/lq_racetrack.sh) and OUT/sb3-*-seed_*.json (benches/sb3_racetrack.py). Writes
+Markdown to stdout and the rows as CSV to OUT/summary.csv.
+
+  python benches/lq_summary.py ~/.cache/sacmoe/experiments/lq
+"""
+
+import collections
+import csv
+import glob
+import json
+import math
+import os
+import sys
+
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+out = sys.argv[1]
+rows = collections.defaultdict(list)  # (tag, set) -> [per-seed dict]
+with open(os.path.join(out, "results.jsonl")) as f:
+    for line in f:
+        r = json.loads(line)
+        rows[(r["tag"], r["set"])].append(r)
+for path in sorted(glob.glob(os.path.join(out, "sb3-*-seed_*.json"))):
+    v = json.load(open(path))
+    tag = "sb3-" + os.path.basename(path).split("-", 1)[1].rsplit("-seed_", 1)[0]
+    for s, m in v["sets"].items():
+        rows[(tag, s)].append({"seed": v["seed"], "laps": m["laps"], "lap_time": m["lap_time"],
+                               "crash_rate": m["crash_rate"], "return": m["return"]})
+
+
+def mean_ci(xs):
+    xs = [x for x in xs if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    if not xs:
+        return None, None
+    m = sum(xs) / len(xs)
+    if len(xs) < 2:
+        return m, None
+    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+    return m, T975.get(len(xs) - 1, 1.96) * sd / math.sqrt(len(xs))
+
+
+def fmt(m, ci, d):
+    if m is None:
+        return "-"
+    return f"{m:.{d}f}" + (f" ± {ci:.{d}f}" if ci is not None else "")
+
+
+keys = ["laps", "lap_time", "crash_rate", "return"]
+print("| run | set | seeds | laps | lap time (s) | crash rate | return |")
+print("|---|---|---|---|---|---|---|")
+with open(os.path.join(out, "summary.csv"), "w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(["run", "set", "seeds"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")])
+    for (tag, s), rs in sorted(rows.items()):
+        stats = [mean_ci([r[k] for r in rs]) for k in keys]
+        w.writerow([tag, s, len(rs)] + [x for st in stats for x in st])
+        cells = [fmt(*stats[0], 2), fmt(*stats[1], 1), fmt(*stats[2], 2), fmt(*stats[3], 0)]
+        print(f"| {tag} | {s} | {len(rs)} | " + " | ".join(cells) + " |")
