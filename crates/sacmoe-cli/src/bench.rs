@@ -1,7 +1,8 @@
 //! `sacmoe bench`: training speed, measured (never asserted in tests). Reports SAC training
 //! steps/s on Pendulum (env step + gradient step), gradient updates/s at the paper's sizes, the
 //! machine's f32 matmul peak and the fraction of it an update reaches, and peak memory; with
-//! `--peers`, stable-baselines3's SAC on the same workloads, measured alternately in the same run.
+//! `--peers`, stable-baselines3's SAC and SBX's (SB3 on JAX) on the same workloads, measured
+//! alternately in the same run.
 
 use std::path::PathBuf;
 use std::process::{Command, ExitCode};
@@ -23,7 +24,8 @@ pub struct BenchArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
-    /// Also measure stable-baselines3 (installed into the project's venv on first use).
+    /// Also measure stable-baselines3 and SBX (SB3 on JAX, pinned to one core per thread;
+    /// both installed into the project's venv on first use).
     #[arg(long)]
     peers: bool,
     /// Gradient updates per measurement.
@@ -42,6 +44,7 @@ pub struct BenchArgs {
 
 const SIZES: &[(usize, usize)] = &[(17, 6), (288, 2)];
 const SB3_PIN: &[&str] = &["stable-baselines3==2.7.1", "gymnasium==1.2.2"];
+const SBX_PIN: &[&str] = &["sbx-rl==0.23.0", "jax[cpu]==0.6.2", "stable-baselines3==2.7.1", "gymnasium==1.2.2"];
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -167,11 +170,31 @@ pub(crate) fn ensure_python_packages(py: &PathBuf, modules: &str, pins: &[&str])
     Ok(())
 }
 
+/// The peer whose script `benches/<name>_bench.py` measures it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Peer {
+    Sb3,
+    Sbx,
+}
+
+impl Peer {
+    fn script(self) -> &'static str {
+        match self {
+            Peer::Sb3 => concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/sb3_bench.py"),
+            Peer::Sbx => concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/sbx_bench.py"),
+        }
+    }
+}
+
 fn sb3(py: &PathBuf, args: &[String]) -> Result<Value> {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/sb3_bench.py");
-    let out = Command::new(py).arg(script).args(args).output().context("running benches/sb3_bench.py")?;
+    peer(Peer::Sb3, py, args)
+}
+
+fn peer(which: Peer, py: &PathBuf, args: &[String]) -> Result<Value> {
+    let script = which.script();
+    let out = Command::new(py).arg(script).args(args).output().with_context(|| format!("running {script}"))?;
     if !out.status.success() {
-        bail!("benches/sb3_bench.py failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!("{script} failed: {}", String::from_utf8_lossy(&out.stderr));
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let last = text.lines().last().unwrap_or("{}");
@@ -180,18 +203,23 @@ fn sb3(py: &PathBuf, args: &[String]) -> Result<Value> {
 
 /// SB3's SAC updates/s at the given sizes (with the PyTorch MoE actor when `moe`).
 fn sb3_updates(py: &PathBuf, obs: usize, act: usize, threads: usize, n: usize, moe: bool) -> Result<f64> {
+    peer_updates(Peer::Sb3, py, obs, act, threads, n, moe)
+}
+
+fn peer_updates(which: Peer, py: &PathBuf, obs: usize, act: usize, threads: usize, n: usize, moe: bool) -> Result<f64> {
     let mut a: Vec<String> = ["updates", "--obs", &obs.to_string(), "--act", &act.to_string()].map(String::from).into();
     a.extend(["--threads".into(), threads.to_string(), "--n".into(), n.to_string()]);
     if moe {
         a.push("--moe".into());
     }
-    Ok(sb3(py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN))
+    Ok(peer(which, py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN))
 }
 
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
     let py = if args.peers {
         let py = python()?;
         ensure_sb3(&py)?;
+        ensure_python_packages(&py, "sbx, jax", SBX_PIN)?;
         Some(py)
     } else {
         None
@@ -210,7 +238,7 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             // Each round measures SAC, SAC-MoE with both expert dispatches and the peers back to
             // back, so the MoE / SAC time ratio is taken within a round (this VM's speed drifts
             // between rounds) and its median over rounds reported.
-            let (mut ours, mut gf, mut theirs) = (vec![], vec![], vec![]);
+            let (mut ours, mut gf, mut theirs, mut sbx) = (vec![], vec![], vec![], vec![]);
             let (mut dense, mut gathered, mut sb3_moe) = (vec![], vec![], vec![]);
             let (mut dense_ratio, mut gathered_ratio) = (vec![], vec![]);
             for _ in 0..args.rounds {
@@ -226,6 +254,7 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 if let Some(py) = &py {
                     theirs.push(sb3_updates(py, obs, act, threads, args.updates, false)?);
                     sb3_moe.push(sb3_updates(py, obs, act, threads, args.updates, true)?);
+                    sbx.push(peer_updates(Peer::Sbx, py, obs, act, threads, args.updates, false)?);
                 }
             }
             let (u, g) = (median(ours), median(gf));
@@ -244,6 +273,13 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 report.insert(format!("sb3_updates_per_s_{key}"), json!(t));
                 headline("sb3_updates_per_s", t, &mut report);
                 line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
+            }
+            if !sbx.is_empty() {
+                let t = median(sbx);
+                // The headline keys: the first thread count measured (1 by default).
+                headline(&format!("sbx_updates_per_s_obs{obs}"), t, &mut report);
+                report.insert(format!("sbx_updates_per_s_{key}"), json!(t));
+                line.push_str(&format!("; SBX {t:.1}; ratio {:.2}x", u / t));
             }
             lines.push(line);
             // SAC-MoE with both expert dispatches, and SB3 with the same actor in PyTorch.
@@ -268,13 +304,14 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 ));
             }
         }
-        let (mut ours, mut theirs) = (vec![], vec![]);
+        let (mut ours, mut theirs, mut sbx) = (vec![], vec![], vec![]);
         for _ in 0..args.rounds {
             ours.push(our_train(threads, args.train_steps)?);
             if let Some(py) = &py {
                 let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()]
                     .map(String::from);
                 theirs.push(sb3(py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+                sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
             }
         }
         let u = median(ours);
@@ -286,6 +323,12 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             report.insert(format!("sb3_train_steps_per_s_{threads}t"), json!(t));
             headline("sb3_train_steps_per_s", t, &mut report);
             line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
+        }
+        if !sbx.is_empty() {
+            let t = median(sbx);
+            report.insert(format!("sbx_train_steps_per_s_{threads}t"), json!(t));
+            headline("sbx_train_steps_per_s", t, &mut report);
+            line.push_str(&format!("; SBX {t:.1}; ratio {:.2}x", u / t));
         }
         lines.push(line);
     }
