@@ -338,6 +338,18 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     run_tasks(jobs, a.jobs)?;
     let walls = walls.into_inner().unwrap_or_default();
 
+    // The checkpoints' CRC of every run, read once (a run's checkpoints are the same for all its
+    // evaluation sets, and nothing trains from here on).
+    let mut crcs = BTreeMap::new();
+    for seed in 0..a.seeds {
+        for cell in 0..spec.cell.len() {
+            crcs.insert((cell, seed), checkpoints_crc(&run_dir(cell, seed))?);
+        }
+    }
+    let eval_key = |cell: usize, seed: u64, set: usize| {
+        EvalKey::new(&crcs[&(cell, seed)], &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)
+    };
+
     // Phase 2: evaluations not cached yet, or whose cache does not match the run (a damaged
     // or edited file, a retrained run).
     let mut jobs = VecDeque::new();
@@ -346,7 +358,7 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
             for set in 0..spec.eval_sets.len() {
                 let file = eval_file(cell, seed, set);
                 let run = run_dir(cell, seed);
-                let key = EvalKey::of(&run, &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)?;
+                let key = eval_key(cell, seed, set);
                 match read_cache(&file, &key) {
                     Ok(_) => continue,
                     Err(CacheMiss::Absent) => {}
@@ -375,9 +387,7 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
             let mut per_seed = Vec::new();
             for seed in 0..a.seeds {
                 let file = eval_file(cell, seed, set);
-                let key =
-                    EvalKey::of(&run_dir(cell, seed), &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)?;
-                let v = read_cache(&file, &key).map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
+                let v = read_cache(&file, &eval_key(cell, seed, set)).map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
                 let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
                 let mut values: Vec<f64> = spec.metrics.iter().map(|metric| m(&metric.key)).collect();
                 values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
@@ -534,14 +544,10 @@ pub(crate) struct EvalKey {
 }
 
 impl EvalKey {
-    pub(crate) fn of(run: &Path, env: &str, contexts: &str, episodes: usize) -> Result<Self> {
-        Ok(Self {
-            checkpoints: checkpoints_crc(run)?,
-            env: env.into(),
-            contexts: contexts.into(),
-            episodes,
-            seed: EVAL_SEED,
-        })
+    /// The key of an evaluation on `contexts` of a run whose checkpoints have the CRC `checkpoints`
+    /// ([`checkpoints_crc`], computed once per run).
+    pub(crate) fn new(checkpoints: &str, env: &str, contexts: &str, episodes: usize) -> Self {
+        Self { checkpoints: checkpoints.into(), env: env.into(), contexts: contexts.into(), episodes, seed: EVAL_SEED }
     }
 }
 
