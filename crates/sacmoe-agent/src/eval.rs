@@ -168,18 +168,17 @@ pub fn eval_run(
     device: tch::Device,
 ) -> Result<EvalSummary, crate::train::TrainError> {
     use crate::switching::{is_sw_run, SwPolicy};
-    let (mut cfg, mut policy): (sacmoe_core::config::Config, Box<InfoPolicy>) = if is_sw_run(run) {
+    type Loaded = (sacmoe_core::config::Config, Box<InfoPolicy>, (usize, usize));
+    let (mut cfg, mut policy, dims): Loaded = if is_sw_run(run) {
         let (cfg, sw) = SwPolicy::load(run, device)?;
-        (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)))
+        let dims = sw.dims();
+        (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)), dims)
     } else {
         let (cfg, sac, _) = crate::train::load_agent(run, device)?;
-        (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)))
+        let dims = (sac.obs_dim, sac.act_dim);
+        (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)), dims)
     };
-    let trained_on = cfg.raw.clone();
-    let dims = {
-        let own = crate::train::make_env(&cfg)?;
-        (own.observation_space().dim(), own.action_space().dim())
-    };
+    let trained_on = cfg.env.name.clone();
     if let Some(name) = env {
         cfg.raw.env.name = name.to_string();
     }

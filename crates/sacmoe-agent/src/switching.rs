@@ -94,13 +94,7 @@ pub fn resume_sw(
     if let Some(steps) = total_steps {
         cfg.raw.train.steps = steps;
     }
-    let meta = out.join("meta.json");
-    let text = std::fs::read_to_string(&meta).map_err(io(&meta))?;
-    let seed = serde_json::from_str::<serde_json::Value>(&text)
-        .ok()
-        .and_then(|v| v["seed"].as_u64())
-        .ok_or_else(|| TrainError::Resume(format!("{}: no seed in it", meta.display())))?;
-    train_members(&cfg, &RunOptions { seed, ..opts.clone() }, on_progress)
+    train_members(&cfg, &RunOptions { seed: train::run_seed(out)?, ..opts.clone() }, on_progress)
 }
 
 /// The members of a SAC-Sw config: one per single-mode training context.
@@ -192,6 +186,11 @@ impl SwPolicy {
     /// earlier member.
     pub fn choose(&self, mu: f64) -> usize {
         closest_mode(self.members.iter().map(|(m, _)| m.mu), mu)
+    }
+
+    /// The observation and action sizes of the members (all trained on one environment).
+    pub fn dims(&self) -> (usize, usize) {
+        self.members.first().map_or((0, 0), |(_, sac)| (sac.obs_dim, sac.act_dim))
     }
 
     /// The deterministic action for `obs`, by the member the oracle mode in `info` selects

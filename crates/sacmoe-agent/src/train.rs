@@ -120,6 +120,20 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.ckpt";
 /// costs under 2% of the run).
 const CHECKPOINT_COST_FACTOR: f64 = 50.0;
 
+/// Whether `dir` holds a run (`train` refuses to start in it).
+fn holds_run(dir: &Path) -> bool {
+    has_checkpoint(dir) || dir.join("progress.csv").exists()
+}
+
+/// The seed recorded in a run folder's `meta.json`.
+pub(crate) fn run_seed(dir: &Path) -> Result<u64, TrainError> {
+    let meta = dir.join("meta.json");
+    let text = std::fs::read_to_string(&meta).map_err(io(&meta))?;
+    serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v["seed"].as_u64()).ok_or_else(|| {
+        TrainError::Resume(format!("{}: no seed in it; start a new run with `sacmoe train --out`", meta.display()))
+    })
+}
+
 /// Whether `dir` holds a run that has written its first checkpoint.
 pub fn has_checkpoint(dir: &Path) -> bool {
     dir.join(CHECKPOINT_FILE).exists()
@@ -159,7 +173,7 @@ fn check_memory(cfg: &RawConfig, obs: usize, act: usize, device: tch::Device) ->
 /// have (it would fail inside the first forward pass).
 pub fn check_policy_fits(
     run: &Path,
-    trained_on: &RawConfig,
+    trained_on: &str,
     policy_dims: (usize, usize),
     env_name: &str,
     env: &dyn Env,
@@ -171,7 +185,7 @@ pub fn check_policy_fits(
     Err(TrainError::Resume(format!(
         "run {} was trained on {} (obs {}, act {}); {env_name} has obs {o}, act {a}: evaluate it on an environment of the same sizes",
         run.display(),
-        trained_on.env.name,
+        trained_on,
         policy_dims.0,
         policy_dims.1
     )))
@@ -377,10 +391,12 @@ fn unix_now() -> f64 {
 /// Trains from scratch into `opts.out` (which must not hold a run yet).
 pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
-    // A folder in use is reported as such, before anything else is said about it.
+    let exists = || TrainError::RunExists(out.display().to_string());
+    // An existing folder is locked first, so a folder in use is reported as such, and a run in
+    // it before anything is said about the config.
     let early_lock = if out.is_dir() { Some(RunLock::acquire(&out)?) } else { None };
-    if has_checkpoint(&out) || out.join("progress.csv").exists() {
-        return Err(TrainError::RunExists(out.display().to_string()));
+    if early_lock.is_some() && holds_run(&out) {
+        return Err(exists());
     }
     // Everything that can be wrong with the config fails here, before the run folder exists.
     let setup = Setup::new(&cfg, &opts)?;
@@ -388,13 +404,14 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         Some(lock) => lock,
         None => {
             std::fs::create_dir_all(&out).map_err(io(&out))?;
-            RunLock::acquire(&out)?
+            let lock = RunLock::acquire(&out)?;
+            // Another process may have created the folder and started in it meanwhile.
+            if holds_run(&out) {
+                return Err(exists());
+            }
+            lock
         }
     };
-    // Checked again under the lock: another process may have started here meanwhile.
-    if has_checkpoint(&out) || out.join("progress.csv").exists() {
-        return Err(TrainError::RunExists(out.display().to_string()));
-    }
     clean_run_folder(&out, None)?;
     start(cfg, opts, setup, lock, on_progress)
 }
@@ -470,7 +487,8 @@ fn start(
 }
 
 /// Restarts, from step 0, a run that was killed before its first checkpoint: its own config
-/// (`config.toml`, with `total_steps` when given) and seed (`meta.json`); the old logs go.
+/// (`config.toml`, with `total_steps` when given) and seed (`meta.json`); the old logs are
+/// written anew.
 fn restart(
     opts: RunOptions,
     total_steps: Option<usize>,
@@ -485,23 +503,9 @@ fn restart(
         raw.train.steps = total;
     }
     let cfg = raw.validate()?;
-    let meta_path = out.join("meta.json");
-    let meta = std::fs::read_to_string(&meta_path).map_err(io(&meta_path))?;
-    let seed =
-        serde_json::from_str::<serde_json::Value>(&meta).ok().and_then(|v| v["seed"].as_u64()).ok_or_else(|| {
-            TrainError::Resume(format!(
-                "{}: no seed in it; start a new run with `sacmoe train --out`",
-                meta_path.display()
-            ))
-        })?;
-    let opts = RunOptions { seed, ..opts };
+    let opts = RunOptions { seed: run_seed(&out)?, ..opts };
     let setup = Setup::new(&cfg, &opts)?;
-    for name in ["progress.csv", "monitor.csv", "eval.csv"] {
-        match std::fs::remove_file(out.join(name)) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(&out)(e)),
-            _ => {}
-        }
-    }
+    // The old logs are cut to their headers by `start` (its files are created anew).
     clean_run_folder(&out, None)?;
     start(cfg, opts, setup, lock, on_progress)
 }

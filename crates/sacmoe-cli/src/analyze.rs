@@ -95,7 +95,7 @@ fn walker_rollouts(
         opts.contexts = c.to_string();
     }
     let mut env = sacmoe_envs::walker2d::Walker2d::new(&opts)?;
-    sacmoe_agent::train::check_policy_fits(run, cfg, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
+    sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
     let limit = env.max_episode_steps().unwrap_or(usize::MAX);
@@ -138,7 +138,7 @@ fn racetrack_rollouts(
     base: u64,
 ) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet, (Racetrack, sacmoe_core::env::Context))> {
     let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
-    sacmoe_agent::train::check_policy_fits(&a.run, cfg, (sac.obs_dim, sac.act_dim), env_name, &env)?;
+    sacmoe_agent::train::check_policy_fits(&a.run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
     let mut visits: Vec<Visit> = Vec::new();

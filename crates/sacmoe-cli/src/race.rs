@@ -249,7 +249,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
             set_threads(1);
             let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
             let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
-            sacmoe_agent::train::check_policy_fits(run, &cfg, (sac.obs_dim, sac.act_dim), &a.env, &env)?;
+            sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), &a.env, &env)?;
             let space = env.action_space().clone();
             let act = move |_: &Racetrack, obs: &[f32]| {
                 let u = space.unscale(&sac.act(obs, None));

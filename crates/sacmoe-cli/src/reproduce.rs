@@ -387,7 +387,8 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
             let mut per_seed = Vec::new();
             for seed in 0..a.seeds {
                 let file = eval_file(cell, seed, set);
-                let v = read_cache(&file, &eval_key(cell, seed, set)).map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
+                let v = read_cache(&file, &eval_key(cell, seed, set))
+                    .map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
                 let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
                 let mut values: Vec<f64> = spec.metrics.iter().map(|metric| m(&metric.key)).collect();
                 values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
