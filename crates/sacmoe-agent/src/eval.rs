@@ -51,6 +51,12 @@ pub struct EpisodeOutcome {
     pub metrics: Vec<(String, f64)>,
 }
 
+/// The reset of evaluation episode `i`: its seed `seed_base + i` and, with a context set, the
+/// context `set.episode_context(seed_base, i)`; what [`evaluate_episodes`] gives every policy.
+pub fn episode_reset(contexts: Option<&ContextSet>, seed_base: u64, i: usize) -> (u64, ResetOptions) {
+    (seed_base.wrapping_add(i as u64), ResetOptions { context: contexts.map(|set| set.episode_context(seed_base, i)) })
+}
+
 /// Runs `episodes` episodes; episode `i` starts from `reset(seed_base + i)` in context
 /// `contexts.episode_context(seed_base, i)` (or the environment's own draw without a set),
 /// so every policy meets the same starts and contexts. `policy(obs, info)` sees the info of
@@ -62,7 +68,7 @@ pub fn evaluate_episodes(
     seed_base: u64,
     contexts: Option<&ContextSet>,
 ) -> Result<Vec<EpisodeOutcome>, EnvError> {
-    let options = |i: usize| ResetOptions { context: contexts.map(|set| set.episode_context(seed_base, i)) };
+    let options = |i: usize| episode_reset(contexts, seed_base, i).1;
     run_episodes(env, policy, episodes, seed_base, &options)
 }
 

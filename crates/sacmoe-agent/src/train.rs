@@ -218,16 +218,6 @@ pub enum TrainError {
     Memory(String),
 }
 
-impl TrainError {
-    /// The signal of an interrupted run.
-    pub fn interrupted(&self) -> Option<i32> {
-        match self {
-            TrainError::Interrupted { signal, .. } => Some(*signal),
-            _ => None,
-        }
-    }
-}
-
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |err| TrainError::Io { path: path.display().to_string(), err }
 }

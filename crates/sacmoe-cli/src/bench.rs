@@ -186,10 +186,6 @@ impl Peer {
     }
 }
 
-fn sb3(py: &PathBuf, args: &[String]) -> Result<Value> {
-    peer(Peer::Sb3, py, args)
-}
-
 fn peer(which: Peer, py: &PathBuf, args: &[String]) -> Result<Value> {
     let script = which.script();
     let out = Command::new(py).arg(script).args(args).output().with_context(|| format!("running {script}"))?;
@@ -201,11 +197,7 @@ fn peer(which: Peer, py: &PathBuf, args: &[String]) -> Result<Value> {
     Ok(serde_json::from_str(last)?)
 }
 
-/// SB3's SAC updates/s at the given sizes (with the PyTorch MoE actor when `moe`).
-fn sb3_updates(py: &PathBuf, obs: usize, act: usize, threads: usize, n: usize, moe: bool) -> Result<f64> {
-    peer_updates(Peer::Sb3, py, obs, act, threads, n, moe)
-}
-
+/// A peer's SAC updates/s at the given sizes (SB3 with the PyTorch MoE actor when `moe`).
 fn peer_updates(which: Peer, py: &PathBuf, obs: usize, act: usize, threads: usize, n: usize, moe: bool) -> Result<f64> {
     let mut a: Vec<String> = ["updates", "--obs", &obs.to_string(), "--act", &act.to_string()].map(String::from).into();
     a.extend(["--threads".into(), threads.to_string(), "--n".into(), n.to_string()]);
@@ -252,8 +244,8 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 dense_ratio.push(u / d);
                 gathered_ratio.push(u / m);
                 if let Some(py) = &py {
-                    theirs.push(sb3_updates(py, obs, act, threads, args.updates, false)?);
-                    sb3_moe.push(sb3_updates(py, obs, act, threads, args.updates, true)?);
+                    theirs.push(peer_updates(Peer::Sb3, py, obs, act, threads, args.updates, false)?);
+                    sb3_moe.push(peer_updates(Peer::Sb3, py, obs, act, threads, args.updates, true)?);
                     sbx.push(peer_updates(Peer::Sbx, py, obs, act, threads, args.updates, false)?);
                 }
             }
@@ -310,7 +302,7 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             if let Some(py) = &py {
                 let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()]
                     .map(String::from);
-                theirs.push(sb3(py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+                theirs.push(peer(Peer::Sb3, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
                 sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
             }
         }

@@ -179,18 +179,10 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             let message = error_message(&e);
-            if let Some(signal) = interrupted(&e) {
-                let hint = if reproducing {
-                    "rerun the same command to continue".to_string()
-                } else {
-                    e.chain()
-                        .find_map(|c| match c.downcast_ref::<train::TrainError>() {
-                            Some(train::TrainError::Interrupted { dir, .. }) => {
-                                Some(format!("continue with `sacmoe train --resume {dir}`"))
-                            }
-                            _ => None,
-                        })
-                        .unwrap_or_else(|| "rerun the command to continue".into())
+            if let Some((signal, dir)) = interrupted(&e) {
+                let hint = match dir {
+                    Some(dir) if !reproducing => format!("continue with `sacmoe train --resume {dir}`"),
+                    _ => "rerun the same command to continue".to_string(),
                 };
                 eprintln!("sacmoe: {message}; {hint}");
                 return ExitCode::from((128 + signal).clamp(0, 255) as u8);
@@ -201,11 +193,13 @@ fn main() -> ExitCode {
     }
 }
 
-/// The signal that interrupted a run somewhere in the error's chain (or a pending one).
-fn interrupted(e: &anyhow::Error) -> Option<i32> {
-    e.chain()
-        .find_map(|c| c.downcast_ref::<train::TrainError>().and_then(train::TrainError::interrupted))
-        .or_else(|| e.chain().find_map(|c| c.downcast_ref::<reproduce::Interrupted>().map(|i| i.0)))
+/// The signal that interrupted the command, and the run folder it checkpointed when a training
+/// was interrupted (`reproduce`'s queue stops between tasks without one).
+fn interrupted(e: &anyhow::Error) -> Option<(i32, Option<&str>)> {
+    e.chain().find_map(|c| match c.downcast_ref::<train::TrainError>() {
+        Some(train::TrainError::Interrupted { signal, dir, .. }) => Some((*signal, Some(dir.as_str()))),
+        _ => c.downcast_ref::<reproduce::Interrupted>().map(|i| (i.0, None)),
+    })
 }
 
 /// The error and its causes joined by ": ", each cause once: a cause whose text the message
@@ -334,13 +328,6 @@ fn train_with_bar(args: TrainArgs, device: tch::Device, bar_cell: &BarCell) -> R
 /// The config of a `train` command line: the file (or the defaults), then --env, --algo,
 /// --steps and every --set, validated.
 fn build_config(args: &TrainArgs) -> Result<sacmoe_core::config::Config> {
-    let raw = match &args.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-            RawConfig::from_toml(&text, &p.display().to_string())?
-        }
-        None => RawConfig::default(),
-    };
     let mut sets = Vec::new();
     if let Some(env) = &args.env {
         sets.push(format!("env.name={env:?}"));
@@ -352,7 +339,19 @@ fn build_config(args: &TrainArgs) -> Result<sacmoe_core::config::Config> {
         sets.push(format!("train.steps={steps}"));
     }
     sets.extend(args.sets.iter().cloned());
-    Ok(raw.with_overrides(&sets)?.validate()?)
+    load_config(args.config.as_deref(), &sets)
+}
+
+/// A config file (or the defaults) with `key=value` overrides on top, validated.
+pub(crate) fn load_config(file: Option<&std::path::Path>, sets: &[String]) -> Result<sacmoe_core::config::Config> {
+    let raw = match file {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+            RawConfig::from_toml(&text, &p.display().to_string())?
+        }
+        None => RawConfig::default(),
+    };
+    Ok(raw.with_overrides(sets)?.validate()?)
 }
 
 fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> Result<ExitCode> {

@@ -21,8 +21,8 @@ use std::path::PathBuf;
 use anyhow::{Context as _, Result};
 use serde_json::{json, Value};
 
+use sacmoe_agent::eval::episode_reset;
 use sacmoe_agent::train::eval_seed_base;
-use sacmoe_core::config::RawConfig;
 use sacmoe_core::{Env, Info, ResetOptions};
 
 #[derive(clap::Args)]
@@ -52,16 +52,9 @@ fn info_json(env: &dyn Env, info: &Info) -> Value {
 }
 
 pub fn cmd_serve_env(a: ServeEnvArgs) -> Result<()> {
-    let raw = match &a.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-            RawConfig::from_toml(&text, &p.display().to_string())?
-        }
-        None => RawConfig::default(),
-    };
     let mut sets = vec![format!("env.name={:?}", a.env)];
     sets.extend(a.sets.iter().cloned());
-    let cfg = raw.with_overrides(&sets)?.validate()?;
+    let cfg = crate::load_config(a.config.as_deref(), &sets)?;
     let mut env = sacmoe_envs::make_env(&cfg.env)?;
     let eval_set = a.eval_contexts.as_deref().map(|spec| sacmoe_envs::resolve_contexts(&cfg.env, spec)).transpose()?;
     let stdin = std::io::stdin();
@@ -104,8 +97,8 @@ fn handle(
             let set = eval_set.context("eval_reset needs --eval-contexts")?;
             let base = eval_seed_base(req["seed"].as_u64().unwrap_or(0));
             let i = req["episode"].as_u64().context("eval_reset needs an episode index")? as usize;
-            let options = ResetOptions { context: Some(set.episode_context(base, i)) };
-            let (obs, info) = env.reset(Some(base.wrapping_add(i as u64)), &options)?;
+            let (seed, options) = episode_reset(Some(set), base, i);
+            let (obs, info) = env.reset(Some(seed), &options)?;
             json!({ "obs": obs, "info": info_json(env, &info) })
         }
         "step" => {
