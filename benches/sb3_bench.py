@@ -89,20 +89,24 @@ class BoxEnv(gym.Env):
         return np.zeros(self.observation_space.shape, np.float32), 0.0, False, False, {}
 
 
-def updates(args):
-    policy = MoePolicy if args.moe else "MlpPolicy"
-    model = SAC(policy, BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0, device="cpu")
+def fill_buffer(buf, obs, act, n=5_000):
+    """Fills a replay buffer with `n` random transitions (the update does not care which)."""
     rng = np.random.default_rng(0)
-    buf = model.replay_buffer
-    for _ in range(5_000):
+    for _ in range(n):
         buf.add(
-            rng.standard_normal((1, args.obs)).astype(np.float32),
-            rng.standard_normal((1, args.obs)).astype(np.float32),
-            rng.uniform(-1, 1, (1, args.act)).astype(np.float32),
+            rng.standard_normal((1, obs)).astype(np.float32),
+            rng.standard_normal((1, obs)).astype(np.float32),
+            rng.uniform(-1, 1, (1, act)).astype(np.float32),
             rng.standard_normal(1).astype(np.float32),
             np.zeros(1, bool),
             [{}],
         )
+
+
+def updates(args):
+    policy = MoePolicy if args.moe else "MlpPolicy"
+    model = SAC(policy, BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0, device="cpu")
+    fill_buffer(model.replay_buffer, args.obs, args.act)
     model._setup_learn(1)
     model.train(gradient_steps=20, batch_size=256)  # warm-up
     t = time.perf_counter()

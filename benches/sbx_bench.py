@@ -35,26 +35,15 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import gymnasium as gym  # noqa: E402
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 from sbx import SAC  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from sb3_bench import BoxEnv  # noqa: E402  (the same do-nothing environment)
+from sb3_bench import BoxEnv, fill_buffer  # noqa: E402  (the same environment and transitions)
 
 
 def updates():
     model = SAC("MlpPolicy", BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0)
-    rng = np.random.default_rng(0)
-    buf = model.replay_buffer
-    for _ in range(5_000):
-        buf.add(
-            rng.standard_normal((1, args.obs)).astype(np.float32),
-            rng.standard_normal((1, args.obs)).astype(np.float32),
-            rng.uniform(-1, 1, (1, args.act)).astype(np.float32),
-            rng.standard_normal(1).astype(np.float32),
-            np.zeros(1, bool),
-            [{}],
-        )
+    fill_buffer(model.replay_buffer, args.obs, args.act)
     model._setup_learn(1)
     model.train(gradient_steps=args.n, batch_size=256)  # compiles the loop of n updates
     t = time.perf_counter()
