@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 mod common;
-use common::{assert_clean_error, sacmoe, small_train, stderr};
+use common::{assert_clean_error, racetrack_train, sacmoe, small_train, stderr};
 
 #[test]
 fn train_then_eval_json() {
@@ -86,15 +86,6 @@ fn stdout(o: &Output) -> String {
 
 /// A short training on Track 1 with the state observation and one evaluation episode, plus
 /// the `--set` overrides in `sets`.
-fn racetrack_train(out: &Path, algo: &str, steps: &str, sets: &[&str]) -> Output {
-    let mut args = vec!["train", "--env", "racetrack-track1", "--algo", algo, "--steps", steps, "--out"];
-    args.push(out.to_str().unwrap());
-    for set in ["env.racetrack.observation=\"state\"", "train.eval_episodes=1"].iter().chain(sets) {
-        args.extend(["--set", set]);
-    }
-    sacmoe(&args)
-}
-
 /// A PNG's signature and IHDR size.
 /// The size of the PNG at `path`, after checking that it decodes and is not blank (it has
 /// at least `MIN_COLOURS` distinct colours: drawn content, not an empty canvas).

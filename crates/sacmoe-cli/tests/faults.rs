@@ -11,48 +11,19 @@
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{assert_clean_error, sacmoe, small_train, stderr};
+use common::{assert_clean_error, pendulum_train_args, racetrack_train, sacmoe, small_train, stderr};
 
 use sacmoe_core::logs::read_csv;
 
-/// A Pendulum SAC run with small networks, logging every 500 steps.
+/// A Pendulum SAC run with small networks and batches, logging every 500 steps.
 fn pendulum_args(out: &Path, steps: usize, extra: &[&str]) -> Vec<String> {
-    let mut args: Vec<String> = [
-        "train",
-        "--env",
-        "pendulum",
-        "--steps",
-        &steps.to_string(),
-        "--seed",
-        "4",
-        "--out",
-        out.to_str().unwrap(),
-        "--set",
-        "sac.actor_hidden=[32]",
-        "--set",
-        "sac.critic_hidden=[32]",
-        "--set",
-        "sac.batch_size=32",
-        "--set",
-        "train.log_every=500",
-        "--set",
-        "train.eval_every=0",
-        "--set",
-        "train.eval_episodes=2",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.extend(extra.iter().map(|s| s.to_string()));
-    args
-}
-
-fn run(args: &[String]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sacmoe")).args(args).output().expect("run sacmoe")
+    let mut sets = vec!["--set", "sac.batch_size=32", "--set", "train.log_every=500", "--set", "train.eval_every=0"];
+    sets.extend_from_slice(extra);
+    pendulum_train_args(out, steps, 4, &sets)
 }
 
 fn spawn(args: &[String]) -> Child {
@@ -139,7 +110,7 @@ fn sigint_and_sigterm_checkpoint_and_the_resumed_run_equals_an_uninterrupted_one
         let o = sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", &total.to_string()]);
         assert!(o.status.success(), "{}", stderr(&o));
         let whole = d.path().join(format!("{name}-whole"));
-        let o = run(&pendulum_args(&whole, total, &[]));
+        let o = sacmoe(&pendulum_args(&whole, total, &[]));
         assert!(o.status.success(), "{}", stderr(&o));
         assert_eq!(logs(&out), logs(&whole), "{name}: resumed logs differ from an uninterrupted run's");
         assert_eq!(replays(&out).len(), 1, "{:?}", files(&out));
@@ -156,12 +127,12 @@ fn a_run_killed_before_its_first_checkpoint_is_restarted_by_resume() {
     let _ = finish(child);
     assert!(!out.join("checkpoint.ckpt").exists());
     // `train --out` points to --resume, and --resume restarts from step 0 with the run's seed.
-    assert_clean_error(&run(&pendulum_args(&out, 2000, &[])), &["--resume"]);
+    assert_clean_error(&sacmoe(&pendulum_args(&out, 2000, &[])), &["--resume"]);
     let o = sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", "2000"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("restarting it from step 0"), "{}", stderr(&o));
     let whole = d.path().join("whole");
-    assert!(run(&pendulum_args(&whole, 2000, &[])).status.success());
+    assert!(sacmoe(&pendulum_args(&whole, 2000, &[])).status.success());
     assert_eq!(logs(&out), logs(&whole));
 }
 
@@ -172,7 +143,7 @@ fn a_second_writer_is_refused_naming_the_first() {
     let mut child = spawn(&pendulum_args(&out, LONG, &[]));
     wait_for_rows(&out, 1, &mut child);
     let pid = format!("in use by process {}", child.id());
-    assert_clean_error(&run(&pendulum_args(&out, 1000, &[])), &[&pid, "started"]);
+    assert_clean_error(&sacmoe(&pendulum_args(&out, 1000, &[])), &[&pid, "started"]);
     assert_clean_error(&sacmoe(&["train", "--resume", out.to_str().unwrap()]), &[&pid]);
     // Two `reproduce` on one folder: the second is refused the same way.
     let results = d.path().join("results");
@@ -207,7 +178,7 @@ fn a_full_disk_says_cannot_write_leaves_no_partial_file_and_the_run_resumes() {
     let d = tempfile::tempdir().unwrap();
     let whole = d.path().join("whole");
     let every = ["--set", "train.checkpoint_every=1000"];
-    assert!(run(&pendulum_args(&whole, 3000, &every)).status.success());
+    assert!(sacmoe(&pendulum_args(&whole, 3000, &every)).status.success());
     for (hook, needle) in
         [("replay-:2", "cannot write replay buffer file"), ("checkpoint.ckpt:2", "cannot write checkpoint")]
     {
@@ -238,7 +209,7 @@ fn a_full_disk_says_cannot_write_leaves_no_partial_file_and_the_run_resumes() {
 fn a_corrupted_replay_buffer_is_named() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("run");
-    assert!(run(&pendulum_args(&out, 600, &[])).status.success());
+    assert!(sacmoe(&pendulum_args(&out, 600, &[])).status.success());
     let replay = out.join(&replays(&out)[0]);
     let mut bytes = std::fs::read(&replay).unwrap();
     bytes[100] ^= 0xff;
@@ -407,25 +378,7 @@ fn settings_that_do_nothing_are_refused_or_warned_and_messages_are_said_once() {
     assert_eq!(e.matches("sacmoe: error").count(), 1, "{e}");
     // eval --json and drive --json write the same null lap time when no lap was completed.
     let rt = d.path().join("rt");
-    let o = sacmoe(&[
-        "train",
-        "--env",
-        "racetrack-track1",
-        "--steps",
-        "50",
-        "--out",
-        rt.to_str().unwrap(),
-        "--set",
-        "env.racetrack.observation=\"state\"",
-        "--set",
-        "sac.actor_hidden=[8]",
-        "--set",
-        "sac.critic_hidden=[8]",
-        "--set",
-        "sac.batch_size=8",
-        "--set",
-        "train.eval_episodes=1",
-    ]);
+    let o = racetrack_train(&rt, "sac", "50", &["sac.actor_hidden=[8]", "sac.critic_hidden=[8]", "sac.batch_size=8"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let ev = sacmoe(&["eval", "--run", rt.to_str().unwrap(), "--episodes", "1", "--contexts", "uniform:0.3", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();

@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-pub fn sacmoe(args: &[&str]) -> Output {
+pub fn sacmoe<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_sacmoe")).args(args).output().expect("run sacmoe")
 }
 
@@ -23,26 +23,29 @@ pub fn assert_clean_error(o: &Output, needles: &[&str]) {
     }
 }
 
-pub fn small_train(out: &Path, extra: &[&str]) -> Output {
-    let mut args = vec![
-        "train",
-        "--env",
-        "pendulum",
-        "--algo",
-        "sac",
-        "--steps",
-        "300",
-        "--seed",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-        "--set",
-        "sac.actor_hidden=[32]",
-        "--set",
-        "sac.critic_hidden=[32]",
-        "--set",
-        "train.eval_episodes=2",
-    ];
+/// The arguments of a `train` on Pendulum with small networks ([32] actor and critic, 2
+/// evaluation episodes) into `out`, with `extra` appended.
+pub fn pendulum_train_args(out: &Path, steps: usize, seed: u64, extra: &[&str]) -> Vec<String> {
+    let (steps, seed) = (steps.to_string(), seed.to_string());
+    let mut args = vec!["train", "--env", "pendulum", "--algo", "sac", "--steps", &steps, "--seed", &seed, "--out"];
+    args.push(out.to_str().unwrap());
+    for set in ["sac.actor_hidden=[32]", "sac.critic_hidden=[32]", "train.eval_episodes=2"] {
+        args.extend(["--set", set]);
+    }
     args.extend_from_slice(extra);
+    args.into_iter().map(String::from).collect()
+}
+
+pub fn small_train(out: &Path, extra: &[&str]) -> Output {
+    sacmoe(&pendulum_train_args(out, 300, 1, extra))
+}
+
+/// A short racetrack run on the state observation (one evaluation episode), with `sets`.
+pub fn racetrack_train(out: &Path, algo: &str, steps: &str, sets: &[&str]) -> Output {
+    let mut args = vec!["train", "--env", "racetrack-track1", "--algo", algo, "--steps", steps, "--out"];
+    args.push(out.to_str().unwrap());
+    for set in ["env.racetrack.observation=\"state\"", "train.eval_episodes=1"].iter().chain(sets) {
+        args.extend(["--set", set]);
+    }
     sacmoe(&args)
 }
