@@ -44,6 +44,7 @@ pub struct BenchArgs {
 
 const SIZES: &[(usize, usize)] = &[(17, 6), (288, 2)];
 const SB3_PIN: &[&str] = &["stable-baselines3==2.7.1", "gymnasium==1.2.2"];
+// SBX depends on stable-baselines3: pinning it again keeps pip from upgrading SB3 under it.
 const SBX_PIN: &[&str] = &["sbx-rl==0.23.0", "jax[cpu]==0.6.2", "stable-baselines3==2.7.1", "gymnasium==1.2.2"];
 
 fn median(mut v: Vec<f64>) -> f64 {

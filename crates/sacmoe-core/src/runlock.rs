@@ -37,20 +37,7 @@ impl RunLock {
     /// Locks `dir` (which must exist) or reports who holds it.
     pub fn acquire(dir: &Path) -> Result<Self, LockError> {
         let io = |err| LockError::Io { dir: dir.display().to_string(), err };
-        let path = dir.join(LOCK_FILE);
-        // Not truncated on open: the holder's record must survive a failed attempt.
-        let mut file =
-            OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(TryLockError::WouldBlock) => {
-                let mut text = String::new();
-                let _ = file.read_to_string(&mut text);
-                let holder = holder_line(&text);
-                return Err(LockError::InUse { dir: dir.display().to_string(), holder });
-            }
-            Err(TryLockError::Error(e)) => return Err(io(e)),
-        }
+        let mut file = Self::lock_file(dir)?;
         let record = format!(
             "pid {}\nstarted {}\ncommand {}\n",
             std::process::id(),
@@ -62,10 +49,32 @@ impl RunLock {
         Ok(Self { _file: file, dir: dir.to_path_buf() })
     }
 
+    /// The lock file of `dir`, locked by this process, or who holds it.
+    fn lock_file(dir: &Path) -> Result<File, LockError> {
+        let io = |err| LockError::Io { dir: dir.display().to_string(), err };
+        // Not truncated on open: the holder's record must survive a failed attempt.
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(dir.join(LOCK_FILE))
+            .map_err(io)?;
+        match file.try_lock() {
+            Ok(()) => Ok(file),
+            Err(TryLockError::WouldBlock) => {
+                let mut text = String::new();
+                let _ = file.read_to_string(&mut text);
+                Err(LockError::InUse { dir: dir.display().to_string(), holder: holder_line(&text) })
+            }
+            Err(TryLockError::Error(e)) => Err(io(e)),
+        }
+    }
+
     /// Who holds the lock on `dir` now, if anyone (for messages; the answer may be stale by
-    /// the time it is read).
+    /// the time it is read). Asking leaves the record of the last holder as it is.
     pub fn holder(dir: &Path) -> Option<String> {
-        match Self::acquire(dir) {
+        match Self::lock_file(dir) {
             Err(LockError::InUse { holder, .. }) => Some(holder),
             _ => None,
         }
