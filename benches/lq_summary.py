@@ -1,6 +1,6 @@
 """The learning-quality table: per run tag and evaluation set, the mean over seeds (and the 95%
 CI over seeds, Student's t) of laps, lap time, crash rate and return, from OUT/results.jsonl
-(benches/lq_racetrack.sh) and OUT/sb3-*-seed_*.json (benches/sb3_racetrack.py). Writes
+(benches/lq_runs.sh) and OUT/sb3-*-seed_*.json (benches/sb3_racetrack.py). Writes
 Markdown to stdout and the rows as CSV to OUT/summary.csv.
 
   python benches/lq_summary.py ~/.cache/sacmoe/experiments/lq
