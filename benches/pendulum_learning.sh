@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Learning check of the SAC core and MoE issues: SAC (or SAC-MoE with ALGO=sac-moe) on
 # Pendulum-v1 for 15000 steps, seeds 0 1 2, then a 10-episode deterministic evaluation of each.
-# Prints one line per seed and the mean.
-#   [ALGO=sac-moe] benches/pendulum_learning.sh [OUT_DIR] [SEEDS...]
+# Prints one line per seed and the mean. PRECISION=bf16 trains with bf16 products.
+#   [ALGO=sac-moe] [PRECISION=bf16] benches/pendulum_learning.sh [OUT_DIR] [SEEDS...]
 # SACMOE_BIN runs a given binary instead of the launcher.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bin=${SACMOE_BIN:-$root/sacmoe}
 algo=${ALGO:-sac}
-out=${1:-$root/runs/pendulum-learning-$algo}
+precision=${PRECISION:-f32}
+out=${1:-$root/runs/pendulum-learning-$algo-$precision}
 shift || true
 seeds=("${@:-0 1 2}")
 # shellcheck disable=SC2206
@@ -16,7 +17,7 @@ seeds=(${seeds[@]})
 mkdir -p "$out"
 for s in "${seeds[@]}"; do
     run="$out/seed_$s"
-    [ -f "$run/checkpoint.ckpt" ] || "$bin" train --env pendulum --algo "$algo" --steps 15000 --seed "$s" --out "$run"
+    [ -f "$run/checkpoint.ckpt" ] || "$bin" train --env pendulum --algo "$algo" --steps 15000 --seed "$s" --precision "$precision" --out "$run"
     "$bin" eval --run "$run" --episodes 10 --json > "$run/final_eval.json"
     python3 -c "import json,sys; d=json.load(open('$run/final_eval.json')); print(f'seed $s: mean_return {d[\"mean_return\"]:.1f} +- {d[\"std_return\"]:.1f}')"
 done

@@ -2,6 +2,8 @@
 
 use thiserror::Error;
 
+use sacmoe_core::config::Precision;
+
 #[derive(Debug, Error)]
 pub enum DeviceError {
     #[error("unknown device {0:?}: use cpu, cuda or cuda:N")]
@@ -10,6 +12,36 @@ pub enum DeviceError {
     NoCuda(String),
     #[error("--device {name}: libtorch sees {count} CUDA device(s)")]
     NoSuchGpu { name: String, count: usize },
+    #[error(
+        "sac.precision = \"bf16\" needs a CPU with bfloat16 matrix instructions (AMX-BF16 or AVX512-BF16), \
+         and this one has neither (its bf16 products would be slower than f32): use --precision f32, or --device cuda"
+    )]
+    NoBf16,
+}
+
+/// Whether this CPU has bfloat16 matrix instructions: AMX-BF16 or AVX512-BF16 on x86 (the
+/// flags Linux reports in /proc/cpuinfo), BF16 on ARM. `SACMOE_TEST_NO_BF16=1` says no (for
+/// the tests of the refusal on machines that have them).
+pub fn cpu_has_bf16() -> bool {
+    if std::env::var_os("SACMOE_TEST_NO_BF16").is_some() {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512bf16") {
+        return true;
+    }
+    std::fs::read_to_string("/proc/cpuinfo")
+        .map(|s| s.split_whitespace().any(|w| matches!(w, "amx_bf16" | "avx512_bf16" | "bf16")))
+        .unwrap_or(false)
+}
+
+/// Refuses bf16 products on a CPU without bfloat16 instructions (a GPU is not checked:
+/// libtorch runs bf16 on every CUDA GPU it supports).
+pub fn check_precision(precision: Precision, device: tch::Device) -> Result<(), DeviceError> {
+    if precision == Precision::Bf16 && device == tch::Device::Cpu && !cpu_has_bf16() {
+        return Err(DeviceError::NoBf16);
+    }
+    Ok(())
 }
 
 /// Parses `cpu`, `cuda` or `cuda:N`, checking that the GPU exists.

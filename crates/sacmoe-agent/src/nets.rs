@@ -22,17 +22,19 @@ impl Mlp {
         Self { layers }
     }
 
-    /// `x: [batch, inp] -> [batch, out]`.
+    /// `x: [batch, inp] -> [batch, out]`, the products in `p`'s compute kind (the hidden
+    /// activations too), the output in `x`'s.
     pub fn forward(&self, p: &ParamStore, x: &Tensor) -> Tensor {
         let last = self.layers.len() - 1;
-        let mut h = x.shallow_clone();
+        let kind = p.compute();
+        let mut h = x.to_kind(kind);
         for (i, &(w, b)) in self.layers.iter().enumerate() {
-            h = h.linear(p.get(w), Some(p.get(b)));
+            h = h.linear(&p.get(w).to_kind(kind), Some(p.get(b).to_kind(kind)));
             if i < last {
                 h = h.relu();
             }
         }
-        h
+        h.to_kind(x.kind())
     }
 
     /// Multiply-adds per sample of a forward pass.
@@ -116,19 +118,23 @@ impl TwinCritic {
 
     /// `(obs [B, o], action [B, a]) -> (q1 [B, 1], q2 [B, 1])`, with the given parameters (the
     /// online ones or the target copy, which share the layout).
+    /// The products run in `p`'s compute kind; the values come back in `obs`'s kind.
     pub fn forward_with(&self, p: &ParamStore, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
-        let x = Tensor::cat(&[obs, action], 1);
+        let kind = p.compute();
+        let x = Tensor::cat(&[obs, action], 1).to_kind(kind);
         let bsz = x.size()[0];
         let h1 = self.hidden[0] as i64;
+        let cast = |id: ParamId| p.get(id).to_kind(kind);
         // [B, 2 h1] -> [2, B, h1]
-        let mut h = x.linear(p.get(self.first.0), Some(p.get(self.first.1))).relu().view([bsz, 2, h1]).transpose(0, 1);
+        let mut h = x.linear(&cast(self.first.0), Some(cast(self.first.1))).relu().view([bsz, 2, h1]).transpose(0, 1);
         let last = self.rest.len() - 1;
         for (i, &(w, b)) in self.rest.iter().enumerate() {
-            h = p.get(b).baddbmm(&h, &p.get(w).transpose(1, 2), 1.0, 1.0);
+            h = cast(b).baddbmm(&h, &cast(w).transpose(1, 2), 1.0, 1.0);
             if i < last {
                 h = h.relu();
             }
         }
+        let h = h.to_kind(obs.kind());
         (h.get(0), h.get(1))
     }
 

@@ -15,6 +15,9 @@ pub struct ParamStore {
     flat: Tensor,
     names: Vec<String>,
     views: Vec<Tensor>,
+    /// The number format the networks' matrix products use with these parameters (the
+    /// parameters' own, or bfloat16 for `sac.precision = "bf16"`).
+    compute: Kind,
 }
 
 /// Collects parameter shapes and initial values, then lays them out in one tensor.
@@ -114,13 +117,28 @@ impl ParamBuilder {
             views.push(v);
             offset += n;
         }
-        ParamStore { flat, names: self.names, views }
+        ParamStore { flat, names: self.names, views, compute: kind }
     }
 }
 
 impl ParamStore {
     pub fn get(&self, id: ParamId) -> &Tensor {
         &self.views[id.0]
+    }
+
+    /// The number format of the matrix products (see [`ParamStore::set_compute`]).
+    pub fn compute(&self) -> Kind {
+        self.compute
+    }
+
+    /// Makes the MLP products over these parameters run in `kind` (BFloat16): inputs and
+    /// weights are cast for each product, which accumulates in f32, and the network's output
+    /// is cast back to the parameters' kind. Gradients reach the f32 parameters through the
+    /// casts. A no-op for Double parameters (gradient checks).
+    pub fn set_compute(&mut self, kind: Kind) {
+        if self.flat.kind() == Kind::Float {
+            self.compute = kind;
+        }
     }
 
     /// The parameter called `name` (e.g. `router.weight`), if there is one.
@@ -198,7 +216,7 @@ impl ParamStore {
                 w
             })
             .collect();
-        ParamStore { flat, names: self.names.clone(), views }
+        ParamStore { flat, names: self.names.clone(), views, compute: self.compute }
     }
 }
 

@@ -26,6 +26,13 @@ impl Policy {
         }
     }
 
+    pub fn params_mut(&mut self) -> &mut ParamStore {
+        match self {
+            Policy::Mlp(a) => &mut a.params,
+            Policy::Moe(m) => &mut m.params,
+        }
+    }
+
     /// `obs [B, o]`; `routing_noise [B T, E]` (standard normal) only inside gradient updates.
     pub fn forward(&self, obs: &Tensor, routing_noise: Option<&Tensor>) -> PolicyOut {
         match self {

@@ -9,7 +9,7 @@ use crate::moe::MoeActor;
 use crate::nets::{Actor, TwinCritic};
 use crate::params::{tensor_to_vec, ParamBuilder, ParamStore};
 use crate::policy::Policy;
-use sacmoe_core::config::{Algo, RawConfig, SacConfig};
+use sacmoe_core::config::{Algo, Precision, RawConfig, SacConfig};
 use sacmoe_core::seed::Rng;
 
 pub struct Sac {
@@ -97,12 +97,16 @@ impl Sac {
         obs_dim: usize,
         act_dim: usize,
         cfg: &SacConfig,
-        actor: Policy,
+        mut actor: Policy,
         init_rng: &mut Rng,
         device: Device,
         kind: Kind,
     ) -> Self {
-        let critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device, kind);
+        let mut critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device, kind);
+        if cfg.precision == Precision::Bf16 {
+            actor.params_mut().set_compute(Kind::BFloat16);
+            critic.params.set_compute(Kind::BFloat16);
+        }
         let critic_target = critic.params.duplicate();
         let mut b = ParamBuilder::new();
         b.value("log_alpha", &[1], &[cfg.ent_coef_init.ln() as f32]);

@@ -159,8 +159,10 @@ fn clean_run_folder(dir: &Path, keep: Option<&str>) -> Result<(), TrainError> {
     Ok(())
 }
 
-/// Refuses a run that cannot fit in the machine's memory, naming the key to lower.
-fn check_memory(cfg: &RawConfig, obs: usize, act: usize, device: tch::Device) -> Result<(), TrainError> {
+/// Refuses a run this machine cannot make: bf16 products on a CPU without bf16 instructions,
+/// or more memory than it has (naming the key to lower).
+fn check_machine(cfg: &RawConfig, obs: usize, act: usize, device: tch::Device) -> Result<(), TrainError> {
+    crate::device::check_precision(cfg.sac.precision, device)?;
     match crate::memory::available_bytes() {
         Some(avail) => {
             crate::memory::check(cfg, obs, act, avail, device != tch::Device::Cpu).map_err(TrainError::Memory)
@@ -216,6 +218,8 @@ pub enum TrainError {
     Interrupted { signal: i32, step: usize, total: usize, dir: String },
     #[error("{0}")]
     Memory(String),
+    #[error(transparent)]
+    Device(#[from] crate::device::DeviceError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -421,7 +425,7 @@ impl Setup {
         let contexts = train_contexts(cfg)?;
         let mut env = make_env(cfg)?;
         let eval_env = make_env(cfg)?;
-        check_memory(cfg, env.observation_space().dim(), env.action_space().dim(), opts.device)?;
+        check_machine(cfg, env.observation_space().dim(), env.action_space().dim(), opts.device)?;
         let (schedule, options) = match &contexts {
             Some(tc) => {
                 let (s, o) = Schedule::start(tc, cfg, opts.seed);
@@ -552,7 +556,7 @@ pub fn resume(
     let eval_env = make_env(&cfg)?;
     env.load_state(&st.env)?;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
-    check_memory(&cfg, obs_dim, act_dim, opts.device)?;
+    check_machine(&cfg, obs_dim, act_dim, opts.device)?;
     clean_run_folder(&out, st.replay_file.as_deref())?;
     let mut sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(st.seed, streams::INIT), opts.device);
     ckpt.restore_agent(&mut sac, &ckpt_path)?;

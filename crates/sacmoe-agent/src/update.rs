@@ -1,6 +1,8 @@
 //! One SAC gradient step, read top to bottom (SPEC §2; stable-baselines3's `SAC.train`). The
 //! losses are separate functions so that tests can check their gradients numerically.
 
+use std::time::Instant;
+
 use tch::Tensor;
 
 use crate::gaussian;
@@ -51,6 +53,58 @@ impl UpdateStats {
         }
     }
 }
+
+/// The phases of one update, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Drawing the reparameterisation (and routing) noise on the host and uploading it.
+    Noise,
+    /// The actor on `s`: `a_pi`, `log pi`, the routing.
+    ActorForward,
+    /// The temperature's loss, gradient and Adam step.
+    Temperature,
+    /// The actor on `s'` and the target critics, without gradient.
+    TdTarget,
+    /// The critics on `(s, a)`, their loss and its backward pass.
+    CriticLoss,
+    CriticAdam,
+    /// The critics on `(s, a_pi)`, the actor loss and its backward pass through both nets.
+    ActorLoss,
+    ActorAdam,
+    Polyak,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 9] = [
+        Phase::Noise,
+        Phase::ActorForward,
+        Phase::Temperature,
+        Phase::TdTarget,
+        Phase::CriticLoss,
+        Phase::CriticAdam,
+        Phase::ActorLoss,
+        Phase::ActorAdam,
+        Phase::Polyak,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Noise => "noise",
+            Phase::ActorForward => "actor forward",
+            Phase::Temperature => "temperature",
+            Phase::TdTarget => "TD target",
+            Phase::CriticLoss => "critic loss + backward",
+            Phase::CriticAdam => "critic Adam",
+            Phase::ActorLoss => "actor loss + backward",
+            Phase::ActorAdam => "actor Adam",
+            Phase::Polyak => "Polyak",
+        }
+    }
+}
+
+/// Seconds spent in each [`Phase`], summed over the updates timed.
+#[derive(Debug, Clone, Default)]
+pub struct PhaseTimes(pub [f64; 9]);
 
 /// The minibatch on the agent's device: `obs [B, o]`, `actions [B, a]`, `rewards`,
 /// `terminated [B, 1]`, `next_obs [B, o]`.
@@ -152,23 +206,42 @@ impl Sac {
 
     /// One gradient step on `batch`, with reparameterisation noise from `noise`.
     pub fn update(&mut self, batch: &DeviceBatch, noise: &mut Rng) -> UpdateStats {
+        self.update_timed(batch, noise, &mut PhaseTimes::default())
+    }
+
+    /// [`Sac::update`], adding the wall time of each phase to `times` (for `bench --breakdown`;
+    /// on a GPU the phases overlap unless the device is synchronised, so read them on the CPU).
+    pub fn update_timed(&mut self, batch: &DeviceBatch, noise: &mut Rng, times: &mut PhaseTimes) -> UpdateStats {
+        let mut clock = Instant::now();
+        let mut lap = |phase: Phase| {
+            let now = Instant::now();
+            times.0[phase as usize] += (now - clock).as_secs_f64();
+            clock = now;
+        };
         let eps = self.draw_noise(batch.obs.size()[0] as usize, noise);
+        lap(Phase::Noise);
 
         // (1) Temperature. alpha for this step is the value before its update (SB3).
         let (a_pi, log_pi, routing) = self.sample_actions(&batch.obs, &eps.pi, eps.route_pi.as_ref());
+        lap(Phase::ActorForward);
         let alpha = self.log_alpha.params()[0].detach().exp();
         let ent_coef = alpha.double_value(&[0]);
         let ent_coef_loss = self.alpha_loss(&log_pi);
         let g = Tensor::run_backward(&[&ent_coef_loss], self.log_alpha.params(), false, false);
         self.alpha_opt.step(self.log_alpha.flat(), &g[0].reshape([-1]));
+        lap(Phase::Temperature);
 
         // (2) The TD target, from the target critics and the current actor.
         let target = self.td_target(batch, &eps, &alpha);
+        lap(Phase::TdTarget);
 
         // (3) Critics.
         let critic_loss = self.critic_loss(batch, &target);
         let grads = Tensor::run_backward(&[&critic_loss], self.critic.params.params(), false, false);
-        self.critic_opt.step(self.critic.params.flat(), &self.critic.params.flatten_grads(&grads));
+        let grads = self.critic.params.flatten_grads(&grads);
+        lap(Phase::CriticLoss);
+        self.critic_opt.step(self.critic.params.flat(), &grads);
+        lap(Phase::CriticAdam);
 
         // (4) Actor, through the just-updated critics. Gradients are taken for the actor's
         // parameters only (SB3 also fills the critics' gradients here and discards them).
@@ -176,10 +249,14 @@ impl Sac {
         let (actor_loss, load_loss) = self.actor_loss(&batch.obs, &a_pi, &log_pi, &alpha, routing.as_ref());
         let params = self.actor.params();
         let grads = Tensor::run_backward(&[&actor_loss], params.params(), false, false);
-        self.actor_opt.step(params.flat(), &params.flatten_grads(&grads));
+        let grads = params.flatten_grads(&grads);
+        lap(Phase::ActorLoss);
+        self.actor_opt.step(params.flat(), &grads);
+        lap(Phase::ActorAdam);
 
         // (5) Polyak: target <- (1 - tau) target + tau online (SB3's polyak_update).
         self.polyak(self.cfg.tau);
+        lap(Phase::Polyak);
         self.n_updates += 1;
         UpdateStats {
             actor_loss: actor_loss.detach(),

@@ -13,11 +13,11 @@ use serde_json::{json, Value};
 
 use sacmoe_agent::device::set_threads;
 use sacmoe_agent::train::{self, RunOptions};
-use sacmoe_agent::update::DeviceBatch;
+use sacmoe_agent::update::{DeviceBatch, Phase, PhaseTimes};
 use sacmoe_agent::Sac;
-use sacmoe_core::config::{Algo, Dispatch, RawConfig};
+use sacmoe_core::config::{Algo, Dispatch, Precision, RawConfig};
 use sacmoe_core::replay::ReplayBuffer;
-use sacmoe_core::seed::stream;
+use sacmoe_core::seed::{stream, Rng};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
@@ -37,6 +37,13 @@ pub struct BenchArgs {
     /// Alternating rounds (ours, SB3, ours, SB3, ...); the median is reported.
     #[arg(long, default_value_t = 3)]
     rounds: usize,
+    /// Instead of the speed table: the time of each phase of one update (µs, median over the
+    /// rounds) for SAC and SAC-MoE at both sizes, one thread.
+    #[arg(long, conflicts_with = "peers")]
+    breakdown: bool,
+    /// The number formats of the products to measure (f32, bf16).
+    #[arg(long, value_delimiter = ',', default_value = "f32", value_parser = parse_precision)]
+    precision: Vec<Precision>,
     /// Thread counts to measure.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
@@ -46,6 +53,14 @@ const SIZES: &[(usize, usize)] = &[(17, 6), (288, 2)];
 const SB3_PIN: &[&str] = &["stable-baselines3==2.7.1", "gymnasium==1.2.2"];
 // SBX depends on stable-baselines3: pinning it again keeps pip from upgrading SB3 under it.
 const SBX_PIN: &[&str] = &["sbx-rl==0.23.0", "jax[cpu]==0.6.2", "stable-baselines3==2.7.1", "gymnasium==1.2.2"];
+
+fn parse_precision(s: &str) -> Result<Precision, String> {
+    match s {
+        "f32" => Ok(Precision::F32),
+        "bf16" => Ok(Precision::Bf16),
+        _ => Err(format!("{s:?}: use f32 or bf16")),
+    }
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -81,40 +96,137 @@ fn matmul_peak(threads: usize) -> f64 {
     best
 }
 
+/// Our update on a replay buffer of random transitions, as the benchmark drives it.
+struct UpdateBench {
+    sac: Sac,
+    buf: ReplayBuffer,
+    sample_rng: Rng,
+    noise: Rng,
+}
+
+impl UpdateBench {
+    /// SAC at the given sizes; with `moe`, SAC-MoE with that expert dispatch. Warmed up.
+    fn new(obs: usize, act: usize, threads: usize, moe: Option<Dispatch>, precision: Precision) -> Self {
+        set_threads(threads);
+        let mut raw = RawConfig::default();
+        raw.sac.precision = precision;
+        if let Some(dispatch) = moe {
+            raw.algo = Algo::SacMoe;
+            raw.moe.dispatch = dispatch;
+        }
+        let sac = Sac::from_config(obs, act, &raw, &mut stream(0, "init"), tch::Device::Cpu);
+        let mut buf = ReplayBuffer::new(obs, act, 5_000);
+        let mut rng = stream(0, "bench");
+        use rand::Rng as _;
+        for _ in 0..5_000 {
+            let o: Vec<f32> = (0..obs).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let a: Vec<f32> = (0..act).map(|_| rng.random_range(-1.0..1.0)).collect();
+            buf.push(&o, &a, rng.random_range(-1.0..1.0), &o, false, false).expect("shapes");
+        }
+        let mut bench = Self { sac, buf, sample_rng: stream(0, "buffer"), noise: stream(0, "update") };
+        let mut discard = PhaseTimes::default();
+        for _ in 0..20 {
+            bench.step(&mut discard);
+        }
+        bench
+    }
+
+    /// One update; the batch's sampling and upload go into the noise phase's time.
+    fn step(&mut self, times: &mut PhaseTimes) {
+        let t = Instant::now();
+        let b = self.buf.sample(256, &mut self.sample_rng).expect("filled");
+        let b = DeviceBatch::new(&b, &self.sac);
+        times.0[Phase::Noise as usize] += t.elapsed().as_secs_f64();
+        self.sac.update_timed(&b, &mut self.noise, times);
+    }
+}
+
 /// (updates/s, GFLOP/s) of our SAC update at the given sizes; with `moe`, SAC-MoE's with that
 /// expert dispatch.
-fn our_updates(obs: usize, act: usize, threads: usize, n: usize, moe: Option<Dispatch>) -> (f64, f64) {
-    set_threads(threads);
-    let mut raw = RawConfig::default();
-    if let Some(dispatch) = moe {
-        raw.algo = Algo::SacMoe;
-        raw.moe.dispatch = dispatch;
-    }
-    let mut sac = Sac::from_config(obs, act, &raw, &mut stream(0, "init"), tch::Device::Cpu);
-    let mut buf = ReplayBuffer::new(obs, act, 5_000);
-    let mut rng = stream(0, "bench");
-    use rand::Rng as _;
-    for _ in 0..5_000 {
-        let o: Vec<f32> = (0..obs).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let a: Vec<f32> = (0..act).map(|_| rng.random_range(-1.0..1.0)).collect();
-        buf.push(&o, &a, rng.random_range(-1.0..1.0), &o, false, false).expect("shapes");
-    }
-    let (mut sample_rng, mut noise) = (stream(0, "buffer"), stream(0, "update"));
-    let mut step = |sac: &mut Sac| {
-        let b = buf.sample(256, &mut sample_rng).expect("filled");
-        let b = DeviceBatch::new(&b, sac);
-        sac.update(&b, &mut noise)
-    };
-    for _ in 0..20 {
-        step(&mut sac);
-    }
+fn our_updates(
+    obs: usize,
+    act: usize,
+    threads: usize,
+    n: usize,
+    moe: Option<Dispatch>,
+    precision: Precision,
+) -> (f64, f64) {
+    let mut bench = UpdateBench::new(obs, act, threads, moe, precision);
+    let mut times = PhaseTimes::default();
     let t = Instant::now();
     for _ in 0..n {
-        step(&mut sac);
+        bench.step(&mut times);
     }
-    let dt = t.elapsed().as_secs_f64();
-    let ups = n as f64 / dt;
-    (ups, 2.0 * sac.update_macs(256) as f64 * ups / 1e9)
+    let ups = n as f64 / t.elapsed().as_secs_f64();
+    (ups, 2.0 * bench.sac.update_macs(256) as f64 * ups / 1e9)
+}
+
+/// Microseconds per update in each phase (median over `rounds` of `n` updates each), for
+/// `bench --breakdown`.
+fn our_breakdown(
+    obs: usize,
+    act: usize,
+    n: usize,
+    rounds: usize,
+    moe: Option<Dispatch>,
+    precision: Precision,
+) -> Vec<f64> {
+    let mut bench = UpdateBench::new(obs, act, 1, moe, precision);
+    let per_round: Vec<PhaseTimes> = (0..rounds)
+        .map(|_| {
+            let mut times = PhaseTimes::default();
+            for _ in 0..n {
+                bench.step(&mut times);
+            }
+            times
+        })
+        .collect();
+    Phase::ALL.iter().map(|&p| 1e6 * median(per_round.iter().map(|t| t.0[p as usize]).collect()) / n as f64).collect()
+}
+
+/// `bench --breakdown`: a row per phase, a column per workload, µs per update and share.
+fn breakdown(args: &BenchArgs) -> Result<ExitCode> {
+    let mut report = serde_json::Map::new();
+    let mut columns = Vec::new();
+    for &precision in &args.precision {
+        for &(obs, act) in SIZES {
+            for (name, moe) in [("sac", None), ("sac_moe", Some(Dispatch::Gathered))] {
+                let us = our_breakdown(obs, act, args.updates, args.rounds, moe, precision);
+                let phases: serde_json::Map<String, Value> =
+                    Phase::ALL.iter().zip(&us).map(|(p, v)| (p.name().to_string(), json!(v))).collect();
+                report.insert(format!("{name}_obs{obs}_act{act}_{}_us", precision.name()), Value::Object(phases));
+                let label = if moe.is_some() { "SAC-MoE" } else { "SAC" };
+                columns.push((format!("{label} {obs} {}", precision.name()), us));
+            }
+        }
+    }
+    if args.json {
+        println!("{}", Value::Object(report));
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "µs per update, one thread, batch 256, [256, 256] (median of {} rounds of {} updates)",
+        args.rounds, args.updates
+    );
+    print!("{:<24}", "phase");
+    for (c, _) in &columns {
+        print!("{c:>18}");
+    }
+    println!();
+    let totals: Vec<f64> = columns.iter().map(|(_, us)| us.iter().sum()).collect();
+    for (i, p) in Phase::ALL.iter().enumerate() {
+        print!("{:<24}", p.name());
+        for ((_, us), total) in columns.iter().zip(&totals) {
+            print!("{:>10.0} ({:>4.1}%)", us[i], 100.0 * us[i] / total);
+        }
+        println!();
+    }
+    print!("{:<24}", "total");
+    for total in &totals {
+        print!("{total:>10.0}        ");
+    }
+    println!();
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Training steps/s on Pendulum, after learning_starts and a warm-up, through the real loop.
@@ -209,6 +321,9 @@ fn peer_updates(which: Peer, py: &PathBuf, obs: usize, act: usize, threads: usiz
 }
 
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
+    if args.breakdown {
+        return breakdown(&args);
+    }
     let py = if args.peers {
         let py = python()?;
         ensure_sb3(&py)?;
@@ -235,9 +350,9 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             let (mut dense, mut gathered, mut sb3_moe) = (vec![], vec![], vec![]);
             let (mut dense_ratio, mut gathered_ratio) = (vec![], vec![]);
             for _ in 0..args.rounds {
-                let (u, g) = our_updates(obs, act, threads, args.updates, None);
-                let d = our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense)).0;
-                let m = our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered)).0;
+                let (u, g) = our_updates(obs, act, threads, args.updates, None, Precision::F32);
+                let d = our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense), Precision::F32).0;
+                let m = our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered), Precision::F32).0;
                 ours.push(u);
                 gf.push(g);
                 dense.push(d);

@@ -108,8 +108,12 @@ struct TrainArgs {
     /// Run folder to create.
     #[arg(long, required_unless_present = "resume")]
     out: Option<PathBuf>,
+    /// Number format of the networks' matrix products: f32, or bf16 (f32 accumulation; needs
+    /// AMX-BF16 or AVX512-BF16, or a GPU); sets sac.precision.
+    #[arg(long, value_parser = ["f32", "bf16"])]
+    precision: Option<String>,
     /// Continue the run in this folder from its checkpoint (to --steps, or its configured total).
-    #[arg(long, conflicts_with_all = ["env", "algo", "config", "sets", "out"])]
+    #[arg(long, conflicts_with_all = ["env", "algo", "config", "sets", "out", "precision"])]
     resume: Option<PathBuf>,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
@@ -338,6 +342,9 @@ fn build_config(args: &TrainArgs) -> Result<sacmoe_core::config::Config> {
     if let Some(steps) = args.steps {
         sets.push(format!("train.steps={steps}"));
     }
+    if let Some(precision) = &args.precision {
+        sets.push(format!("sac.precision={precision:?}"));
+    }
     sets.extend(args.sets.iter().cloned());
     load_config(args.config.as_deref(), &sets)
 }
@@ -379,6 +386,7 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
         steps: Some(steps),
         seed: Some(seed),
         out: Some(out.clone()),
+        precision: None,
         resume: None,
         device: "cpu".into(),
         threads: 1,

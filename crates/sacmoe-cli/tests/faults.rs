@@ -399,3 +399,19 @@ fn the_launcher_keeps_a_walker2d_model_the_user_chose() {
         .unwrap();
     assert_eq!(String::from_utf8_lossy(&o.stdout), "/my/walker.xml");
 }
+
+#[test]
+fn bf16_on_a_cpu_without_bf16_instructions_is_refused_before_the_run_folder_exists() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("bf16");
+    let o = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(pendulum_train_args(&out, 300, 0, &["--precision", "bf16"]))
+        .env("SACMOE_TEST_NO_BF16", "1")
+        .output()
+        .unwrap();
+    assert_clean_error(&o, &["sac.precision = \"bf16\" needs a CPU with bfloat16", "--precision f32"]);
+    assert!(!out.exists(), "no run folder is left");
+    let o = sacmoe(&["train", "--env", "pendulum", "--precision", "f16", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("possible values: f32, bf16"), "{}", stderr(&o));
+}

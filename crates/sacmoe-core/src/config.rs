@@ -56,6 +56,28 @@ impl Algo {
     }
 }
 
+/// The number format of the networks' matrix products (SPEC §2 [ours]). Parameters, Adam
+/// moments, losses, log-probabilities, the router and the entropy coefficient stay in f32
+/// either way, and checkpoints hold f32.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// Every product in f32.
+    F32,
+    /// The MLP products (the critics, the SAC actor, the MoE encoder) in bfloat16 with f32
+    /// accumulation; needs a CPU with AMX-BF16 or AVX512-BF16, or a GPU.
+    Bf16,
+}
+
+impl Precision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+}
+
 /// How the MoE actor evaluates its experts; both give the same result.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -299,6 +321,8 @@ pub struct SacConfig {
     pub log_std_max: f64,
     pub actor_hidden: Vec<usize>,
     pub critic_hidden: Vec<usize>,
+    /// The number format of the matrix products (`--precision` sets it).
+    pub precision: Precision,
 }
 
 impl Default for SacConfig {
@@ -318,6 +342,7 @@ impl Default for SacConfig {
             log_std_max: 2.0,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
+            precision: Precision::F32,
         }
     }
 }

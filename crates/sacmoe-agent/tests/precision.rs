@@ -1,0 +1,253 @@
+//! `sac.precision = "bf16"`: the products really run in bfloat16 (the values move, by about
+//! bf16's rounding and no more), gradients reach the f32 parameters, reruns are bit-identical,
+//! resume and save -> load hold, and the agents still learn. Skipped (with a line saying so)
+//! on a CPU without bf16 instructions, where training refuses bf16.
+
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use tch::{Device, Kind, Tensor};
+
+use sacmoe_agent::checkpoint::Checkpoint;
+use sacmoe_agent::device::cpu_has_bf16;
+use sacmoe_agent::eval::evaluate;
+use sacmoe_agent::params::tensor_to_vec;
+use sacmoe_agent::policy::Policy;
+use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env, RunOptions};
+use sacmoe_agent::update::DeviceBatch;
+use sacmoe_agent::Sac;
+use sacmoe_core::config::{Precision, RawConfig};
+use sacmoe_core::logs::read_csv;
+use sacmoe_core::replay::Batch;
+use sacmoe_core::seed::stream;
+use sacmoe_core::ResetOptions;
+
+fn bf16_here() -> bool {
+    let ok = cpu_has_bf16();
+    if !ok {
+        eprintln!("skipped: this CPU has no bf16 instructions (bf16 training is refused here)");
+    }
+    ok
+}
+
+/// SAC (or SAC-MoE) at the paper's network sizes on `obs`-dimensional observations.
+fn agent(algo: &str, precision: Precision, obs: usize, act: usize) -> Sac {
+    let mut raw = RawConfig::default().with_overrides(&[format!("algo={algo:?}")]).unwrap();
+    raw.sac.precision = precision;
+    Sac::from_config(obs, act, &raw, &mut stream(5, "init"), Device::Cpu)
+}
+
+fn batch(sac: &Sac, n: usize) -> DeviceBatch {
+    use rand::Rng as _;
+    let mut r = stream(6, "data");
+    let mut v = |k: usize| (0..k).map(|_| r.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    let b = Batch {
+        obs: v(n * sac.obs_dim),
+        actions: v(n * sac.act_dim),
+        rewards: v(n),
+        next_obs: v(n * sac.obs_dim),
+        terminated: vec![0.0; n],
+    };
+    DeviceBatch::new(&b, sac)
+}
+
+fn max_rel_diff(a: &[f32], b: &[f32]) -> f64 {
+    let scale = a.iter().map(|x| f64::from(x.abs())).fold(0.0, f64::max).max(1e-12);
+    a.iter().zip(b).map(|(x, y)| f64::from((x - y).abs())).fold(0.0, f64::max) / scale
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| f64::from(*x) * f64::from(*y)).sum();
+    let norm = |v: &[f32]| v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    dot / (norm(a) * norm(b))
+}
+
+#[test]
+fn bf16_products_differ_from_f32_by_rounding_only() {
+    if !bf16_here() {
+        return;
+    }
+    for algo in ["sac", "sac-moe"] {
+        let (f, h) = (agent(algo, Precision::F32, 17, 6), agent(algo, Precision::Bf16, 17, 6));
+        assert_eq!(f.actor.params().to_vec(), h.actor.params().to_vec(), "{algo}: same initial parameters");
+        let (bf, bh) = (batch(&f, 256), batch(&h, 256));
+        // Critic values and the actor's mean: not bit-equal (else the bf16 path is not taken),
+        // within a few bf16 roundings (8 significant bits) of the f32 ones.
+        let (qf, _) = f.critic.forward(&bf.obs, &bf.actions);
+        let (qh, _) = h.critic.forward(&bh.obs, &bh.actions);
+        assert_eq!(qh.kind(), Kind::Float, "the critic's values come back in f32");
+        let (qf, qh) = (tensor_to_vec(&qf), tensor_to_vec(&qh));
+        let d = max_rel_diff(&qf, &qh);
+        assert!(d > 0.0 && d < 0.03, "{algo}: critic values differ by {d} (relative to their largest)");
+        match (&f.actor, &h.actor) {
+            (Policy::Moe(mf), Policy::Moe(mh)) => {
+                // The encoder's tokens move by rounding; a token near a tie between experts may
+                // switch experts (the mixture is discontinuous there), but few do.
+                let d = max_rel_diff(&tensor_to_vec(&mf.tokens(&bf.obs)), &tensor_to_vec(&mh.tokens(&bh.obs)));
+                assert!(d > 0.0 && d < 0.03, "{algo}: tokens differ by {d}");
+                let obs = tensor_to_vec(&bf.obs);
+                let (rf, rh) = (f.routing(&obs).unwrap(), h.routing(&obs).unwrap());
+                let same = rf.experts.iter().zip(&rh.experts).filter(|(x, y)| x == y).count();
+                assert!(
+                    same as f64 > 0.95 * rf.experts.len() as f64,
+                    "{algo}: {same} of {} choices agree",
+                    rf.experts.len()
+                );
+            }
+            _ => {
+                let mf = tensor_to_vec(&f.actor.forward(&bf.obs, None).mean);
+                let mh = tensor_to_vec(&h.actor.forward(&bh.obs, None).mean);
+                let d = max_rel_diff(&mf, &mh);
+                assert!(d > 0.0 && d < 0.03, "{algo}: actor means differ by {d}");
+            }
+        }
+        // Gradients flow through the casts into the f32 parameters and point the same way.
+        let eps_f = f.draw_noise(256, &mut stream(7, "update"));
+        let eps_h = h.draw_noise(256, &mut stream(7, "update"));
+        let alpha = Tensor::from_slice(&[0.2f32]);
+        for (name, lf, lh, store_f, store_h) in [
+            (
+                "critic",
+                f.critic_loss(&bf, &f.td_target(&bf, &eps_f, &alpha)),
+                h.critic_loss(&bh, &h.td_target(&bh, &eps_h, &alpha)),
+                &f.critic.params,
+                &h.critic.params,
+            ),
+            (
+                "actor",
+                {
+                    let (a, lp, r) = f.sample_actions(&bf.obs, &eps_f.pi, eps_f.route_pi.as_ref());
+                    f.actor_loss(&bf.obs, &a, &lp, &alpha, r.as_ref()).0
+                },
+                {
+                    let (a, lp, r) = h.sample_actions(&bh.obs, &eps_h.pi, eps_h.route_pi.as_ref());
+                    h.actor_loss(&bh.obs, &a, &lp, &alpha, r.as_ref()).0
+                },
+                f.actor.params(),
+                h.actor.params(),
+            ),
+        ] {
+            assert_eq!(lh.kind(), Kind::Float, "{algo} {name}: the loss is computed in f32");
+            let (vf, vh) = (lf.double_value(&[]), lh.double_value(&[]));
+            assert!((vf - vh).abs() <= 0.02 * vf.abs().max(1e-3), "{algo} {name} loss: f32 {vf}, bf16 {vh}");
+            let (gf, gh) = (common::gradient(store_f, &lf), common::gradient(store_h, &lh));
+            let c = cosine(&gf, &gh);
+            assert!(c > 0.99 && gf != gh, "{algo} {name}: gradient cosine {c} between f32 and bf16");
+        }
+    }
+}
+
+#[test]
+fn bf16_updates_keep_f32_parameters_and_reruns_are_bit_identical() {
+    if !bf16_here() {
+        return;
+    }
+    for algo in ["sac", "sac-moe"] {
+        let run = || {
+            let mut sac = agent(algo, Precision::Bf16, 17, 6);
+            let b = batch(&sac, 64);
+            let mut noise = stream(8, "update");
+            for _ in 0..5 {
+                sac.update(&b, &mut noise);
+            }
+            sac
+        };
+        let (a, b) = (run(), run());
+        assert_eq!(a.actor.params().flat().kind(), Kind::Float, "master weights stay f32");
+        assert_eq!(a.critic_opt.exp_avg.kind(), Kind::Float, "Adam's moments stay f32");
+        assert_eq!(a.actor.params().to_vec(), b.actor.params().to_vec(), "{algo}: actor");
+        assert_eq!(a.critic.params.to_vec(), b.critic.params.to_vec(), "{algo}: critics");
+        assert_eq!(a.critic_target.to_vec(), b.critic_target.to_vec(), "{algo}: targets");
+        assert_ne!(a.actor.params().to_vec(), agent(algo, Precision::Bf16, 17, 6).actor.params().to_vec());
+        // A bf16 agent saved and loaded acts as before (the checkpoint holds the f32 values).
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("x.ckpt");
+        let mut raw = RawConfig::default().with_overrides(&[format!("algo={algo:?}")]).unwrap();
+        raw.sac.precision = Precision::Bf16;
+        Checkpoint::from_agent(&a, raw.to_toml(), serde_json::json!({})).save(&path).unwrap();
+        let mut back = agent(algo, Precision::Bf16, 17, 6);
+        Checkpoint::load(&path).unwrap().restore_agent(&mut back, &path).unwrap();
+        let obs: Vec<f32> = (0..17).map(|i| i as f32 * 0.1 - 0.8).collect();
+        assert_eq!(a.act(&obs, None), back.act(&obs, None), "{algo}: same actions after save -> load");
+    }
+}
+
+fn small(steps: usize, algo: &str) -> sacmoe_core::config::Config {
+    RawConfig::default()
+        .with_overrides(&[
+            format!("algo={algo:?}"),
+            "sac.precision=\"bf16\"".into(),
+            "moe.tokens=4".into(),
+            "moe.token_dim=8".into(),
+            "moe.expert_hidden=16".into(),
+            "moe.encoder_hidden=[32]".into(),
+            format!("train.steps={steps}"),
+            "sac.actor_hidden=[32, 32]".into(),
+            "sac.critic_hidden=[32, 32]".into(),
+            "sac.batch_size=32".into(),
+            "train.log_every=100".into(),
+            "train.eval_every=200".into(),
+            "train.eval_episodes=1".into(),
+        ])
+        .unwrap()
+        .validate()
+        .unwrap()
+}
+
+fn opts(out: &std::path::Path, seed: u64) -> RunOptions {
+    RunOptions { out: out.to_path_buf(), seed, device: Device::Cpu, threads: 1, command_line: "test".into() }
+}
+
+#[test]
+fn bf16_runs_are_deterministic_and_resumable() {
+    if !bf16_here() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let (a, b, split) = (d.path().join("a"), d.path().join("b"), d.path().join("split"));
+    train::train(small(400, "sac"), opts(&a, 2), &mut |_| {}).unwrap();
+    train::train(small(400, "sac"), opts(&b, 2), &mut |_| {}).unwrap();
+    train::train(small(250, "sac"), opts(&split, 2), &mut |_| {}).unwrap();
+    train::resume(opts(&split, 0), Some(400), &mut |_| {}).unwrap();
+    let rows = |dir: &std::path::Path| {
+        let (cols, rows) = read_csv(&dir.join("progress.csv")).unwrap();
+        let keep: Vec<usize> = (0..cols.len()).filter(|&i| !train::TIME_COLUMNS.contains(&cols[i].as_str())).collect();
+        rows.iter().map(|r| keep.iter().map(|&i| r[i]).collect::<Vec<_>>()).collect::<Vec<_>>()
+    };
+    assert_eq!(rows(&a), rows(&b));
+    assert_eq!(rows(&a), rows(&split));
+    let f32_run = d.path().join("f32");
+    let mut cfg = small(400, "sac");
+    cfg.raw.sac.precision = Precision::F32;
+    train::train(cfg, opts(&f32_run, 2), &mut |_| {}).unwrap();
+    assert_ne!(rows(&a), rows(&f32_run), "bf16 is a different computation from f32");
+}
+
+#[test]
+fn bf16_agents_learn_the_identity_task() {
+    if !bf16_here() {
+        return;
+    }
+    for algo in ["sac", "sac-moe"] {
+        let d = tempfile::tempdir().unwrap();
+        let cfg = RawConfig::default()
+            .with_overrides(&[
+                format!("algo={algo:?}"),
+                "sac.precision=\"bf16\"".into(),
+                "env.name=\"identity\"".into(),
+                "train.steps=1000".into(),
+                "train.eval_every=0".into(),
+                "sac.ent_coef_init=0.1".into(),
+            ])
+            .unwrap()
+            .validate()
+            .unwrap();
+        train::train(cfg, opts(&d.path().join("id"), 0), &mut |_| {}).unwrap();
+        let (cfg, sac, _) = load_agent(&d.path().join("id"), Device::Cpu).unwrap();
+        let mut env = make_env(&cfg).unwrap();
+        let mut policy = |o: &[f32]| sac.act(o, None);
+        let r = evaluate(&mut *env, &mut policy, 200, eval_seed_base(0), &ResetOptions::default()).unwrap().mean_return;
+        assert!(r > 0.95, "{algo} in bf16: identity not solved, mean return {r}");
+    }
+}
