@@ -41,7 +41,7 @@ pub struct BenchArgs {
     /// rounds) for SAC and SAC-MoE at both sizes, one thread.
     #[arg(long, conflicts_with = "peers")]
     breakdown: bool,
-    /// The number formats of the products to measure (f32, bf16).
+    /// The number formats of our products to measure (f32, bf16); bf16 keys and lines say so.
     #[arg(long, value_delimiter = ',', default_value = "f32", value_parser = parse_precision)]
     precision: Vec<Precision>,
     /// Thread counts to measure.
@@ -230,7 +230,7 @@ fn breakdown(args: &BenchArgs) -> Result<ExitCode> {
 }
 
 /// Training steps/s on Pendulum, after learning_starts and a warm-up, through the real loop.
-fn our_train(threads: usize, n: usize) -> Result<f64> {
+fn our_train(threads: usize, n: usize, precision: Precision) -> Result<f64> {
     let dir = tempfile_dir()?;
     let run = |steps: usize, out: PathBuf| -> Result<f64> {
         let raw = RawConfig::default().with_overrides(&[
@@ -239,6 +239,7 @@ fn our_train(threads: usize, n: usize) -> Result<f64> {
             "train.eval_every=0".into(),
             "train.eval_episodes=1".into(),
             "train.save_replay=false".into(),
+            format!("sac.precision={:?}", precision.name()),
         ])?;
         let opts = RunOptions { out, seed: 0, device: tch::Device::Cpu, threads, command_line: "bench".into() };
         let t = Instant::now();
@@ -321,6 +322,9 @@ fn peer_updates(which: Peer, py: &PathBuf, obs: usize, act: usize, threads: usiz
 }
 
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
+    for &precision in &args.precision {
+        sacmoe_agent::device::check_precision(precision, tch::Device::Cpu)?;
+    }
     if args.breakdown {
         return breakdown(&args);
     }
@@ -346,75 +350,92 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             // Each round measures SAC, SAC-MoE with both expert dispatches and the peers back to
             // back, so the MoE / SAC time ratio is taken within a round (this VM's speed drifts
             // between rounds) and its median over rounds reported.
-            let (mut ours, mut gf, mut theirs, mut sbx) = (vec![], vec![], vec![], vec![]);
-            let (mut dense, mut gathered, mut sb3_moe) = (vec![], vec![], vec![]);
-            let (mut dense_ratio, mut gathered_ratio) = (vec![], vec![]);
+            // ours[i]: SAC in args.precision[i]; moe[i]: SAC-MoE (gathered) in it; dense: f32.
+            let np = args.precision.len();
+            let (mut ours, mut gf, mut moe, mut moe_ratio) = (vec![vec![]; np], vec![vec![]; np], vec![vec![]; np], vec![vec![]; np]);
+            let (mut dense, mut dense_ratio, mut theirs, mut sbx, mut sb3_moe) = (vec![], vec![], vec![], vec![], vec![]);
             for _ in 0..args.rounds {
-                let (u, g) = our_updates(obs, act, threads, args.updates, None, Precision::F32);
-                let d = our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense), Precision::F32).0;
-                let m = our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered), Precision::F32).0;
-                ours.push(u);
-                gf.push(g);
-                dense.push(d);
-                gathered.push(m);
-                dense_ratio.push(u / d);
-                gathered_ratio.push(u / m);
+                for (i, &precision) in args.precision.iter().enumerate() {
+                    let (u, g) = our_updates(obs, act, threads, args.updates, None, precision);
+                    let m = our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered), precision).0;
+                    ours[i].push(u);
+                    gf[i].push(g);
+                    moe[i].push(m);
+                    moe_ratio[i].push(u / m);
+                    if precision == Precision::F32 {
+                        let d = our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense), precision).0;
+                        dense.push(d);
+                        dense_ratio.push(u / d);
+                    }
+                }
                 if let Some(py) = &py {
                     theirs.push(peer_updates(Peer::Sb3, py, obs, act, threads, args.updates, false)?);
                     sb3_moe.push(peer_updates(Peer::Sb3, py, obs, act, threads, args.updates, true)?);
                     sbx.push(peer_updates(Peer::Sbx, py, obs, act, threads, args.updates, false)?);
                 }
             }
-            let (u, g) = (median(ours), median(gf));
             let key = format!("obs{obs}_act{act}_{threads}t");
-            report.insert(format!("sac_updates_per_s_{key}"), json!(u));
-            report.insert(format!("update_gflops_{key}"), json!(g));
-            report.insert(format!("update_peak_fraction_{key}"), json!(g / peak));
-            headline("sac_updates_per_s", u, &mut report);
-            headline("update_gflops", g, &mut report);
-            let mut line = format!(
-                "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s): {u:.1} ({g:.1} GFLOP/s, {:.0}% of peak)",
-                100.0 * g / peak
-            );
-            if !theirs.is_empty() {
-                let t = median(theirs);
-                report.insert(format!("sb3_updates_per_s_{key}"), json!(t));
-                headline("sb3_updates_per_s", t, &mut report);
-                line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
+            let (sb3, sbx, sb3_moe) = (median(theirs), median(sbx), median(sb3_moe));
+            let peers_line = |u: f64| {
+                let mut s = String::new();
+                if py.is_some() {
+                    s.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x; SBX {sbx:.1}, ratio {:.2}x", u / sb3, u / sbx));
+                }
+                s
+            };
+            for (i, &precision) in args.precision.iter().enumerate() {
+                // f32 keeps the keys of earlier reports; bf16 adds a suffix.
+                let sfx = if precision == Precision::F32 { String::new() } else { format!("_{}", precision.name()) };
+                let (u, g) = (median(ours[i].clone()), median(gf[i].clone()));
+                report.insert(format!("sac_updates_per_s_{key}{sfx}"), json!(u));
+                report.insert(format!("update_gflops_{key}{sfx}"), json!(g));
+                report.insert(format!("update_peak_fraction_{key}{sfx}"), json!(g / peak));
+                headline(&format!("sac_updates_per_s{sfx}"), u, &mut report);
+                headline(&format!("update_gflops{sfx}"), g, &mut report);
+                lines.push(format!(
+                    "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s), {}: {u:.1} ({g:.1} GFLOP/s, {:.0}% of the f32 peak){}",
+                    precision.name(),
+                    100.0 * g / peak,
+                    peers_line(u)
+                ));
+                let (m, r) = (median(moe[i].clone()), median(moe_ratio[i].clone()));
+                report.insert(format!("sac_moe_gathered_updates_per_s_{key}{sfx}"), json!(m));
+                report.insert(format!("sac_moe_gathered_time_ratio_{key}{sfx}"), json!(r));
+                headline(&format!("sac_moe_updates_per_s{sfx}"), m, &mut report);
+                let vs_sb3 = if py.is_some() {
+                    format!("; SB3 with the same MoE actor in PyTorch {sb3_moe:.1}, ratio {:.2}x", m / sb3_moe)
+                } else {
+                    String::new()
+                };
+                lines.push(format!(
+                    "SAC-MoE updates/s (gathered experts), obs {obs} act {act}, {threads} thread(s), {}: {m:.1} ({r:.2}x the SAC update's time, median over rounds){vs_sb3}",
+                    precision.name()
+                ));
             }
-            if !sbx.is_empty() {
-                let t = median(sbx);
+            if !dense.is_empty() {
+                let (d, r) = (median(dense), median(dense_ratio));
+                report.insert(format!("sac_moe_dense_updates_per_s_{key}"), json!(d));
+                report.insert(format!("sac_moe_dense_time_ratio_{key}"), json!(r));
+                lines.push(format!(
+                    "SAC-MoE updates/s (dense experts), obs {obs} act {act}, {threads} thread(s), f32: {d:.1} ({r:.2}x the SAC update's time)"
+                ));
+            }
+            if py.is_some() {
+                report.insert(format!("sb3_updates_per_s_{key}"), json!(sb3));
+                headline("sb3_updates_per_s", sb3, &mut report);
                 // The headline keys: the first thread count measured (1 by default).
-                headline(&format!("sbx_updates_per_s_obs{obs}"), t, &mut report);
-                report.insert(format!("sbx_updates_per_s_{key}"), json!(t));
-                line.push_str(&format!("; SBX {t:.1}; ratio {:.2}x", u / t));
-            }
-            lines.push(line);
-            // SAC-MoE with both expert dispatches, and SB3 with the same actor in PyTorch.
-            for (name, ups, ratio) in
-                [("dense", median(dense), median(dense_ratio)), ("gathered", median(gathered), median(gathered_ratio))]
-            {
-                report.insert(format!("sac_moe_{name}_updates_per_s_{key}"), json!(ups));
-                report.insert(format!("sac_moe_{name}_time_ratio_{key}"), json!(ratio));
-                lines.push(format!(
-                    "SAC-MoE updates/s ({name} experts), obs {obs} act {act}, {threads} thread(s): {ups:.1} ({ratio:.2}x the SAC update's time, median over rounds)"
-                ));
-            }
-            let default = report[&format!("sac_moe_gathered_updates_per_s_{key}")].as_f64().unwrap_or(f64::NAN);
-            headline("sac_moe_updates_per_s", default, &mut report);
-            if !sb3_moe.is_empty() {
-                let t = median(sb3_moe);
-                report.insert(format!("sb3_moe_updates_per_s_{key}"), json!(t));
-                headline("sb3_moe_updates_per_s", t, &mut report);
-                lines.push(format!(
-                    "SB3 SAC with the same MoE actor in PyTorch: {t:.1} updates/s; ratio {:.2}x",
-                    default / t
-                ));
+                headline(&format!("sbx_updates_per_s_obs{obs}"), sbx, &mut report);
+                report.insert(format!("sbx_updates_per_s_{key}"), json!(sbx));
+                report.insert(format!("sb3_moe_updates_per_s_{key}"), json!(sb3_moe));
+                headline("sb3_moe_updates_per_s", sb3_moe, &mut report);
             }
         }
-        let (mut ours, mut theirs, mut sbx) = (vec![], vec![], vec![]);
+        let np = args.precision.len();
+        let (mut ours, mut theirs, mut sbx) = (vec![vec![]; np], vec![], vec![]);
         for _ in 0..args.rounds {
-            ours.push(our_train(threads, args.train_steps)?);
+            for (i, &precision) in args.precision.iter().enumerate() {
+                ours[i].push(our_train(threads, args.train_steps, precision)?);
+            }
             if let Some(py) = &py {
                 let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()]
                     .map(String::from);
@@ -422,23 +443,27 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
             }
         }
-        let u = median(ours);
-        report.insert(format!("sac_train_steps_per_s_{threads}t"), json!(u));
-        headline("sac_train_steps_per_s", u, &mut report);
-        let mut line = format!("SAC training steps/s on Pendulum (env step + update), {threads} thread(s): {u:.1}");
-        if !theirs.is_empty() {
-            let t = median(theirs);
-            report.insert(format!("sb3_train_steps_per_s_{threads}t"), json!(t));
-            headline("sb3_train_steps_per_s", t, &mut report);
-            line.push_str(&format!("; SB3 {t:.1}; ratio {:.2}x", u / t));
+        let (sb3, sbx) = (median(theirs), median(sbx));
+        if py.is_some() {
+            report.insert(format!("sb3_train_steps_per_s_{threads}t"), json!(sb3));
+            headline("sb3_train_steps_per_s", sb3, &mut report);
+            report.insert(format!("sbx_train_steps_per_s_{threads}t"), json!(sbx));
+            headline("sbx_train_steps_per_s", sbx, &mut report);
         }
-        if !sbx.is_empty() {
-            let t = median(sbx);
-            report.insert(format!("sbx_train_steps_per_s_{threads}t"), json!(t));
-            headline("sbx_train_steps_per_s", t, &mut report);
-            line.push_str(&format!("; SBX {t:.1}; ratio {:.2}x", u / t));
+        for (i, &precision) in args.precision.iter().enumerate() {
+            let sfx = if precision == Precision::F32 { String::new() } else { format!("_{}", precision.name()) };
+            let u = median(ours[i].clone());
+            report.insert(format!("sac_train_steps_per_s_{threads}t{sfx}"), json!(u));
+            headline(&format!("sac_train_steps_per_s{sfx}"), u, &mut report);
+            let mut line = format!(
+                "SAC training steps/s on Pendulum (env step + update), {threads} thread(s), {}: {u:.1}",
+                precision.name()
+            );
+            if py.is_some() {
+                line.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x; SBX {sbx:.1}, ratio {:.2}x", u / sb3, u / sbx));
+            }
+            lines.push(line);
         }
-        lines.push(line);
     }
     if let Some(m) = peak_rss_mib() {
         report.insert("peak_rss_mib".into(), json!(m));
