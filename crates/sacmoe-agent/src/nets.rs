@@ -29,7 +29,7 @@ impl Mlp {
         let kind = p.compute();
         let mut h = x.to_kind(kind);
         for (i, &(w, b)) in self.layers.iter().enumerate() {
-            h = h.linear(&p.get(w).to_kind(kind), Some(p.get(b).to_kind(kind)));
+            h = h.linear(p.get_compute(w), Some(p.get_compute(b)));
             if i < last {
                 h = h.relu();
             }
@@ -124,12 +124,12 @@ impl TwinCritic {
         let x = Tensor::cat(&[obs, action], 1).to_kind(kind);
         let bsz = x.size()[0];
         let h1 = self.hidden[0] as i64;
-        let cast = |id: ParamId| p.get(id).to_kind(kind);
+        let w = |id: ParamId| p.get_compute(id);
         // [B, 2 h1] -> [2, B, h1]
-        let mut h = x.linear(&cast(self.first.0), Some(cast(self.first.1))).relu().view([bsz, 2, h1]).transpose(0, 1);
+        let mut h = x.linear(w(self.first.0), Some(w(self.first.1))).relu().view([bsz, 2, h1]).transpose(0, 1);
         let last = self.rest.len() - 1;
-        for (i, &(w, b)) in self.rest.iter().enumerate() {
-            h = cast(b).baddbmm(&h, &cast(w).transpose(1, 2), 1.0, 1.0);
+        for (i, &(wi, bi)) in self.rest.iter().enumerate() {
+            h = w(bi).baddbmm(&h, &w(wi).transpose(1, 2), 1.0, 1.0);
             if i < last {
                 h = h.relu();
             }

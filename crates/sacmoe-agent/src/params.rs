@@ -18,6 +18,10 @@ pub struct ParamStore {
     /// The number format the networks' matrix products use with these parameters (the
     /// parameters' own, or bfloat16 for `sac.precision = "bf16"`).
     compute: Kind,
+    /// With a compute kind other than the parameters' own: a copy of `flat` in that kind and
+    /// its views (leaves that require grad), which the products read. Refreshed after every
+    /// change of `flat` (one cast for the whole network instead of one per weight per pass).
+    shadow: Option<(Tensor, Vec<Tensor>)>,
 }
 
 /// Collects parameter shapes and initial values, then lays them out in one tensor.
@@ -117,8 +121,25 @@ impl ParamBuilder {
             views.push(v);
             offset += n;
         }
-        ParamStore { flat, names: self.names, views, compute: kind }
+        ParamStore { flat, names: self.names, views, compute: kind, shadow: None }
     }
+}
+
+/// Views of `flat` shaped like `like`, each a leaf that requires grad when `grad`.
+fn views_of(flat: &Tensor, like: &[Tensor], grad: bool) -> Vec<Tensor> {
+    let mut offset = 0i64;
+    like.iter()
+        .map(|v| {
+            let n = v.numel() as i64;
+            let w = flat.narrow(0, offset, n).view(v.size().as_slice());
+            offset += n;
+            if grad {
+                w.set_requires_grad(true)
+            } else {
+                w
+            }
+        })
+        .collect()
 }
 
 impl ParamStore {
@@ -126,19 +147,56 @@ impl ParamStore {
         &self.views[id.0]
     }
 
+    /// The parameter as the matrix products read it: in the compute kind (see
+    /// [`ParamStore::set_compute`]).
+    pub fn get_compute(&self, id: ParamId) -> &Tensor {
+        match &self.shadow {
+            Some((_, views)) => &views[id.0],
+            None => &self.views[id.0],
+        }
+    }
+
     /// The number format of the matrix products (see [`ParamStore::set_compute`]).
     pub fn compute(&self) -> Kind {
         self.compute
     }
 
-    /// Makes the MLP products over these parameters run in `kind` (BFloat16): inputs and
-    /// weights are cast for each product, which accumulates in f32, and the network's output
-    /// is cast back to the parameters' kind. Gradients reach the f32 parameters through the
-    /// casts. A no-op for Double parameters (gradient checks).
+    /// Makes the MLP products over these parameters run in `kind` (BFloat16): they read a copy
+    /// of the parameters in `kind` ([`ParamStore::get_compute`]) and cast their input to it; the
+    /// products accumulate in f32 and the network's output is cast back to the parameters'
+    /// kind. Gradients are taken for both sets of views ([`ParamStore::grad_inputs`]) and
+    /// summed into the parameters' kind ([`ParamStore::flatten_grads`]). A no-op for Double
+    /// parameters (gradient checks).
     pub fn set_compute(&mut self, kind: Kind) {
-        if self.flat.kind() == Kind::Float {
+        if self.flat.kind() == Kind::Float && kind != Kind::Float {
             self.compute = kind;
+            let copy = tch::no_grad(|| self.flat.to_kind(kind));
+            let views = views_of(&copy, &self.views, true);
+            self.shadow = Some((copy, views));
         }
+    }
+
+    /// Copies the parameters into their compute-kind copy; to be called after every change of
+    /// the values (optimiser steps, Polyak, loading).
+    pub fn refresh(&self) {
+        if let Some((copy, _)) = &self.shadow {
+            tch::no_grad(|| copy.shallow_clone().copy_(&self.flat));
+        }
+    }
+
+    /// The compute-kind copy of the flat vector, if there is one (for tests).
+    pub fn compute_flat(&self) -> Option<&Tensor> {
+        self.shadow.as_ref().map(|(c, _)| c)
+    }
+
+    /// The tensors to take gradients for: the parameters' views, then (with a compute copy)
+    /// the copy's views. [`ParamStore::flatten_grads`] sums the two.
+    pub fn grad_inputs(&self) -> Vec<Tensor> {
+        let mut v: Vec<Tensor> = self.views.iter().map(|t| t.shallow_clone()).collect();
+        if let Some((_, views)) = &self.shadow {
+            v.extend(views.iter().map(|t| t.shallow_clone()));
+        }
+        v
     }
 
     /// The parameter called `name` (e.g. `router.weight`), if there is one.
@@ -153,6 +211,7 @@ impl ParamStore {
             return Err(format!("{name}: shape {:?}, given {:?}", v.size(), values.size()));
         }
         tch::no_grad(|| v.shallow_clone().copy_(&values.to_kind(v.kind()).to_device(v.device())));
+        self.refresh();
         Ok(())
     }
 
@@ -173,13 +232,26 @@ impl ParamStore {
         self.flat.numel()
     }
 
-    /// Concatenates per-parameter gradients into one flat gradient (a parameter the loss does
-    /// not reach has an undefined gradient: zeros).
+    /// Concatenates per-parameter gradients (for [`ParamStore::params`], or for
+    /// [`ParamStore::grad_inputs`]: then each parameter's two are summed) into one flat
+    /// gradient in the parameters' kind; a parameter the loss does not reach has an undefined
+    /// gradient: zeros.
     pub fn flatten_grads(&self, grads: &[Tensor]) -> Tensor {
-        let parts: Vec<Tensor> = grads
-            .iter()
-            .zip(&self.views)
-            .map(|(g, v)| if g.defined() { g.reshape([-1]) } else { v.detach().zeros_like().reshape([-1]) })
+        let n = self.views.len();
+        assert!(grads.len() == n || grads.len() == 2 * n, "{} gradients for {n} parameters", grads.len());
+        let kind = self.flat.kind();
+        let parts: Vec<Tensor> = (0..n)
+            .map(|i| {
+                let own = &grads[i];
+                let copy = grads.get(n + i).filter(|g| g.defined());
+                let g = match (own.defined(), copy) {
+                    (true, None) => own.shallow_clone(),
+                    (false, Some(c)) => c.to_kind(kind),
+                    (true, Some(c)) => own + c.to_kind(kind),
+                    (false, None) => return self.views[i].detach().zeros_like().reshape([-1]),
+                };
+                g.reshape([-1])
+            })
             .collect();
         Tensor::cat(&parts, 0)
     }
@@ -199,24 +271,21 @@ impl ParamStore {
             let mut flat = self.flat.shallow_clone();
             flat.copy_(&src);
         });
+        self.refresh();
         Ok(())
     }
 
-    /// A second store with the same layout and a copy of the values (for target networks).
+    /// A second store with the same layout, a copy of the values and the same compute kind
+    /// (for target networks, which take no gradients).
     pub fn duplicate(&self) -> ParamStore {
         let flat = tch::no_grad(|| self.flat.copy());
-        let mut offset = 0i64;
-        let views = self
-            .views
-            .iter()
-            .map(|v| {
-                let n = v.numel() as i64;
-                let w = flat.narrow(0, offset, n).view(v.size().as_slice());
-                offset += n;
-                w
-            })
-            .collect();
-        ParamStore { flat, names: self.names.clone(), views, compute: self.compute }
+        let views = views_of(&flat, &self.views, false);
+        let shadow = self.shadow.as_ref().map(|(c, v)| {
+            let copy = tch::no_grad(|| c.copy());
+            let views = views_of(&copy, v, false);
+            (copy, views)
+        });
+        ParamStore { flat, names: self.names.clone(), views, compute: self.compute, shadow }
     }
 }
 

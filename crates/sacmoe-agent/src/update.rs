@@ -237,10 +237,11 @@ impl Sac {
 
         // (3) Critics.
         let critic_loss = self.critic_loss(batch, &target);
-        let grads = Tensor::run_backward(&[&critic_loss], self.critic.params.params(), false, false);
+        let grads = Tensor::run_backward(&[&critic_loss], &self.critic.params.grad_inputs(), false, false);
         let grads = self.critic.params.flatten_grads(&grads);
         lap(Phase::CriticLoss);
         self.critic_opt.step(self.critic.params.flat(), &grads);
+        self.critic.params.refresh();
         lap(Phase::CriticAdam);
 
         // (4) Actor, through the just-updated critics. Gradients are taken for the actor's
@@ -248,10 +249,11 @@ impl Sac {
         // MoE: plus lambda_load * L_load from this forward pass (not from the target's).
         let (actor_loss, load_loss) = self.actor_loss(&batch.obs, &a_pi, &log_pi, &alpha, routing.as_ref());
         let params = self.actor.params();
-        let grads = Tensor::run_backward(&[&actor_loss], params.params(), false, false);
+        let grads = Tensor::run_backward(&[&actor_loss], &params.grad_inputs(), false, false);
         let grads = params.flatten_grads(&grads);
         lap(Phase::ActorLoss);
         self.actor_opt.step(params.flat(), &grads);
+        params.refresh();
         lap(Phase::ActorAdam);
 
         // (5) Polyak: target <- (1 - tau) target + tau online (SB3's polyak_update).
@@ -275,5 +277,6 @@ impl Sac {
             let _ = t.g_mul_scalar_(1.0 - tau);
             let _ = t.g_add_(&(self.critic.params.flat() * tau));
         });
+        self.critic_target.refresh();
     }
 }

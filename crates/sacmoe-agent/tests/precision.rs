@@ -160,6 +160,15 @@ fn bf16_updates_keep_f32_parameters_and_reruns_are_bit_identical() {
         assert_eq!(a.critic.params.to_vec(), b.critic.params.to_vec(), "{algo}: critics");
         assert_eq!(a.critic_target.to_vec(), b.critic_target.to_vec(), "{algo}: targets");
         assert_ne!(a.actor.params().to_vec(), agent(algo, Precision::Bf16, 17, 6).actor.params().to_vec());
+        // The bf16 copies the products read are the current values after every kind of change.
+        let fresh = |store: &sacmoe_agent::params::ParamStore, what: &str| {
+            let copy = store.compute_flat().unwrap_or_else(|| panic!("{algo} {what}: no bf16 copy"));
+            assert_eq!(copy.kind(), Kind::BFloat16);
+            assert!(copy.equal(&store.flat().to_kind(Kind::BFloat16)), "{algo} {what}: stale bf16 copy");
+        };
+        fresh(a.actor.params(), "actor after Adam");
+        fresh(&a.critic.params, "critics after Adam");
+        fresh(&a.critic_target, "targets after Polyak");
         // A bf16 agent saved and loaded acts as before (the checkpoint holds the f32 values).
         let d = tempfile::tempdir().unwrap();
         let path = d.path().join("x.ckpt");
@@ -168,6 +177,8 @@ fn bf16_updates_keep_f32_parameters_and_reruns_are_bit_identical() {
         Checkpoint::from_agent(&a, raw.to_toml(), serde_json::json!({})).save(&path).unwrap();
         let mut back = agent(algo, Precision::Bf16, 17, 6);
         Checkpoint::load(&path).unwrap().restore_agent(&mut back, &path).unwrap();
+        fresh(back.actor.params(), "actor after loading");
+        fresh(&back.critic_target, "targets after loading");
         let obs: Vec<f32> = (0..17).map(|i| i as f32 * 0.1 - 0.8).collect();
         assert_eq!(a.act(&obs, None), back.act(&obs, None), "{algo}: same actions after save -> load");
     }

@@ -470,6 +470,9 @@ fn tsne_png(out: &std::path::Path, points: &[(f64, f64, f64, usize)], experts: u
     Ok(())
 }
 
+/// One quantity of a visit, for the trace panels.
+type VisitValue = fn(&Visit) -> f64;
+
 /// Friction and the two signals over the steps of the first `episodes` episodes (one
 /// colour per episode, so per context).
 fn traces_png(out: &std::path::Path, visits: &[Visit], signals: &Signals, episodes: usize, set: &str) -> Result<()> {
@@ -481,7 +484,7 @@ fn traces_png(out: &std::path::Path, visits: &[Visit], signals: &Signals, episod
     let shown: Vec<&Visit> = visits.iter().filter(|v| v.episode < episodes).collect();
     let steps = shown.iter().map(|v| v.step).max().unwrap_or(1).max(1) as f64;
     let panels = root.split_evenly((3, 1));
-    let quantities: [(&str, fn(&Visit) -> f64); 3] =
+    let quantities: [(&str, VisitValue); 3] =
         [(signals.axes[0], |v| v.mu), (signals.axes[1], |v| v.signals[0]), (signals.axes[2], |v| v.signals[1])];
     for (panel, (name, f)) in panels.iter().zip(quantities) {
         let (lo, hi) =

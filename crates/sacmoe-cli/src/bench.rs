@@ -352,8 +352,10 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             // between rounds) and its median over rounds reported.
             // ours[i]: SAC in args.precision[i]; moe[i]: SAC-MoE (gathered) in it; dense: f32.
             let np = args.precision.len();
-            let (mut ours, mut gf, mut moe, mut moe_ratio) = (vec![vec![]; np], vec![vec![]; np], vec![vec![]; np], vec![vec![]; np]);
-            let (mut dense, mut dense_ratio, mut theirs, mut sbx, mut sb3_moe) = (vec![], vec![], vec![], vec![], vec![]);
+            let (mut ours, mut gf, mut moe, mut moe_ratio) =
+                (vec![vec![]; np], vec![vec![]; np], vec![vec![]; np], vec![vec![]; np]);
+            let (mut dense, mut dense_ratio, mut theirs, mut sbx, mut sb3_moe) =
+                (vec![], vec![], vec![], vec![], vec![]);
             for _ in 0..args.rounds {
                 for (i, &precision) in args.precision.iter().enumerate() {
                     let (u, g) = our_updates(obs, act, threads, args.updates, None, precision);

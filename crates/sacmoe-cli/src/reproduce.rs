@@ -170,8 +170,11 @@ fn cell_config(base: &RawConfig, cell: &CellSpec, preset: &Preset) -> Result<Con
 /// which reports its progress (trainings do, evaluations need not).
 pub(crate) struct Task<'a> {
     pub name: String,
-    pub work: Box<dyn FnOnce(&mut dyn FnMut(Progress)) -> Result<()> + Send + 'a>,
+    pub work: Work<'a>,
 }
+
+/// The work of a [`Task`]: given a progress callback, runs to completion.
+pub(crate) type Work<'a> = Box<dyn FnOnce(&mut dyn FnMut(Progress)) -> Result<()> + Send + 'a>;
 
 /// The finished marker of the run in `dir`, if it is finished; an error when it was trained
 /// for another number of steps.

@@ -31,6 +31,6 @@ pub fn check_gradient(store: &ParamStore, grad: &[f32], f: &dyn Fn() -> f64, wha
 
 /// The gradient of `loss` for every parameter of `store`, flattened.
 pub fn gradient(store: &ParamStore, loss: &Tensor) -> Vec<f32> {
-    let g = Tensor::run_backward(&[loss], store.params(), false, false);
+    let g = Tensor::run_backward(&[loss], &store.grad_inputs(), false, false);
     tensor_to_vec(&store.flatten_grads(&g))
 }
