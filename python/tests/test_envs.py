@@ -177,3 +177,13 @@ def test_bad_input_raises_with_a_clear_message(tmp_path):
     vec.reset(seed=0)
     with pytest.raises(ValueError, match="actions have shape"):
         vec.step(np.zeros((3, 2), dtype=np.float32))
+
+
+def test_the_readme_example_runs_as_printed():
+    import torch
+
+    torch.set_num_threads(1)
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## From Python") :]
+    code = section[section.index("```python") + len("```python") : section.index("```", section.index("```python") + 9)]
+    exec(compile(code, "README.md (From Python)", "exec"), {})
