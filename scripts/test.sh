@@ -11,4 +11,6 @@ cargo fmt --all -- --check
 # sacmoe-py is a Python extension module: its tests are the Python ones below.
 cargo test --release --workspace --exclude sacmoe-py --features "$SACMOE_FEATURES" "$@"
 scripts/python-package.sh
+# The wheel `pip install ./python` would build (no MuJoCo), into target/wheels.
+(cd python && VIRTUAL_ENV="$SACMOE_VENV" "$SACMOE_VENV/bin/maturin" build --release --quiet -o "$root/target/wheels")
 SACMOE_BIN="$root/target/release/sacmoe" "$SACMOE_VENV/bin/python" -m pytest -q -p no:cacheprovider python/tests

@@ -12,6 +12,9 @@ walker-eval:0.1,1.0, or a layout file); `config` overrides `[env]` keys of a sac
 actions raise ValueError with the CLI's message.
 """
 
+import os
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -42,6 +45,11 @@ def _name(env_id_or_name):
             "sacmoe/Walker2d-v0 needs MuJoCo, and this sacmoe package was built without it: "
             "reinstall it with scripts/python-package.sh (it builds with MuJoCo 3.17.0)"
         )
+    if name == "walker2d" and "SACMOE_WALKER2D_XML" not in os.environ:
+        # The model is Gymnasium's Walker2d-v5 (scripts/env.sh sets the same path).
+        xml = Path(gym.__file__).parent / "envs" / "mujoco" / "assets" / "walker2d_v5.xml"
+        if xml.exists():
+            os.environ["SACMOE_WALKER2D_XML"] = str(xml)
     if name not in _sacmoe.env_names():
         raise ValueError(
             f"unknown environment {env_id_or_name!r}; known: {', '.join(sorted(ENVS))}"
