@@ -1,7 +1,8 @@
-"""The learning-quality table: per run tag and evaluation set, the mean over seeds (and the 95%
-CI over seeds, Student's t) of laps, lap time, crash rate and return, from OUT/results.jsonl
-(benches/lq_runs.sh) and OUT/sb3-*-seed_*.json (benches/sb3_racetrack.py). Writes
-Markdown to stdout and the rows as CSV to OUT/summary.csv.
+"""The learning-quality tables: per run tag and evaluation set, the mean over seeds (and the 95%
+CI over seeds, Student's t) of laps, lap time, crash rate and return (racetrack) or distance,
+forward velocity and return (Walker2d), from OUT/results.jsonl (benches/lq_runs.sh) and
+OUT/sb3-*-seed_*.json (benches/sb3_racetrack.py). Writes Markdown to stdout and the rows as CSV
+to OUT/summary.csv (racetrack) and OUT/summary-walker2d.csv.
 
   python benches/lq_summary.py ~/.cache/sacmoe/experiments/lq
 """
@@ -46,14 +47,22 @@ def fmt(m, ci, d):
     return f"{m:.{d}f}" + (f" ± {ci:.{d}f}" if ci is not None else "")
 
 
-keys = ["laps", "lap_time", "crash_rate", "return"]
-print("| run | set | seeds | laps | lap time (s) | crash rate | return |")
-print("|---|---|---|---|---|---|---|")
-with open(os.path.join(out, "summary.csv"), "w", newline="") as f:
-    w = csv.writer(f)
-    w.writerow(["run", "set", "seeds"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")])
-    for (tag, s), rs in sorted(rows.items()):
-        stats = [mean_ci([r[k] for r in rs]) for k in keys]
-        w.writerow([tag, s, len(rs)] + [x for st in stats for x in st])
-        cells = [fmt(*stats[0], 2), fmt(*stats[1], 1), fmt(*stats[2], 2), fmt(*stats[3], 0)]
-        print(f"| {tag} | {s} | {len(rs)} | " + " | ".join(cells) + " |")
+TABLES = [
+    ("summary.csv", ["laps", "lap_time", "crash_rate", "return"], ["laps", "lap time (s)", "crash rate", "return"], [2, 1, 2, 0]),
+    ("summary-walker2d.csv", ["distance", "forward_velocity", "return"], ["distance (m)", "forward velocity (m/s)", "return"], [1, 2, 0]),
+]
+for csv_name, keys, heads, digits in TABLES:
+    chosen = {k: rs for k, rs in rows.items() if keys[0] in rs[0]}
+    if not chosen:
+        continue
+    print("| run | set | seeds | " + " | ".join(heads) + " |")
+    print("|---|---|---|" + "---|" * len(keys))
+    with open(os.path.join(out, csv_name), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "set", "seeds"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")])
+        for (tag, s), rs in sorted(chosen.items()):
+            stats = [mean_ci([r.get(k) for r in rs]) for k in keys]
+            w.writerow([tag, s, len(rs)] + [x for st in stats for x in st])
+            cells = [fmt(*st, d) for st, d in zip(stats, digits)]
+            print(f"| {tag} | {s} | {len(rs)} | " + " | ".join(cells) + " |")
+    print()
