@@ -79,13 +79,17 @@ class SacmoeEnv(gym.Env):
     """One sacmoe environment (see the module's doc). Observations and actions are float32
     boxes with the Rust bounds; actions are in the action space's units."""
 
-    metadata = {"render_modes": []}
+    # The racetracks render (rgb_array: the track view `sacmoe render` draws, the car and its
+    # trail since the reset); one step is 0.2 s.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
-    def __init__(self, name, contexts=None, observation=None, config=None, render_mode=None):
-        if render_mode is not None:
-            raise ValueError("render_mode: rendering from Python is not supported yet (use `sacmoe render`)")
+    def __init__(self, name, contexts=None, observation=None, config=None, render_mode=None, render_width=700):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: the one mode is 'rgb_array'")
         self.name = _name(name)
-        self._rust = _sacmoe.RustEnv(self.name, contexts, observation, config)
+        self.render_mode = render_mode
+        width = render_width if render_mode == "rgb_array" else None
+        self._rust = _sacmoe.RustEnv(self.name, contexts, observation, config, width)
         self.observation_space, self.action_space = _boxes(self._rust)
         self.reward_terms = self._rust.reward_terms
         self.n_contexts = self._rust.n_contexts
@@ -99,6 +103,12 @@ class SacmoeEnv(gym.Env):
         if a.shape != self.action_space.shape:
             raise ValueError(f"action has shape {a.shape}, the action space {self.action_space.shape}")
         return self._rust.step(np.ascontiguousarray(a))
+
+    def render(self):
+        """With render_mode="rgb_array": the episode so far, `uint8 [height, width, 3]`."""
+        if self.render_mode is None:
+            return None
+        return self._rust.render()
 
 
 class SacmoeVecEnv(gym.vector.VectorEnv):

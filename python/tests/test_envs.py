@@ -187,3 +187,27 @@ def test_the_readme_example_runs_as_printed():
     section = text[text.index("## From Python") :]
     code = section[section.index("```python") + len("```python") : section.index("```", section.index("```python") + 9)]
     exec(compile(code, "README.md (From Python)", "exec"), {})
+
+
+def test_rgb_array_renders_the_track_the_car_and_its_trail(tmp_path):
+    env = gym.make("sacmoe/Racetrack-Track1-v0", contexts="track1-eval:LMH", render_mode="rgb_array")
+    env.reset(seed=3)
+    first = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[1] == 700 and first.shape[2] == 3
+    for _ in range(10):
+        _, _, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
+        if terminated or truncated:
+            break
+    later = env.render()
+    assert later.shape == first.shape and not np.array_equal(first, later), "the car moved"
+    # Red car and trail on the road; friction colours (blue for low) from the context.
+    red = (later[..., 0] > 200) & (later[..., 1] < 60) & (later[..., 2] < 60)
+    assert red.sum() > 20
+    check_env(env.unwrapped)
+    with pytest.raises(ValueError, match="cannot be rendered"):
+        gym.make("sacmoe/Pendulum-v0", render_mode="rgb_array")
+    with pytest.raises(ValueError, match="the one mode is 'rgb_array'"):
+        sacmoe.SacmoeEnv("racetrack-track1", render_mode="human")
+    plain = gym.make("sacmoe/Racetrack-Track1-v0")
+    plain.reset(seed=0)
+    assert plain.render() is None

@@ -6,7 +6,6 @@ mod bench;
 mod example;
 mod plot;
 mod race;
-mod render;
 mod reproduce;
 mod serve;
 
@@ -17,6 +16,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use sacmoe_render as render;
 
 use sacmoe_agent::device::{parse_device, set_threads};
 use sacmoe_agent::eval::eval_run;

@@ -14,7 +14,7 @@
 //! Errors (unknown names and keys, bad layouts, wrong action sizes, NaN actions) raise
 //! `ValueError` with the CLI's message; a Rust panic becomes pyo3's `PanicException`.
 
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString};
@@ -104,6 +104,41 @@ unsafe impl Send for SendEnv {}
 // the episode limit), which read fields and never mutate, so concurrent readers are sound.
 unsafe impl Sync for SendEnv {}
 
+/// What `render()` draws: the track, the context's segments and the car's trail and heading
+/// since the reset (read from the environment's saved state after each step).
+struct View {
+    track: sacmoe_envs::racetrack::track::Track,
+    width: u32,
+    segments: Vec<sacmoe_core::env::Segment>,
+    trail: Vec<[f64; 2]>,
+    yaw: f64,
+}
+
+impl View {
+    /// Records the car's pose (and, at a reset, the context) from the environment's state.
+    fn record(&mut self, env: &dyn Env, reset: bool) {
+        let state = env.save_state();
+        // The wrappers nest the racetrack's state under "env" keys; its own is under "st".
+        let mut v = &state;
+        while v.get("st").is_none() {
+            match v.get("env") {
+                Some(inner) => v = inner,
+                None => return,
+            }
+        }
+        let st = &v["st"];
+        if reset {
+            self.trail.clear();
+            self.segments = serde_json::from_value(st["context"]["segments"].clone()).unwrap_or_default();
+        }
+        let car = &st["car"];
+        if let (Some(x), Some(y)) = (car["x"].as_f64(), car["y"].as_f64()) {
+            self.trail.push([x, y]);
+            self.yaw = car["yaw"].as_f64().unwrap_or(0.0);
+        }
+    }
+}
+
 /// One environment and the finite context set its `reset(context=k)` draws from.
 struct Core {
     env: SendEnv,
@@ -112,6 +147,8 @@ struct Core {
     no_contexts: String,
     /// Resets so far: the stream of a `context=k` draw without a seed.
     resets: u64,
+    /// With rendering on (racetracks only).
+    view: Option<View>,
 }
 
 impl Core {
@@ -127,7 +164,7 @@ impl Core {
         } else {
             format!("options['context']: {} has no friction contexts", cfg.name)
         };
-        Ok(Self { env: SendEnv(env), contexts, no_contexts, resets: 0 })
+        Ok(Self { env: SendEnv(env), contexts, no_contexts, resets: 0, view: None })
     }
 
     fn reset(&mut self, seed: Option<u64>, context: Option<usize>) -> Result<(Vec<f32>, Info), String> {
@@ -142,11 +179,19 @@ impl Core {
             options.context = Some(set.draw(Some(k), &mut rng));
         }
         self.resets += 1;
-        self.env.0.reset(seed, &options).map_err(|e| e.to_string())
+        let out = self.env.0.reset(seed, &options).map_err(|e| e.to_string())?;
+        if let Some(view) = &mut self.view {
+            view.record(&*self.env.0, true);
+        }
+        Ok(out)
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, String> {
-        self.env.0.step(action).map_err(|e| e.to_string())
+        let s = self.env.0.step(action).map_err(|e| e.to_string())?;
+        if let Some(view) = &mut self.view {
+            view.record(&*self.env.0, false);
+        }
+        Ok(s)
     }
 }
 
@@ -184,15 +229,35 @@ struct RustEnv {
 
 #[pymethods]
 impl RustEnv {
+    /// `render_width`: record the car's trail for `render()` (racetracks only).
     #[new]
-    #[pyo3(signature = (name, contexts=None, observation=None, config=None))]
+    #[pyo3(signature = (name, contexts=None, observation=None, config=None, render_width=None))]
     fn new(
         name: &str,
         contexts: Option<&str>,
         observation: Option<&str>,
         config: Option<&Bound<'_, PyDict>>,
+        render_width: Option<u32>,
     ) -> PyResult<Self> {
-        Ok(Self { core: Core::new(&env_config(name, contexts, observation, config)?)? })
+        let mut core = Core::new(&env_config(name, contexts, observation, config)?)?;
+        if let Some(width) = render_width {
+            let id = sacmoe_envs::racetrack_id(name)
+                .ok_or_else(|| value_error(format!("{name} cannot be rendered from Python (the racetracks can)")))?;
+            if !(100..=4000).contains(&width) {
+                return Err(value_error(format!("render width {width}: use 100 to 4000 pixels")));
+            }
+            core.view = Some(View { track: id.track(), width, segments: Vec::new(), trail: Vec::new(), yaw: 0.0 });
+        }
+        Ok(Self { core })
+    }
+
+    /// The track view of the episode so far: `uint8 [height, width, 3]`.
+    fn render<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let view = self.core.view.as_ref().ok_or_else(|| value_error("render() needs render_mode=\"rgb_array\""))?;
+        let (pixels, h, w) = sacmoe_render::frame_rgb(&view.track, &view.segments, &view.trail, view.yaw, view.width)
+            .map_err(value_error)?;
+        let flat = PyArray1::from_vec(py, pixels);
+        flat.reshape([h as usize, w as usize, 3])
     }
 
     /// (obs_low, obs_high, act_low, act_high), float32 arrays.

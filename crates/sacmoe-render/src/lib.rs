@@ -266,20 +266,61 @@ pub fn episode_gif(
                 .margin(10)
                 .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
                 .map_err(err)?;
-            draw_road(&mut chart, track, segments)?;
-            let trail: Vec<(f64, f64)> = path[..=k].iter().map(|&p| flip(p)).collect();
-            chart.draw_series(LineSeries::new(trail, RED.stroke_width(2))).map_err(err)?;
-            let (c, h) = (path[k], yaw.get(k).copied().unwrap_or(0.0));
-            let (hl, hw) = (BODY[0] / 2.0, BODY[1] / 2.0);
-            let body: Vec<(f64, f64)> = [(hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw)]
-                .iter()
-                .map(|&(bx, by)| flip([c[0] + bx * h.cos() - by * h.sin(), c[1] + bx * h.sin() + by * h.cos()]))
-                .collect();
-            chart.draw_series(std::iter::once(Polygon::new(body, RED.filled()))).map_err(err)?;
+            draw_car(&mut chart, track, segments, &path[..=k], yaw.get(k).copied().unwrap_or(0.0), err)?;
             root.present().map_err(err)?;
         }
     }
     check_written(out)
+}
+
+/// The road, the car's trail `path` (its last point the car's centre) and its body at heading
+/// `yaw`, on `chart`.
+fn draw_car<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    track: &Track,
+    segments: &[Segment],
+    path: &[[f64; 2]],
+    yaw: f64,
+    err: impl Fn(DrawingAreaErrorKind<DB::ErrorType>) -> anyhow::Error + Copy,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    draw_road(chart, track, segments)?;
+    let trail: Vec<(f64, f64)> = path.iter().map(|&p| flip(p)).collect();
+    chart.draw_series(LineSeries::new(trail, RED.stroke_width(2))).map_err(err)?;
+    let Some(&c) = path.last() else { return Ok(()) };
+    let (hl, hw) = (BODY[0] / 2.0, BODY[1] / 2.0);
+    let body: Vec<(f64, f64)> = [(hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw)]
+        .iter()
+        .map(|&(bx, by)| flip([c[0] + bx * yaw.cos() - by * yaw.sin(), c[1] + bx * yaw.sin() + by * yaw.cos()]))
+        .collect();
+    chart.draw_series(std::iter::once(Polygon::new(body, RED.filled()))).map_err(err)?;
+    Ok(())
+}
+
+/// One frame of the episode view `episode_gif` draws (the road coloured by friction, the
+/// car's trail and body), `width` pixels wide, as RGB bytes: `(pixels, height, width)`, the
+/// pixels row-major, three bytes each.
+pub fn frame_rgb(
+    track: &Track,
+    segments: &[Segment],
+    path: &[[f64; 2]],
+    yaw: f64,
+    width: u32,
+) -> Result<(Vec<u8>, u32, u32)> {
+    init_fonts();
+    let (xr, yr, size) = frame(track, width);
+    let mut pixels = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
+        let err = |e| anyhow!("cannot draw the frame: {e}");
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root).margin(10).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(err)?;
+        draw_car(&mut chart, track, segments, path, yaw, err)?;
+        root.present().map_err(err)?;
+    }
+    Ok((pixels, size.1, size.0))
 }
 
 fn check_written(out: &Path) -> Result<()> {
