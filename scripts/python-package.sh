@@ -9,7 +9,7 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # shellcheck source=scripts/env.sh
 source "$root/scripts/env.sh"
 py="$SACMOE_VENV/bin/python"
-pins=(maturin==1.16.0 pytest==8.4.2 stable-baselines3==2.7.1 "gymnasium==$SACMOE_GYMNASIUM_VERSION")
+pins=(maturin==1.16.0 pytest==9.2.0 stable-baselines3==2.7.1 "gymnasium==$SACMOE_GYMNASIUM_VERSION")
 if ! "$py" -c 'import maturin, pytest, stable_baselines3' 2>/dev/null; then
     echo "sacmoe: installing ${pins[*]} into $SACMOE_VENV (one time)" >&2
     "$py" -m pip install -q --disable-pip-version-check "${pins[@]}"
