@@ -15,12 +15,10 @@ pub struct ParamStore {
     flat: Tensor,
     names: Vec<String>,
     views: Vec<Tensor>,
-    /// The number format the networks' matrix products use with these parameters (the
-    /// parameters' own, or bfloat16 for `sac.precision = "bf16"`).
-    compute: Kind,
-    /// With a compute kind other than the parameters' own: a copy of `flat` in that kind and
-    /// its views (leaves that require grad), which the products read. Refreshed after every
-    /// change of `flat` (one cast for the whole network instead of one per weight per pass).
+    /// With a compute kind other than the parameters' own (bfloat16 for `sac.precision =
+    /// "bf16"`): a copy of `flat` in that kind and its views (leaves that require grad), which
+    /// the products read. Refreshed after every change of `flat` (one cast for the whole
+    /// network instead of one per weight per pass).
     shadow: Option<(Tensor, Vec<Tensor>)>,
 }
 
@@ -121,7 +119,7 @@ impl ParamBuilder {
             views.push(v);
             offset += n;
         }
-        ParamStore { flat, names: self.names, views, compute: kind, shadow: None }
+        ParamStore { flat, names: self.names, views, shadow: None }
     }
 }
 
@@ -156,9 +154,10 @@ impl ParamStore {
         }
     }
 
-    /// The number format of the matrix products (see [`ParamStore::set_compute`]).
+    /// The number format of the matrix products: the compute copy's, else the parameters'
+    /// own (see [`ParamStore::set_compute`]).
     pub fn compute(&self) -> Kind {
-        self.compute
+        self.shadow.as_ref().map_or_else(|| self.flat.kind(), |(copy, _)| copy.kind())
     }
 
     /// Makes the MLP products over these parameters run in `kind` (BFloat16): they read a copy
@@ -169,7 +168,6 @@ impl ParamStore {
     /// parameters (gradient checks).
     pub fn set_compute(&mut self, kind: Kind) {
         if self.flat.kind() == Kind::Float && kind != Kind::Float {
-            self.compute = kind;
             let copy = tch::no_grad(|| self.flat.to_kind(kind));
             let views = views_of(&copy, &self.views, true);
             self.shadow = Some((copy, views));
@@ -275,8 +273,8 @@ impl ParamStore {
         Ok(())
     }
 
-    /// A second store with the same layout, a copy of the values and the same compute kind
-    /// (for target networks, which take no gradients).
+    /// A second store with the same layout, a copy of the values and of the compute copy (for
+    /// target networks, which take no gradients).
     pub fn duplicate(&self) -> ParamStore {
         let flat = tch::no_grad(|| self.flat.copy());
         let views = views_of(&flat, &self.views, false);
@@ -285,7 +283,7 @@ impl ParamStore {
             let views = views_of(&copy, v, false);
             (copy, views)
         });
-        ParamStore { flat, names: self.names.clone(), views, compute: self.compute, shadow }
+        ParamStore { flat, names: self.names.clone(), views, shadow }
     }
 }
 

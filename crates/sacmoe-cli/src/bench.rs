@@ -42,7 +42,7 @@ pub struct BenchArgs {
     #[arg(long, conflicts_with = "peers")]
     breakdown: bool,
     /// The number formats of our products to measure (f32, bf16); bf16 keys and lines say so.
-    #[arg(long, value_delimiter = ',', default_value = "f32", value_parser = parse_precision)]
+    #[arg(long, value_delimiter = ',', default_value = "f32", value_parser = str::parse::<Precision>)]
     precision: Vec<Precision>,
     /// Thread counts to measure.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
@@ -53,14 +53,6 @@ const SIZES: &[(usize, usize)] = &[(17, 6), (288, 2)];
 const SB3_PIN: &[&str] = &["stable-baselines3==2.7.1", "gymnasium==1.2.2"];
 // SBX depends on stable-baselines3: pinning it again keeps pip from upgrading SB3 under it.
 const SBX_PIN: &[&str] = &["sbx-rl==0.23.0", "jax[cpu]==0.6.2", "stable-baselines3==2.7.1", "gymnasium==1.2.2"];
-
-fn parse_precision(s: &str) -> Result<Precision, String> {
-    match s {
-        "f32" => Ok(Precision::F32),
-        "bf16" => Ok(Precision::Bf16),
-        _ => Err(format!("{s:?}: use f32 or bf16")),
-    }
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));

@@ -62,10 +62,10 @@ fn env_config(
     config: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<EnvConfig> {
     let mut sets = vec![format!("env.name={name:?}")];
-    let base = RawConfig::default().with_overrides(&sets).map_err(value_error)?.env;
+    let walker2d = EnvConfig { name: name.to_string(), ..EnvConfig::default() }.is_walker2d();
     let racetrack = sacmoe_envs::racetrack_id(name).is_some();
     if let Some(spec) = contexts {
-        let key = if base.is_walker2d() {
+        let key = if walker2d {
             "env.walker2d.contexts"
         } else if racetrack {
             "env.racetrack.contexts"
@@ -441,8 +441,7 @@ impl RustVecEnv {
     fn arrays<'py>(&self, py: Python<'py>, slots: Vec<Slot>) -> PyResult<VecStep<'py>> {
         let n = slots.len();
         let env = &*self.cores[0].env.0;
-        let rows: Vec<Vec<f32>> = slots.iter().map(|s| s.obs.clone()).collect();
-        let obs = PyArray2::from_vec2(py, &rows).map_err(value_error)?;
+        let obs = rows(py, slots.iter().map(|s| &s.obs))?;
         let rewards = PyArray1::from_vec(py, slots.iter().map(|s| s.reward).collect());
         let terminated = PyArray1::from_vec(py, slots.iter().map(|s| s.terminated).collect());
         let truncated = PyArray1::from_vec(py, slots.iter().map(|s| s.truncated).collect());
@@ -496,14 +495,23 @@ impl RustVecEnv {
             infos.set_item("_metrics", &ended_mask)?;
         }
         if slots.iter().any(|s| s.final_obs.is_some()) {
-            let rows: Vec<Vec<f32>> =
-                slots.iter().map(|s| s.final_obs.clone().unwrap_or_else(|| s.obs.clone())).collect();
-            infos.set_item("final_obs", PyArray2::from_vec2(py, &rows).map_err(value_error)?)?;
+            infos.set_item("final_obs", rows(py, slots.iter().map(|s| s.final_obs.as_ref().unwrap_or(&s.obs)))?)?;
             let mask: Vec<bool> = slots.iter().map(|s| s.final_obs.is_some()).collect();
             infos.set_item("_final_obs", PyArray1::from_vec(py, mask))?;
         }
         Ok((obs, rewards, terminated, truncated, infos))
     }
+}
+
+/// Equal-length rows as one `[N, len]` array, copied once.
+fn rows<'py, 'a>(
+    py: Python<'py>,
+    rows: impl ExactSizeIterator<Item = &'a Vec<f32>>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let n = rows.len();
+    let flat: Vec<f32> = rows.flat_map(|r| r.iter().copied()).collect();
+    let cols = flat.len().checked_div(n).unwrap_or(0);
+    PyArray1::from_vec(py, flat).reshape([n, cols])
 }
 
 /// The environment names this build knows (Walker2d only when built with MuJoCo).
