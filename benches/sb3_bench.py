@@ -122,15 +122,21 @@ def train(args):
     return {"train_steps_per_s": args.n / (time.perf_counter() - t)}
 
 
-def main():
+def peer_args(moe=True):
+    """The command line of the peer benches (this one and benches/sbx_bench.py)."""
     p = argparse.ArgumentParser()
     p.add_argument("mode", choices=["updates", "train"])
     p.add_argument("--obs", type=int, default=17)
     p.add_argument("--act", type=int, default=6)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--n", type=int, default=200)
-    p.add_argument("--moe", action="store_true", help="SPEC §3's MoE actor instead of SB3's MLP actor")
-    args = p.parse_args()
+    if moe:
+        p.add_argument("--moe", action="store_true", help="SPEC §3's MoE actor instead of SB3's MLP actor")
+    return p.parse_args()
+
+
+def main():
+    args = peer_args()
     th.set_num_threads(args.threads)
     out = updates(args) if args.mode == "updates" else train(args)
     print(json.dumps(out))

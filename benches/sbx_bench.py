@@ -12,19 +12,16 @@ cores. Jit compilation is excluded: `updates` times a second `train(gradient_ste
 warm-up.
 """
 
-import argparse
 import json
 import os
 import sys
 import time
 
-p = argparse.ArgumentParser()
-p.add_argument("mode", choices=["updates", "train"])
-p.add_argument("--obs", type=int, default=17)
-p.add_argument("--act", type=int, default=6)
-p.add_argument("--threads", type=int, default=1)
-p.add_argument("--n", type=int, default=200)
-args = p.parse_args()
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+# The same environment, transitions and command line as SB3's bench (it imports torch, not JAX).
+from sb3_bench import BoxEnv, fill_buffer, peer_args  # noqa: E402
+
+args = peer_args(moe=False)
 
 # Before JAX is imported: the thread count is fixed when XLA starts.
 cores = sorted(os.sched_getaffinity(0))[: args.threads]
@@ -36,9 +33,6 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import gymnasium as gym  # noqa: E402
 import jax  # noqa: E402
 from sbx import SAC  # noqa: E402
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from sb3_bench import BoxEnv, fill_buffer  # noqa: E402  (the same environment and transitions)
 
 
 def updates():

@@ -6,6 +6,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
+use common::{opts, progress};
 
 use tch::{Device, Kind, Tensor};
 
@@ -14,11 +15,10 @@ use sacmoe_agent::device::cpu_has_bf16;
 use sacmoe_agent::eval::evaluate;
 use sacmoe_agent::params::tensor_to_vec;
 use sacmoe_agent::policy::Policy;
-use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env, RunOptions};
+use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env};
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
 use sacmoe_core::config::{Precision, RawConfig};
-use sacmoe_core::logs::read_csv;
 use sacmoe_core::replay::Batch;
 use sacmoe_core::seed::stream;
 use sacmoe_core::ResetOptions;
@@ -184,30 +184,11 @@ fn bf16_updates_keep_f32_parameters_and_reruns_are_bit_identical() {
     }
 }
 
-fn small(steps: usize, algo: &str) -> sacmoe_core::config::Config {
-    RawConfig::default()
-        .with_overrides(&[
-            format!("algo={algo:?}"),
-            "sac.precision=\"bf16\"".into(),
-            "moe.tokens=4".into(),
-            "moe.token_dim=8".into(),
-            "moe.expert_hidden=16".into(),
-            "moe.encoder_hidden=[32]".into(),
-            format!("train.steps={steps}"),
-            "sac.actor_hidden=[32, 32]".into(),
-            "sac.critic_hidden=[32, 32]".into(),
-            "sac.batch_size=32".into(),
-            "train.log_every=100".into(),
-            "train.eval_every=200".into(),
-            "train.eval_episodes=1".into(),
-        ])
-        .unwrap()
-        .validate()
-        .unwrap()
-}
-
-fn opts(out: &std::path::Path, seed: u64) -> RunOptions {
-    RunOptions { out: out.to_path_buf(), seed, device: Device::Cpu, threads: 1, command_line: "test".into() }
+/// The shared small Pendulum config of SAC, with bf16 products.
+fn small_bf16(steps: usize) -> sacmoe_core::config::Config {
+    let mut cfg = common::small(steps);
+    cfg.raw.sac.precision = Precision::Bf16;
+    cfg
 }
 
 #[test]
@@ -217,22 +198,15 @@ fn bf16_runs_are_deterministic_and_resumable() {
     }
     let d = tempfile::tempdir().unwrap();
     let (a, b, split) = (d.path().join("a"), d.path().join("b"), d.path().join("split"));
-    train::train(small(400, "sac"), opts(&a, 2), &mut |_| {}).unwrap();
-    train::train(small(400, "sac"), opts(&b, 2), &mut |_| {}).unwrap();
-    train::train(small(250, "sac"), opts(&split, 2), &mut |_| {}).unwrap();
+    train::train(small_bf16(400), opts(&a, 2), &mut |_| {}).unwrap();
+    train::train(small_bf16(400), opts(&b, 2), &mut |_| {}).unwrap();
+    train::train(small_bf16(250), opts(&split, 2), &mut |_| {}).unwrap();
     train::resume(opts(&split, 0), Some(400), &mut |_| {}).unwrap();
-    let rows = |dir: &std::path::Path| {
-        let (cols, rows) = read_csv(&dir.join("progress.csv")).unwrap();
-        let keep: Vec<usize> = (0..cols.len()).filter(|&i| !train::TIME_COLUMNS.contains(&cols[i].as_str())).collect();
-        rows.iter().map(|r| keep.iter().map(|&i| r[i]).collect::<Vec<_>>()).collect::<Vec<_>>()
-    };
-    assert_eq!(rows(&a), rows(&b));
-    assert_eq!(rows(&a), rows(&split));
+    assert_eq!(progress(&a), progress(&b));
+    assert_eq!(progress(&a), progress(&split));
     let f32_run = d.path().join("f32");
-    let mut cfg = small(400, "sac");
-    cfg.raw.sac.precision = Precision::F32;
-    train::train(cfg, opts(&f32_run, 2), &mut |_| {}).unwrap();
-    assert_ne!(rows(&a), rows(&f32_run), "bf16 is a different computation from f32");
+    train::train(common::small(400), opts(&f32_run, 2), &mut |_| {}).unwrap();
+    assert_ne!(progress(&a), progress(&f32_run), "bf16 is a different computation from f32");
 }
 
 #[test]

@@ -5,9 +5,12 @@
 
 use std::path::Path;
 
+mod common;
+use common::{opts, progress, small, small_algo};
+
 use sacmoe_agent::checkpoint::Checkpoint;
 use sacmoe_agent::eval::evaluate;
-use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env, RunOptions, TIME_COLUMNS};
+use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env};
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
 use sacmoe_core::config::{Config, RawConfig, SacConfig};
@@ -15,43 +18,6 @@ use sacmoe_core::logs::read_csv;
 use sacmoe_core::replay::Batch;
 use sacmoe_core::seed::stream;
 use sacmoe_core::ResetOptions;
-
-/// A small, fast Pendulum config: narrow networks, short logging and evaluation grids.
-fn small(steps: usize) -> Config {
-    small_algo(steps, "sac")
-}
-
-fn small_algo(steps: usize, algo: &str) -> Config {
-    RawConfig::default()
-        .with_overrides(&[
-            format!("algo={algo:?}"),
-            "moe.tokens=4".into(),
-            "moe.token_dim=8".into(),
-            "moe.expert_hidden=16".into(),
-            "moe.encoder_hidden=[32]".into(),
-            format!("train.steps={steps}"),
-            "sac.actor_hidden=[32, 32]".into(),
-            "sac.critic_hidden=[32, 32]".into(),
-            "sac.batch_size=32".into(),
-            "train.log_every=100".into(),
-            "train.eval_every=200".into(),
-            "train.eval_episodes=1".into(),
-        ])
-        .unwrap()
-        .validate()
-        .unwrap()
-}
-
-fn opts(out: &Path, seed: u64) -> RunOptions {
-    RunOptions { out: out.to_path_buf(), seed, device: tch::Device::Cpu, threads: 1, command_line: "test".into() }
-}
-
-/// progress.csv without the wall-time columns.
-fn progress(dir: &Path) -> Vec<Vec<Option<f64>>> {
-    let (cols, rows) = read_csv(&dir.join("progress.csv")).unwrap();
-    let keep: Vec<usize> = (0..cols.len()).filter(|&i| !TIME_COLUMNS.contains(&cols[i].as_str())).collect();
-    rows.iter().map(|r| keep.iter().map(|&i| r[i]).collect()).collect()
-}
 
 fn monitor_rl(dir: &Path) -> Vec<(Option<f64>, Option<f64>)> {
     read_csv(&dir.join("monitor.csv")).unwrap().1.iter().map(|r| (r[0], r[1])).collect()

@@ -1,8 +1,13 @@
-//! Helpers shared by the gradient tests.
+//! Helpers shared by the agent's tests: gradient checks, small training configs, run logs.
 
 #![allow(clippy::unwrap_used, dead_code)]
 
+use std::path::Path;
+
 use sacmoe_agent::params::{tensor_to_vec, ParamStore};
+use sacmoe_agent::train::{RunOptions, TIME_COLUMNS};
+use sacmoe_core::config::{Config, RawConfig};
+use sacmoe_core::logs::read_csv;
 use tch::Tensor;
 
 /// Compares the analytic gradient `grad` with central differences of `f` over every element
@@ -33,4 +38,41 @@ pub fn check_gradient(store: &ParamStore, grad: &[f32], f: &dyn Fn() -> f64, wha
 pub fn gradient(store: &ParamStore, loss: &Tensor) -> Vec<f32> {
     let g = Tensor::run_backward(&[loss], &store.grad_inputs(), false, false);
     tensor_to_vec(&store.flatten_grads(&g))
+}
+
+/// A small, fast Pendulum config: narrow networks, short logging and evaluation grids.
+pub fn small(steps: usize) -> Config {
+    small_algo(steps, "sac")
+}
+
+pub fn small_algo(steps: usize, algo: &str) -> Config {
+    RawConfig::default()
+        .with_overrides(&[
+            format!("algo={algo:?}"),
+            "moe.tokens=4".into(),
+            "moe.token_dim=8".into(),
+            "moe.expert_hidden=16".into(),
+            "moe.encoder_hidden=[32]".into(),
+            format!("train.steps={steps}"),
+            "sac.actor_hidden=[32, 32]".into(),
+            "sac.critic_hidden=[32, 32]".into(),
+            "sac.batch_size=32".into(),
+            "train.log_every=100".into(),
+            "train.eval_every=200".into(),
+            "train.eval_episodes=1".into(),
+        ])
+        .unwrap()
+        .validate()
+        .unwrap()
+}
+
+pub fn opts(out: &Path, seed: u64) -> RunOptions {
+    RunOptions { out: out.to_path_buf(), seed, device: tch::Device::Cpu, threads: 1, command_line: "test".into() }
+}
+
+/// progress.csv without the wall-time columns.
+pub fn progress(dir: &Path) -> Vec<Vec<Option<f64>>> {
+    let (cols, rows) = read_csv(&dir.join("progress.csv")).unwrap();
+    let keep: Vec<usize> = (0..cols.len()).filter(|&i| !TIME_COLUMNS.contains(&cols[i].as_str())).collect();
+    rows.iter().map(|r| keep.iter().map(|&i| r[i]).collect()).collect()
 }
