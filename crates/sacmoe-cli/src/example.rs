@@ -25,7 +25,11 @@ use sacmoe_core::Info;
 use sacmoe_envs::bicycle::{GOAL, GOAL_RADIUS, MODE2_BAND, SIZE};
 
 use crate::render::{draw_error, init_fonts, series_legend};
-use crate::reproduce::{pick_preset, read_base, run_tasks, spec_path, training_tasks, Preset, ReproduceArgs};
+use crate::reproduce::ReproduceArgs;
+use crate::runner::{
+    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, train_steps,
+    training_tasks, Machine, Mode, Plan, Preset, Run, Todo,
+};
 
 /// The evaluation seed: every policy meets the same starts.
 const EVAL_SEED: u64 = 0;
@@ -62,7 +66,7 @@ struct Evaluated {
     paths: Vec<Vec<([f64; 2], usize)>>,
 }
 
-pub fn cmd_example(name: &str, a: &ReproduceArgs, device: tch::Device) -> Result<()> {
+pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> Result<()> {
     let path = spec_path("examples", name);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("--example {name}: cannot read {} (examples: switching)", path.display()))?;
@@ -92,24 +96,71 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, device: tch::Device) -> Result
     let mut eval_cfg = configs[0].raw.clone();
     eval_cfg.env.name = spec.eval_env.clone();
     train::make_env(&eval_cfg).with_context(|| format!("eval_env {}", spec.eval_env))?;
-    let _lock = crate::reproduce::lock_out(&a.out)?;
     let run_dir = |p: usize, seed: u64| a.out.join("runs").join(&spec.policy[p].name).join(format!("seed_{seed}"));
+    let title = format!("--example {name} --preset {} --seeds {}", a.preset, a.seeds);
+    let plan = || -> Result<Plan> {
+        let mut runs = Vec::new();
+        for seed in 0..a.seeds {
+            for (p, cfg) in configs.iter().enumerate() {
+                let dir = run_dir(p, seed);
+                let todo = if finished(&dir, preset.steps)?.is_some() { Todo::Nothing } else { Todo::Train };
+                runs.push(Run { unit: spec.policy[p].name.clone(), seed, dir, train_steps: train_steps(cfg), todo });
+            }
+        }
+        Ok(Plan {
+            title: title.clone(),
+            args: task_args("--example", &path, &a.preset, a.seeds, &a.out, &a.runner)?,
+            out: a.out.clone(),
+            runs,
+            steps_per_s: preset.steps_per_s,
+        })
+    };
+    match mode {
+        Mode::Submit => return slurm::submit(&plan()?, &a.runner),
+        Mode::Status => {
+            if !slurm::status(&plan()?) {
+                return Ok(());
+            }
+        }
+        Mode::Task { unit, seed } => {
+            let p = spec.policy.iter().position(|q| &q.name == unit).with_context(|| {
+                format!("--task {unit}/{seed}: {} has no policy {unit}", path.display())
+            })?;
+            if *seed >= a.seeds {
+                bail!("--task {unit}/{seed}: only seeds 0..{} are in this example", a.seeds);
+            }
+            sacmoe_agent::device::set_threads(on.threads);
+            let dir = run_dir(p, *seed);
+            let run = plan()?.runs.into_iter().find(|r| r.dir == dir).context("the task's run")?;
+            let (cfg, seed) = (configs[p].clone(), *seed);
+            return slurm::run_task(
+                &run,
+                Box::new(move |report| {
+                    if finished(&dir, preset.steps)?.is_none() {
+                        run_train(cfg, &dir, seed, &on, report)?;
+                    }
+                    Ok(())
+                }),
+            );
+        }
+        Mode::Local => {}
+    }
+    let _lock = lock_out(&a.out)?;
 
-    // Trainings not finished yet.
+    // Trainings not finished yet (none after --status said all are done).
     let walls = std::sync::Mutex::new(BTreeMap::new());
     let dirs = |p: usize, seed: u64| (run_dir(p, seed), format!("train {} seed {seed}", spec.policy[p].name));
-    let (tasks, _) = training_tasks(&configs, a.seeds, preset.steps, device, &walls, &dirs)?;
+    let (tasks, _) = training_tasks(&configs, a.seeds, preset.steps, on, &walls, &dirs)?;
     eprintln!(
-        "reproduce --example {name} --preset {} --seeds {}: {} policies x {} seeds, {} trainings to run, {} steps each",
-        a.preset,
-        a.seeds,
+        "reproduce {title}: {} policies x {} seeds, {} trainings to run, {} steps each",
         spec.policy.len(),
         a.seeds,
         tasks.len(),
         preset.steps
     );
-    run_tasks(tasks, a.jobs)?;
+    run_tasks(tasks, a.runner.jobs, on.threads)?;
     let walls = walls.into_inner().unwrap_or_default();
+    let device = on.device;
 
     // Every policy and pi_sw in the mixed workspace, the same starts for all.
     let mut names: Vec<String> = spec.policy.iter().map(|p| p.name.clone()).collect();

@@ -7,6 +7,7 @@ mod example;
 mod plot;
 mod race;
 mod reproduce;
+mod runner;
 mod serve;
 
 use std::io::IsTerminal;
@@ -202,13 +203,13 @@ fn main() -> ExitCode {
 fn interrupted(e: &anyhow::Error) -> Option<(i32, Option<&str>)> {
     e.chain().find_map(|c| match c.downcast_ref::<train::TrainError>() {
         Some(train::TrainError::Interrupted { signal, dir, .. }) => Some((*signal, Some(dir.as_str()))),
-        _ => c.downcast_ref::<reproduce::Interrupted>().map(|i| (i.0, None)),
+        _ => c.downcast_ref::<runner::Interrupted>().map(|i| (i.0, None)),
     })
 }
 
 /// The error and its causes joined by ": ", each cause once: a cause whose text the message
 /// already holds (an error that prints its source) is not repeated.
-fn error_message(e: &anyhow::Error) -> String {
+pub(crate) fn error_message(e: &anyhow::Error) -> String {
     let mut message = String::new();
     for cause in e.chain() {
         let text = cause.to_string();

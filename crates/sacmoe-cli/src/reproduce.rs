@@ -6,22 +6,22 @@
 //! stopped; cells with the same name are shared between tables written to the same `DIR`.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::time::Instant;
 
 use anyhow::{bail, Context as _, Result};
-use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use sacmoe_agent::device::parse_device;
 use sacmoe_agent::eval::{eval_run, EvalSummary};
-use sacmoe_agent::switching;
-use sacmoe_agent::train::{self, Progress, RunOptions, TrainError};
-use sacmoe_core::config::{Algo, Config, RawConfig};
+use sacmoe_agent::train;
+use sacmoe_core::config::{Config, RawConfig};
 use sacmoe_core::logs::write_atomic;
 use sacmoe_core::stats::MeanCi;
+
+use crate::runner::{
+    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, train_steps,
+    training_tasks, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task, Todo, Work,
+};
 
 /// The evaluation seed: every policy of every cell meets the same contexts and starts.
 const EVAL_SEED: u64 = 0;
@@ -47,11 +47,8 @@ pub struct ReproduceArgs {
     /// Output folder (runs, evaluations, tables, figures); rerun the same command to continue.
     #[arg(long)]
     pub out: PathBuf,
-    /// Trainings and evaluations run at once (each on one thread).
-    #[arg(long, default_value_t = 1)]
-    pub jobs: usize,
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    #[command(flatten)]
+    pub runner: RunnerArgs,
 }
 
 #[derive(Debug, Deserialize)]
@@ -119,39 +116,6 @@ struct CellSpec {
     set: Vec<String>,
 }
 
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub(crate) struct Preset {
-    pub steps: usize,
-    pub eval_episodes: usize,
-    #[serde(default)]
-    pub set: Vec<String>,
-}
-
-/// Written into a run folder when its training is complete.
-#[derive(Debug, Serialize, Deserialize)]
-pub(crate) struct Finished {
-    steps: usize,
-    pub wall_s: f64,
-}
-
-const FINISHED: &str = "finished.json";
-
-/// An experiment file: a path as given, or `NAME.toml` in `configs/<folder>/` of the current
-/// folder (the repository root, where `./sacmoe` runs) or else of the checkout the binary was
-/// built in.
-pub(crate) fn spec_path(folder: &str, name: &str) -> PathBuf {
-    if name.ends_with(".toml") {
-        return PathBuf::from(name);
-    }
-    let file = format!("{name}.toml");
-    let here = Path::new("configs").join(folder).join(&file);
-    if here.exists() {
-        return here;
-    }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs")).join(folder).join(file)
-}
-
 /// A cell's config: the table's base config with the cell's algo, curriculum and overrides
 /// and the preset's budget and overrides.
 fn cell_config(base: &RawConfig, cell: &CellSpec, preset: &Preset) -> Result<Config> {
@@ -166,255 +130,258 @@ fn cell_config(base: &RawConfig, cell: &CellSpec, preset: &Preset) -> Result<Con
     Ok(cfg)
 }
 
-/// A unit of work for [`run_tasks`]: its name (for the progress view and errors) and the work,
-/// which reports its progress (trainings do, evaluations need not).
-pub(crate) struct Task<'a> {
-    pub name: String,
-    pub work: Work<'a>,
-}
-
-/// The work of a [`Task`]: given a progress callback, runs to completion.
-pub(crate) type Work<'a> = Box<dyn FnOnce(&mut dyn FnMut(Progress)) -> Result<()> + Send + 'a>;
-
-/// The finished marker of the run in `dir`, if it is finished; an error when it was trained
-/// for another number of steps.
-pub(crate) fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
-    let path = dir.join(FINISHED);
-    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
-    let f: Finished = serde_json::from_str(&text).with_context(|| format!("{} is damaged", path.display()))?;
-    if f.steps != steps {
-        bail!(
-            "{} was trained for {} steps, this preset trains {steps}: use another --out for another preset",
-            dir.display(),
-            f.steps
-        );
-    }
-    Ok(Some(f))
-}
-
-/// Trains (or continues) the run in `dir` to `cfg.train.steps`, on one thread, and marks it
-/// finished; returns the wall time of this call.
-pub(crate) fn run_train(
-    cfg: Config,
-    dir: &Path,
-    seed: u64,
-    device: tch::Device,
-    report: &mut dyn FnMut(Progress),
-) -> Result<f64> {
-    let t = Instant::now();
-    let steps = cfg.train.steps;
-    let opts = RunOptions {
-        out: dir.to_path_buf(),
-        seed,
-        device,
-        threads: 1,
-        command_line: format!("sacmoe reproduce (cell {}, seed {seed})", dir.display()),
-    };
-    if cfg.algo == Algo::SacSw {
-        let mut sw = |i: usize, n: usize, p: Progress| {
-            report(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
-        };
-        if switching::sw_config(dir).is_some() {
-            switching::resume_sw(opts, Some(steps), &mut sw)?;
-        } else {
-            switching::train_sw(cfg, opts, &mut sw)?;
-        }
-    } else if train::has_checkpoint(dir) || train::restartable(dir) {
-        // A run killed before its first checkpoint restarts from step 0 (its own seed and config).
-        match train::resume(opts, Some(steps), report) {
-            Ok(_) => {}
-            Err(TrainError::Resume(m)) if m.contains("already at step") => {}
-            Err(e) => return Err(e.into()),
-        }
-    } else {
-        train::train(cfg, opts, report)?;
-    }
-    let wall = t.elapsed().as_secs_f64();
-    let marker = serde_json::to_string(&Finished { steps, wall_s: wall })?;
-    write_atomic(&dir.join(FINISHED), marker.as_bytes())?;
-    Ok(wall)
-}
-
-/// The preset `name` of an experiment file at `path`, or an error listing the file's presets.
-pub(crate) fn pick_preset(presets: &BTreeMap<String, Preset>, name: &str, path: &Path) -> Result<Preset> {
-    presets.get(name).cloned().with_context(|| {
-        format!("--preset {name}: {} has {}", path.display(), presets.keys().cloned().collect::<Vec<_>>().join(", "))
-    })
-}
-
-/// The base config an experiment file at `path` names (relative to the file).
-pub(crate) fn read_base(path: &Path, base: &str) -> Result<RawConfig> {
-    let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
-    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
-    Ok(RawConfig::from_toml(&text, &base_path.display().to_string())?)
-}
-
-/// The trainings of `configs` x seeds `0..seeds` not finished yet, as tasks for [`run_tasks`];
-/// `run(i, seed)` gives run `i`'s folder and task name. Every run's wall time (the finished
-/// ones' from their marker) goes into `walls`; also returns how many were already finished.
-pub(crate) fn training_tasks<'a>(
-    configs: &[Config],
-    seeds: u64,
-    steps: usize,
-    device: tch::Device,
-    walls: &'a Mutex<BTreeMap<(usize, u64), f64>>,
-    run: &dyn Fn(usize, u64) -> (PathBuf, String),
-) -> Result<(VecDeque<Task<'a>>, usize)> {
-    let mut tasks = VecDeque::new();
-    let mut done = 0;
-    for seed in 0..seeds {
-        for (i, cfg) in configs.iter().enumerate() {
-            let (dir, name) = run(i, seed);
-            if let Some(f) = finished(&dir, steps)? {
-                lock(walls).insert((i, seed), f.wall_s);
-                done += 1;
-                continue;
-            }
-            let cfg = cfg.clone();
-            tasks.push_back(Task {
-                name,
-                work: Box::new(move |report| {
-                    let wall = run_train(cfg, &dir, seed, device, report)?;
-                    lock(walls).insert((i, seed), wall);
-                    Ok(())
-                }),
-            });
-        }
-    }
-    Ok((tasks, done))
-}
-
 pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
-    let device = parse_device(&a.device)?;
-    if a.seeds == 0 || a.jobs == 0 {
-        bail!("--seeds and --jobs must be at least 1");
+    let (mode, machine) = a.runner.mode()?;
+    if a.seeds == 0 {
+        bail!("--seeds must be at least 1");
     }
     let Some(table) = &a.table else {
         let name = a.example.as_deref().unwrap_or("switching");
-        return crate::example::cmd_example(name, &a, device);
+        return crate::example::cmd_example(name, &a, &mode, machine);
     };
-    let name = if table.ends_with(".toml") { table.clone() } else { format!("table{table}") };
-    let path = spec_path("tables", &name);
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!("--table {table}: cannot read {} (tables: 1, 2, 3, or a .toml path)", path.display())
-    })?;
-    let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
-    let preset = pick_preset(&spec.preset, &a.preset, &path)?;
-    let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
-    let base = read_base(&path, &spec.base)?;
-    // Every cell's config, checked before anything runs.
-    let configs: Vec<Config> = spec.cell.iter().map(|c| cell_config(&base, c, &preset)).collect::<Result<_>>()?;
-    for (cfg, cell) in configs.iter().zip(&spec.cell) {
-        train::make_env(cfg).with_context(|| format!("cell {}", cell.name))?;
-        train::train_contexts(cfg).with_context(|| format!("cell {}", cell.name))?;
-    }
-    let mut eval_cfg = configs[0].raw.clone();
-    eval_cfg.env.name = spec.eval_env.clone();
-    for set in &spec.eval_sets {
-        sacmoe_envs::resolve_contexts(&eval_cfg.env, set).with_context(|| format!("eval set {set}"))?;
-    }
-    let _lock = lock_out(&a.out)?;
-    let run_dir = |cell: usize, seed: u64| a.out.join("runs").join(&spec.cell[cell].name).join(format!("seed_{seed}"));
-    let eval_file = |cell: usize, seed: u64, set: usize| {
-        a.out
-            .join("evals")
-            .join(&spec.eval_env)
-            .join(format!("{}-ep{}", spec.cell[cell].name, preset.eval_episodes))
-            .join(format!("seed_{seed}"))
-            .join(format!("{}.json", spec.eval_sets[set].replace(':', "_")))
-    };
-
-    // Phase 1: trainings not finished yet.
-    let walls: Mutex<BTreeMap<(usize, u64), f64>> = Mutex::new(BTreeMap::new());
-    let dirs = |cell: usize, seed: u64| (run_dir(cell, seed), format!("train {} seed {seed}", spec.cell[cell].name));
-    let (jobs, done) = training_tasks(&configs, a.seeds, preset.steps, device, &walls, &dirs)?;
-    eprintln!(
-        "reproduce {stem} --preset {} --seeds {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
-        a.preset,
-        a.seeds,
-        spec.cell.len(),
-        a.seeds,
-        jobs.len(),
-        done,
-        preset.steps
-    );
-    run_tasks(jobs, a.jobs)?;
-    let walls = walls.into_inner().unwrap_or_default();
-
-    // The checkpoints' CRC of every run, read once (a run's checkpoints are the same for all its
-    // evaluation sets, and nothing trains from here on).
-    let mut crcs = BTreeMap::new();
-    for seed in 0..a.seeds {
-        for cell in 0..spec.cell.len() {
-            crcs.insert((cell, seed), checkpoints_crc(&run_dir(cell, seed))?);
+    let t = Table::load(table, &a)?;
+    match mode {
+        Mode::Local => t.run_local(&a, machine),
+        Mode::Submit => slurm::submit(&t.plan(&a)?, &a.runner),
+        Mode::Status => {
+            if slurm::status(&t.plan(&a)?) {
+                t.write_results(&a)?;
+            }
+            Ok(())
         }
+        Mode::Task { unit, seed } => t.run_task(&unit, seed, machine),
     }
-    let eval_key = |cell: usize, seed: u64, set: usize| {
-        EvalKey::new(&crcs[&(cell, seed)], &spec.eval_env, &spec.eval_sets[set], preset.eval_episodes)
-    };
+}
 
-    // Phase 2: evaluations not cached yet, or whose cache does not match the run (a damaged
-    // or edited file, a retrained run).
-    let mut jobs = VecDeque::new();
-    for seed in 0..a.seeds {
-        for cell in 0..spec.cell.len() {
-            for set in 0..spec.eval_sets.len() {
-                let file = eval_file(cell, seed, set);
-                let run = run_dir(cell, seed);
-                let key = eval_key(cell, seed, set);
-                match read_cache(&file, &key) {
-                    Ok(_) => continue,
-                    Err(CacheMiss::Absent) => {}
+/// A table to reproduce: its spec, the preset, every cell's config (checked), and where its
+/// runs, evaluations and results go.
+struct Table {
+    spec: TableSpec,
+    preset: Preset,
+    path: PathBuf,
+    stem: String,
+    configs: Vec<Config>,
+    out: PathBuf,
+    seeds: u64,
+}
+
+impl Table {
+    fn load(table: &str, a: &ReproduceArgs) -> Result<Self> {
+        let name = if table.ends_with(".toml") { table.to_string() } else { format!("table{table}") };
+        let path = spec_path("tables", &name);
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!("--table {table}: cannot read {} (tables: 1, 2, 3, or a .toml path)", path.display())
+        })?;
+        let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+        let preset = pick_preset(&spec.preset, &a.preset, &path)?;
+        let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
+        let base = read_base(&path, &spec.base)?;
+        // Every cell's config, checked before anything runs.
+        let configs: Vec<Config> = spec.cell.iter().map(|c| cell_config(&base, c, &preset)).collect::<Result<_>>()?;
+        for (cfg, cell) in configs.iter().zip(&spec.cell) {
+            train::make_env(cfg).with_context(|| format!("cell {}", cell.name))?;
+            train::train_contexts(cfg).with_context(|| format!("cell {}", cell.name))?;
+        }
+        let mut eval_cfg = configs[0].raw.clone();
+        eval_cfg.env.name = spec.eval_env.clone();
+        for set in &spec.eval_sets {
+            sacmoe_envs::resolve_contexts(&eval_cfg.env, set).with_context(|| format!("eval set {set}"))?;
+        }
+        Ok(Self { spec, preset, path, stem, configs, out: a.out.clone(), seeds: a.seeds })
+    }
+
+    fn title(&self, a: &ReproduceArgs) -> String {
+        format!("{} --preset {} --seeds {}", self.stem, a.preset, a.seeds)
+    }
+
+    fn run_dir(&self, cell: usize, seed: u64) -> PathBuf {
+        self.out.join("runs").join(&self.spec.cell[cell].name).join(format!("seed_{seed}"))
+    }
+
+    fn eval_file(&self, cell: usize, seed: u64, set: usize) -> PathBuf {
+        self.out
+            .join("evals")
+            .join(&self.spec.eval_env)
+            .join(format!("{}-ep{}", self.spec.cell[cell].name, self.preset.eval_episodes))
+            .join(format!("seed_{seed}"))
+            .join(format!("{}.json", self.spec.eval_sets[set].replace(':', "_")))
+    }
+
+    /// The key of run (cell, seed)'s evaluation on `set`, from its checkpoints' CRC.
+    fn eval_key(&self, crc: &str, set: usize) -> EvalKey {
+        EvalKey::new(crc, &self.spec.eval_env, &self.spec.eval_sets[set], self.preset.eval_episodes)
+    }
+
+    /// The evaluation sets of a trained run with no usable cached result (none, or one that does
+    /// not match the run: a damaged or edited file, a retrained run), saying why when `tell`.
+    fn missing_evals(&self, cell: usize, seed: u64, crc: &str, tell: bool) -> Vec<usize> {
+        (0..self.spec.eval_sets.len())
+            .filter(|&set| {
+                let file = self.eval_file(cell, seed, set);
+                match read_cache(&file, &self.eval_key(crc, set)) {
+                    Ok(_) => false,
+                    Err(CacheMiss::Absent) => true,
                     Err(CacheMiss::Invalid(why)) => {
-                        eprintln!("reproduce: re-evaluating {}: {why}", file.display());
+                        if tell {
+                            eprintln!("reproduce: re-evaluating {}: {why}", file.display());
+                        }
+                        true
                     }
                 }
-                let spec = &spec;
-                jobs.push_back(Task {
-                    name: format!("eval {} seed {seed} on {}", spec.cell[cell].name, spec.eval_sets[set]),
-                    work: Box::new(move |_| eval_one(spec, &run, set, preset.eval_episodes, device, &file, &key)),
+            })
+            .collect()
+    }
+
+    /// What is left of run (cell, seed).
+    fn todo(&self, cell: usize, seed: u64) -> Result<Todo> {
+        let dir = self.run_dir(cell, seed);
+        if finished(&dir, self.preset.steps)?.is_none() {
+            return Ok(Todo::Train);
+        }
+        let missing = self.missing_evals(cell, seed, &checkpoints_crc(&dir)?, false).len();
+        Ok(if missing == 0 { Todo::Nothing } else { Todo::Evaluate(missing) })
+    }
+
+    fn plan(&self, a: &ReproduceArgs) -> Result<Plan> {
+        let mut runs = Vec::new();
+        for seed in 0..self.seeds {
+            for (cell, cfg) in self.configs.iter().enumerate() {
+                runs.push(Run {
+                    unit: self.spec.cell[cell].name.clone(),
+                    seed,
+                    dir: self.run_dir(cell, seed),
+                    train_steps: train_steps(cfg),
+                    todo: self.todo(cell, seed)?,
                 });
             }
         }
-    }
-    if !jobs.is_empty() {
-        eprintln!("reproduce {stem}: {} evaluations of {} episodes", jobs.len(), preset.eval_episodes);
-    }
-    run_tasks(jobs, a.jobs)?;
-
-    // Phase 3: the table.
-    let mut results: Vec<Vec<Cell>> = Vec::new();
-    for cell in 0..spec.cell.len() {
-        let mut row = Vec::new();
-        for set in 0..spec.eval_sets.len() {
-            let mut per_seed = Vec::new();
-            for seed in 0..a.seeds {
-                let file = eval_file(cell, seed, set);
-                let v = read_cache(&file, &eval_key(cell, seed, set))
-                    .map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
-                let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
-                let mut values: Vec<f64> = spec.metrics.iter().map(|metric| m(&metric.key)).collect();
-                values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
-                per_seed.push(values);
-            }
-            row.push(Cell::of(&per_seed));
-        }
-        results.push(row);
-    }
-    let cell_walls: Vec<f64> = (0..spec.cell.len())
-        .map(|c| {
-            let w: Vec<f64> = (0..a.seeds).filter_map(|s| walls.get(&(c, s)).copied()).collect();
-            w.iter().sum::<f64>() / w.len().max(1) as f64
+        Ok(Plan {
+            title: self.title(a),
+            args: task_args("--table", &self.path, &a.preset, a.seeds, &a.out, &a.runner)?,
+            out: self.out.clone(),
+            runs,
+            steps_per_s: self.preset.steps_per_s,
         })
-        .collect();
-    let md = markdown(&spec, &a, &preset, &results, &cell_walls);
-    let csv = csv_table(&spec, &a, &results, &cell_walls);
-    let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
-    write_atomic(&md_path, md.as_bytes())?;
-    write_atomic(&csv_path, csv.as_bytes())?;
-    println!("{md}");
-    eprintln!("wrote {} and {}", md_path.display(), csv_path.display());
-    Ok(())
+    }
+
+    /// One Slurm task: trains run (cell, seed) if it is not finished, then evaluates it on every
+    /// set not cached yet.
+    fn run_task(&self, unit: &str, seed: u64, on: Machine) -> Result<()> {
+        let cell = self.spec.cell.iter().position(|c| c.name == unit).with_context(|| {
+            format!("--task {unit}/{seed}: {} has no cell {unit}", self.path.display())
+        })?;
+        if seed >= self.seeds {
+            bail!("--task {unit}/{seed}: only seeds 0..{} are in this table", self.seeds);
+        }
+        sacmoe_agent::device::set_threads(on.threads);
+        let dir = self.run_dir(cell, seed);
+        let run = Run {
+            unit: unit.into(),
+            seed,
+            dir: dir.clone(),
+            train_steps: train_steps(&self.configs[cell]),
+            todo: self.todo(cell, seed)?,
+        };
+        let cfg = self.configs[cell].clone();
+        let work: Work<'_> = Box::new(move |report| {
+            if finished(&dir, self.preset.steps)?.is_none() {
+                run_train(cfg, &dir, seed, &on, report)?;
+            }
+            let crc = checkpoints_crc(&dir)?;
+            for set in self.missing_evals(cell, seed, &crc, true) {
+                let key = self.eval_key(&crc, set);
+                eval_one(&self.spec, &dir, set, self.preset.eval_episodes, on.device, &self.eval_file(cell, seed, set), &key)
+                    .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
+            }
+            Ok(())
+        });
+        slurm::run_task(&run, work)
+    }
+
+    /// Trains and evaluates what is unfinished on this machine, then writes the table.
+    fn run_local(&self, a: &ReproduceArgs, on: Machine) -> Result<()> {
+        let _lock = lock_out(&a.out)?;
+        // Phase 1: trainings not finished yet.
+        let walls: Mutex<BTreeMap<(usize, u64), f64>> = Mutex::new(BTreeMap::new());
+        let dirs =
+            |cell: usize, seed: u64| (self.run_dir(cell, seed), format!("train {} seed {seed}", self.spec.cell[cell].name));
+        let (jobs, done) = training_tasks(&self.configs, a.seeds, self.preset.steps, on, &walls, &dirs)?;
+        eprintln!(
+            "reproduce {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
+            self.title(a),
+            self.spec.cell.len(),
+            a.seeds,
+            jobs.len(),
+            done,
+            self.preset.steps
+        );
+        run_tasks(jobs, a.runner.jobs, on.threads)?;
+
+        // Phase 2: evaluations not cached yet, or whose cache does not match the run. The
+        // checkpoints' CRC of every run is read once (nothing trains from here on).
+        let mut jobs = VecDeque::new();
+        for seed in 0..a.seeds {
+            for cell in 0..self.spec.cell.len() {
+                let run = self.run_dir(cell, seed);
+                let crc = checkpoints_crc(&run)?;
+                for set in self.missing_evals(cell, seed, &crc, true) {
+                    let (file, key, run) = (self.eval_file(cell, seed, set), self.eval_key(&crc, set), run.clone());
+                    jobs.push_back(Task {
+                        name: format!("eval {} seed {seed} on {}", self.spec.cell[cell].name, self.spec.eval_sets[set]),
+                        work: Box::new(move |_| {
+                            eval_one(&self.spec, &run, set, self.preset.eval_episodes, on.device, &file, &key)
+                        }),
+                    });
+                }
+            }
+        }
+        if !jobs.is_empty() {
+            eprintln!("reproduce {}: {} evaluations of {} episodes", self.stem, jobs.len(), self.preset.eval_episodes);
+        }
+        run_tasks(jobs, a.runner.jobs, on.threads)?;
+        self.write_results(a)
+    }
+
+    /// Phase 3: the table from the cached evaluations (every one must be there) and the
+    /// trainings' wall times.
+    fn write_results(&self, a: &ReproduceArgs) -> Result<()> {
+        let mut results: Vec<Vec<Cell>> = Vec::new();
+        let mut walls = Vec::new();
+        for cell in 0..self.spec.cell.len() {
+            let mut row = Vec::new();
+            let crcs: Vec<String> =
+                (0..a.seeds).map(|seed| checkpoints_crc(&self.run_dir(cell, seed))).collect::<Result<_>>()?;
+            for set in 0..self.spec.eval_sets.len() {
+                let mut per_seed = Vec::new();
+                for seed in 0..a.seeds {
+                    let file = self.eval_file(cell, seed, set);
+                    let v = read_cache(&file, &self.eval_key(&crcs[seed as usize], set))
+                        .map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
+                    let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
+                    let mut values: Vec<f64> = self.spec.metrics.iter().map(|metric| m(&metric.key)).collect();
+                    values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
+                    per_seed.push(values);
+                }
+                row.push(Cell::of(&per_seed));
+            }
+            results.push(row);
+            let w: Vec<f64> = (0..a.seeds)
+                .map(|seed| finished(&self.run_dir(cell, seed), self.preset.steps).map(|f| f.map(|f| f.wall_s)))
+                .collect::<Result<Vec<_>>>()?
+                .into_iter()
+                .flatten()
+                .collect();
+            walls.push(w.iter().sum::<f64>() / w.len().max(1) as f64);
+        }
+        let md = markdown(&self.spec, a, &self.preset, &results, &walls);
+        let csv = csv_table(&self.spec, a, &results, &walls);
+        let (md_path, csv_path) = (a.out.join(format!("{}.md", self.stem)), a.out.join(format!("{}.csv", self.stem)));
+        write_atomic(&md_path, md.as_bytes())?;
+        write_atomic(&csv_path, csv.as_bytes())?;
+        println!("{md}");
+        eprintln!("wrote {} and {}", md_path.display(), csv_path.display());
+        Ok(())
+    }
 }
 
 /// One table entry: each of the table's metrics (and the return) over seeds.
@@ -433,88 +400,6 @@ impl Cell {
     }
 }
 
-/// Locks a mutex, also when another worker panicked holding it (the data are plain maps).
-pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// Runs `tasks` on `workers` threads (each with one libtorch thread), in order, with a bar for
-/// the whole queue and one per worker on a terminal, a line per finished task otherwise.
-/// Stops at the first failure and returns it, named by its task.
-pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize) -> Result<()> {
-    let total = tasks.len();
-    if total == 0 {
-        return Ok(());
-    }
-    let tty = std::io::stderr().is_terminal();
-    let multi = MultiProgress::new();
-    if !tty {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let overall = multi.add(ProgressBar::new(total as u64));
-    overall.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} jobs  eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    let queue = Mutex::new(tasks);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    let done = Mutex::new(0usize);
-    std::thread::scope(|scope| {
-        for _ in 0..workers.min(total) {
-            scope.spawn(|| {
-                sacmoe_agent::device::set_threads(1);
-                let bar = multi.add(ProgressBar::new(1));
-                bar.set_style(
-                    ProgressStyle::with_template("  {msg} [{bar:20}] {pos}/{len}")
-                        .unwrap_or_else(|_| ProgressStyle::default_bar())
-                        .progress_chars("=> "),
-                );
-                loop {
-                    if lock(&failure).is_some() {
-                        break;
-                    }
-                    if let Some(signal) = sacmoe_core::interrupt::requested() {
-                        lock(&failure).get_or_insert(anyhow::Error::new(Interrupted(signal)));
-                        break;
-                    }
-                    let Some(task) = lock(&queue).pop_front() else { break };
-                    bar.set_message(task.name.clone());
-                    bar.set_length(1);
-                    bar.set_position(0);
-                    let t = Instant::now();
-                    let mut report = |p: Progress| {
-                        bar.set_length(p.total as u64);
-                        bar.set_position(p.step as u64);
-                    };
-                    let res = (task.work)(&mut report);
-                    let n = {
-                        let mut d = lock(&done);
-                        *d += 1;
-                        *d
-                    };
-                    match res {
-                        Ok(()) => {
-                            overall.inc(1);
-                            if !tty {
-                                eprintln!("  [{n}/{total}] {}: {:.0} s", task.name, t.elapsed().as_secs_f64());
-                            }
-                        }
-                        Err(e) => {
-                            lock(&failure).get_or_insert(e.context(task.name));
-                        }
-                    }
-                }
-                bar.finish_and_clear();
-            });
-        }
-    });
-    overall.finish_and_clear();
-    match failure.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
-        Some(e) => Err(e),
-        None => Ok(()),
-    }
-}
 
 fn eval_one(
     spec: &TableSpec,
@@ -626,29 +511,6 @@ pub(crate) fn read_cache(file: &Path, key: &EvalKey) -> Result<serde_json::Value
         return Err(CacheMiss::Invalid("checksum mismatch (the file was edited or damaged)".into()));
     }
     Ok(summary)
-}
-
-/// A stop asked for by a signal while `reproduce` ran its queue (between tasks).
-#[derive(Debug)]
-pub(crate) struct Interrupted(pub i32);
-
-impl std::fmt::Display for Interrupted {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "interrupted by {}; finished runs and checkpoints are kept",
-            sacmoe_core::interrupt::signal_name(self.0)
-        )
-    }
-}
-
-impl std::error::Error for Interrupted {}
-
-/// Locks `out` (creating it) for this process: two `reproduce` commands on one folder would
-/// train the same runs twice and race on its caches.
-pub(crate) fn lock_out(out: &Path) -> Result<sacmoe_core::runlock::RunLock> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    Ok(sacmoe_core::runlock::RunLock::acquire(out)?)
 }
 
 /// `{H}` from `track1-eval:H`, `{L, M}` from `...:LM`, `{0.1, 1.0}` from `walker-eval:0.1,1.0`.

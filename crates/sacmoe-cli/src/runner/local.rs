@@ -1,0 +1,97 @@
+//! The local back-end: runs a queue of tasks on worker threads of this process, with progress
+//! bars on a terminal.
+
+use std::collections::VecDeque;
+use std::io::IsTerminal;
+use std::sync::Mutex;
+use std::time::Instant;
+
+use anyhow::Result;
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+
+use sacmoe_agent::train::Progress;
+
+use super::{Interrupted, Task};
+
+/// Locks a mutex, also when another worker panicked holding it (the data are plain maps).
+pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Runs `tasks` on `workers` threads (each with `threads` libtorch threads), in order, with a bar for
+/// the whole queue and one per worker on a terminal, a line per finished task otherwise.
+/// Stops at the first failure and returns it, named by its task.
+pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usize) -> Result<()> {
+    let total = tasks.len();
+    if total == 0 {
+        return Ok(());
+    }
+    let tty = std::io::stderr().is_terminal();
+    let multi = MultiProgress::new();
+    if !tty {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let overall = multi.add(ProgressBar::new(total as u64));
+    overall.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} jobs  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let queue = Mutex::new(tasks);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let done = Mutex::new(0usize);
+    std::thread::scope(|scope| {
+        for _ in 0..workers.min(total) {
+            scope.spawn(|| {
+                sacmoe_agent::device::set_threads(threads);
+                let bar = multi.add(ProgressBar::new(1));
+                bar.set_style(
+                    ProgressStyle::with_template("  {msg} [{bar:20}] {pos}/{len}")
+                        .unwrap_or_else(|_| ProgressStyle::default_bar())
+                        .progress_chars("=> "),
+                );
+                loop {
+                    if lock(&failure).is_some() {
+                        break;
+                    }
+                    if let Some(signal) = sacmoe_core::interrupt::requested() {
+                        lock(&failure).get_or_insert(anyhow::Error::new(Interrupted(signal)));
+                        break;
+                    }
+                    let Some(task) = lock(&queue).pop_front() else { break };
+                    bar.set_message(task.name.clone());
+                    bar.set_length(1);
+                    bar.set_position(0);
+                    let t = Instant::now();
+                    let mut report = |p: Progress| {
+                        bar.set_length(p.total as u64);
+                        bar.set_position(p.step as u64);
+                    };
+                    let res = (task.work)(&mut report);
+                    let n = {
+                        let mut d = lock(&done);
+                        *d += 1;
+                        *d
+                    };
+                    match res {
+                        Ok(()) => {
+                            overall.inc(1);
+                            if !tty {
+                                eprintln!("  [{n}/{total}] {}: {:.0} s", task.name, t.elapsed().as_secs_f64());
+                            }
+                        }
+                        Err(e) => {
+                            lock(&failure).get_or_insert(e.context(task.name));
+                        }
+                    }
+                }
+                bar.finish_and_clear();
+            });
+        }
+    });
+    overall.finish_and_clear();
+    match failure.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}

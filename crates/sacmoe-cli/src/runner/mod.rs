@@ -1,0 +1,358 @@
+//! The job runner that `reproduce`'s tables and examples share: an experiment is a matrix of
+//! runs (a cell or policy x a seed, each in its own folder under `OUT/runs/`), and a run's
+//! work (train or continue it, then, for a table, evaluate it) goes to one of two back-ends:
+//! local worker threads ([`local`]) or a Slurm job array ([`slurm`]). Either way a run's
+//! training is the same call ([`run_train`]), so a table is the same wherever it ran.
+
+pub(crate) mod local;
+pub(crate) mod slurm;
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use anyhow::{bail, Context as _, Result};
+use serde::{Deserialize, Serialize};
+
+use sacmoe_agent::device::parse_device;
+use sacmoe_agent::switching;
+use sacmoe_agent::train::{self, Progress, RunOptions, TrainError};
+use sacmoe_core::config::{Algo, Config, RawConfig};
+use sacmoe_core::logs::write_atomic;
+
+pub(crate) use local::{lock, run_tasks};
+
+/// Where and how the runs of `reproduce` are done.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunnerArgs {
+    /// Trainings and evaluations run at once on this machine.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// libtorch threads per training (on Slurm: --cpus-per-task); results are bit-identical for
+    /// a given count.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// cpu, cuda or cuda:N (on Slurm add --slurm-arg=--gres=gpu:1).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Hand the unfinished runs to Slurm as one job array instead of running them here: writes
+    /// OUT/slurm/N/ (jobs.tsv, array.sbatch) and submits it with sbatch; rerun to resubmit what
+    /// is unfinished or failed.
+    #[arg(long, conflicts_with = "status")]
+    pub slurm: bool,
+    /// One sbatch option for the array, as --name=value (repeatable): --slurm-arg=--partition=gpu,
+    /// --slurm-arg=--account=proj, --slurm-arg=--gres=gpu:1, --slurm-arg=--time=4:00:00.
+    #[arg(long = "slurm-arg", value_name = "OPTION", allow_hyphen_values = true, requires = "slurm")]
+    pub slurm_args: Vec<String>,
+    /// At most K array tasks run at once (--array=...%K).
+    #[arg(long, value_name = "K", requires = "slurm")]
+    pub max_parallel: Option<usize>,
+    /// Write OUT/slurm/N/ and print the sbatch command, but submit nothing.
+    #[arg(long, requires = "slurm")]
+    pub dry_run: bool,
+    /// Report every run from its folder (done / running with step and steps/s / pending /
+    /// failed with its error / not started) and write the table when everything is done.
+    #[arg(long)]
+    pub status: bool,
+    /// One Slurm array task: does the work of run UNIT/SEED (what OUT/slurm/N/array.sbatch runs).
+    #[arg(long, value_name = "UNIT/SEED", hide = true, conflicts_with_all = ["slurm", "status"])]
+    pub task: Option<String>,
+}
+
+/// What this `reproduce` command does with its matrix.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Mode {
+    /// Run what is unfinished here, then write the results.
+    Local,
+    /// Submit what is unfinished to Slurm.
+    Submit,
+    /// Report, and write the results when all is done.
+    Status,
+    /// Do one run's work (a Slurm array task).
+    Task { unit: String, seed: u64 },
+}
+
+/// The device and thread count every training of a `reproduce` command uses.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Machine {
+    pub device: tch::Device,
+    pub threads: usize,
+}
+
+impl RunnerArgs {
+    /// The mode, the machine, and the arguments checked.
+    pub(crate) fn mode(&self) -> Result<(Mode, Machine)> {
+        if self.jobs == 0 || self.threads == 0 {
+            bail!("--jobs and --threads must be at least 1");
+        }
+        if self.max_parallel == Some(0) {
+            bail!("--max-parallel must be at least 1");
+        }
+        for arg in &self.slurm_args {
+            slurm::check_arg(arg)?;
+        }
+        let machine = Machine { device: parse_device(&self.device)?, threads: self.threads };
+        let mode = if let Some(task) = &self.task {
+            let (unit, seed) = task
+                .rsplit_once('/')
+                .and_then(|(u, s)| Some((u.to_string(), s.parse().ok()?)))
+                .with_context(|| format!("--task {task}: expected UNIT/SEED, e.g. sac-moe-C/0"))?;
+            Mode::Task { unit, seed }
+        } else if self.slurm {
+            Mode::Submit
+        } else if self.status {
+            Mode::Status
+        } else {
+            Mode::Local
+        };
+        Ok((mode, machine))
+    }
+}
+
+/// What is left of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Todo {
+    /// Train (or continue) it, then evaluate it where the experiment evaluates per run.
+    Train,
+    /// Trained; this many evaluations are missing.
+    Evaluate(usize),
+    Nothing,
+}
+
+/// One run of an experiment's matrix, as the back-ends see it.
+#[derive(Debug, Clone)]
+pub(crate) struct Run {
+    /// The cell or policy it belongs to.
+    pub unit: String,
+    pub seed: u64,
+    pub dir: PathBuf,
+    /// Environment steps its training takes in all (SAC-Sw trains one SAC per mode).
+    pub train_steps: usize,
+    pub todo: Todo,
+}
+
+impl Run {
+    /// `UNIT/SEED`, as `--task` takes it.
+    pub(crate) fn id(&self) -> String {
+        format!("{}/{}", self.unit, self.seed)
+    }
+}
+
+/// An experiment's matrix, for the Slurm back-end.
+#[derive(Debug, Clone)]
+pub(crate) struct Plan {
+    /// For messages: `table1 --preset smoke --seeds 2`.
+    pub title: String,
+    /// The `reproduce` arguments that name the experiment, with absolute paths (a task's
+    /// command is `sacmoe reproduce ARGS --task UNIT/SEED`).
+    pub args: Vec<String>,
+    pub out: PathBuf,
+    pub runs: Vec<Run>,
+    /// The preset's training speed on one core, as measured (for the array's --time).
+    pub steps_per_s: Option<f64>,
+}
+
+/// The `reproduce` arguments a Slurm task repeats: the experiment (`--table FILE` or
+/// `--example FILE`, absolute), the preset, the seeds, the output folder and the machine.
+pub(crate) fn task_args(what: &str, file: &Path, preset: &str, seeds: u64, out: &Path, r: &RunnerArgs) -> Result<Vec<String>> {
+    let abs = |p: &Path| std::path::absolute(p).with_context(|| format!("{}", p.display()));
+    Ok(vec![
+        what.to_string(),
+        abs(file)?.display().to_string(),
+        "--preset".into(),
+        preset.into(),
+        "--seeds".into(),
+        seeds.to_string(),
+        "--out".into(),
+        abs(out)?.display().to_string(),
+        "--threads".into(),
+        r.threads.to_string(),
+        "--device".into(),
+        r.device.clone(),
+    ])
+}
+
+/// The environment steps a run of `cfg` trains in all: SAC-Sw trains one SAC per single-mode
+/// training context.
+pub(crate) fn train_steps(cfg: &Config) -> usize {
+    let members = if cfg.algo == Algo::SacSw {
+        train::train_contexts(cfg).ok().flatten().map_or(1, |c| c.ids.len().max(1))
+    } else {
+        1
+    };
+    cfg.train.steps * members
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct Preset {
+    pub steps: usize,
+    pub eval_episodes: usize,
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// Training steps per second of one run on one core at this preset, as measured (the Slurm
+    /// back-end sizes the array's --time from it).
+    #[serde(default)]
+    pub steps_per_s: Option<f64>,
+}
+
+/// Written into a run folder when its training is complete.
+#[derive(Debug, Serialize, Deserialize)]
+pub(crate) struct Finished {
+    pub steps: usize,
+    pub wall_s: f64,
+}
+
+const FINISHED: &str = "finished.json";
+
+/// An experiment file: a path as given, or `NAME.toml` in `configs/<folder>/` of the current
+/// folder (the repository root, where `./sacmoe` runs) or else of the checkout the binary was
+/// built in.
+pub(crate) fn spec_path(folder: &str, name: &str) -> PathBuf {
+    if name.ends_with(".toml") {
+        return PathBuf::from(name);
+    }
+    let file = format!("{name}.toml");
+    let here = Path::new("configs").join(folder).join(&file);
+    if here.exists() {
+        return here;
+    }
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs")).join(folder).join(file)
+}
+
+
+/// A unit of work for [`run_tasks`]: its name (for the progress view and errors) and the work,
+/// which reports its progress (trainings do, evaluations need not).
+pub(crate) struct Task<'a> {
+    pub name: String,
+    pub work: Work<'a>,
+}
+
+/// The work of a [`Task`]: given a progress callback, runs to completion.
+pub(crate) type Work<'a> = Box<dyn FnOnce(&mut dyn FnMut(Progress)) -> Result<()> + Send + 'a>;
+
+/// The finished marker of the run in `dir`, if it is finished; an error when it was trained
+/// for another number of steps.
+pub(crate) fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
+    let path = dir.join(FINISHED);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
+    let f: Finished = serde_json::from_str(&text).with_context(|| format!("{} is damaged", path.display()))?;
+    if f.steps != steps {
+        bail!(
+            "{} was trained for {} steps, this preset trains {steps}: use another --out for another preset",
+            dir.display(),
+            f.steps
+        );
+    }
+    Ok(Some(f))
+}
+
+/// Trains (or continues) the run in `dir` to `cfg.train.steps` and marks it finished; returns
+/// the wall time of this call.
+pub(crate) fn run_train(cfg: Config, dir: &Path, seed: u64, on: &Machine, report: &mut dyn FnMut(Progress)) -> Result<f64> {
+    let t = Instant::now();
+    let steps = cfg.train.steps;
+    let opts = RunOptions {
+        out: dir.to_path_buf(),
+        seed,
+        device: on.device,
+        threads: on.threads,
+        command_line: format!("sacmoe reproduce (cell {}, seed {seed})", dir.display()),
+    };
+    if cfg.algo == Algo::SacSw {
+        let mut sw = |i: usize, n: usize, p: Progress| {
+            report(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
+        };
+        if switching::sw_config(dir).is_some() {
+            switching::resume_sw(opts, Some(steps), &mut sw)?;
+        } else {
+            switching::train_sw(cfg, opts, &mut sw)?;
+        }
+    } else if train::has_checkpoint(dir) || train::restartable(dir) {
+        // A run killed before its first checkpoint restarts from step 0 (its own seed and config).
+        match train::resume(opts, Some(steps), report) {
+            Ok(_) => {}
+            Err(TrainError::Resume(m)) if m.contains("already at step") => {}
+            Err(e) => return Err(e.into()),
+        }
+    } else {
+        train::train(cfg, opts, report)?;
+    }
+    let wall = t.elapsed().as_secs_f64();
+    let marker = serde_json::to_string(&Finished { steps, wall_s: wall })?;
+    write_atomic(&dir.join(FINISHED), marker.as_bytes())?;
+    Ok(wall)
+}
+
+/// The preset `name` of an experiment file at `path`, or an error listing the file's presets.
+pub(crate) fn pick_preset(presets: &BTreeMap<String, Preset>, name: &str, path: &Path) -> Result<Preset> {
+    presets.get(name).cloned().with_context(|| {
+        format!("--preset {name}: {} has {}", path.display(), presets.keys().cloned().collect::<Vec<_>>().join(", "))
+    })
+}
+
+/// The base config an experiment file at `path` names (relative to the file).
+pub(crate) fn read_base(path: &Path, base: &str) -> Result<RawConfig> {
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+    let text = std::fs::read_to_string(&base_path).with_context(|| format!("reading {}", base_path.display()))?;
+    Ok(RawConfig::from_toml(&text, &base_path.display().to_string())?)
+}
+
+/// The trainings of `configs` x seeds `0..seeds` not finished yet, as tasks for [`run_tasks`];
+/// `run(i, seed)` gives run `i`'s folder and task name. Every run's wall time (the finished
+/// ones' from their marker) goes into `walls`; also returns how many were already finished.
+pub(crate) fn training_tasks<'a>(
+    configs: &[Config],
+    seeds: u64,
+    steps: usize,
+    on: Machine,
+    walls: &'a Mutex<BTreeMap<(usize, u64), f64>>,
+    run: &dyn Fn(usize, u64) -> (PathBuf, String),
+) -> Result<(VecDeque<Task<'a>>, usize)> {
+    let mut tasks = VecDeque::new();
+    let mut done = 0;
+    for seed in 0..seeds {
+        for (i, cfg) in configs.iter().enumerate() {
+            let (dir, name) = run(i, seed);
+            if let Some(f) = finished(&dir, steps)? {
+                lock(walls).insert((i, seed), f.wall_s);
+                done += 1;
+                continue;
+            }
+            let cfg = cfg.clone();
+            tasks.push_back(Task {
+                name,
+                work: Box::new(move |report| {
+                    let wall = run_train(cfg, &dir, seed, &on, report)?;
+                    lock(walls).insert((i, seed), wall);
+                    Ok(())
+                }),
+            });
+        }
+    }
+    Ok((tasks, done))
+}
+/// A stop asked for by a signal while `reproduce` ran its queue (between tasks).
+#[derive(Debug)]
+pub(crate) struct Interrupted(pub i32);
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "interrupted by {}; finished runs and checkpoints are kept",
+            sacmoe_core::interrupt::signal_name(self.0)
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// Locks `out` (creating it) for this process: two `reproduce` commands on one folder would
+/// train the same runs twice and race on its caches.
+pub(crate) fn lock_out(out: &Path) -> Result<sacmoe_core::runlock::RunLock> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    Ok(sacmoe_core::runlock::RunLock::acquire(out)?)
+}
+

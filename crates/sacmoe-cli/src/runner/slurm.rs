@@ -1,0 +1,491 @@
+//! The Slurm back-end: the unfinished runs of an experiment become one job array.
+//!
+//! `reproduce ... --slurm` writes `OUT/slurm/N/` (N counts the submissions): `jobs.tsv`, one
+//! line per task (index, unit, seed, run folder, the exact command the task runs), and
+//! `array.sbatch`, whose task `i` runs `sacmoe reproduce ... --task UNIT/SEED` for line `i`;
+//! then it submits the script with `sbatch --parsable`. Each task writes its state into its run
+//! folder (`slurm.json`: submitted / running with step and steps/s / requeued / stopped /
+//! failed with its error / done, and its exit code) and Slurm's output next to it
+//! (`slurm-JOB_TASK.out`, through the `tasks/i` links to the run folders), so `--status`
+//! reads the run folders and never needs `sacct`. Slurm's time-limit warning (USR1, asked for
+//! with `--signal=B:USR1@300`) makes the training checkpoint and the task requeue itself, so a
+//! run longer than the partition's limit finishes over several allocations; SIGTERM (`scancel`,
+//! preemption) makes it checkpoint and stop: a cancelled task is not revived, a preempted one is
+//! requeued by Slurm itself (`--requeue`).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context as _, Result};
+use serde::{Deserialize, Serialize};
+
+use sacmoe_agent::train::{Progress, TrainError};
+use sacmoe_core::interrupt::signal_name;
+use sacmoe_core::logs::write_atomic;
+use sacmoe_core::runlock::now_utc;
+
+use super::{Interrupted, Plan, Run, Todo};
+
+/// A task's state file in its run folder.
+pub(crate) const STATE_FILE: &str = "slurm.json";
+/// Seconds before the time limit at which Slurm sends the warning signal.
+const WARNING_S: u64 = 300;
+/// The sbatch options `reproduce` sets itself; a `--slurm-arg` with the same name replaces ours.
+const OURS: [&str; 8] =
+    ["--job-name", "--array", "--cpus-per-task", "--time", "--signal", "--requeue", "--open-mode", "--output"];
+
+/// What a task last wrote about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct TaskState {
+    pub state: State,
+    /// `JOB_TASK` (the array job and task ids).
+    pub job: String,
+    #[serde(default)]
+    pub host: Option<String>,
+    #[serde(default)]
+    pub step: Option<usize>,
+    #[serde(default)]
+    pub total: Option<usize>,
+    #[serde(default)]
+    pub steps_per_s: Option<f64>,
+    #[serde(default)]
+    pub exit_code: Option<i32>,
+    /// The error (failed) or the signal (requeued, stopped).
+    #[serde(default)]
+    pub message: Option<String>,
+    pub updated: String,
+    pub updated_unix: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub(crate) enum State {
+    Submitted,
+    Running,
+    Requeued,
+    Stopped,
+    Failed,
+    Done,
+}
+
+impl TaskState {
+    fn new(state: State, job: &str) -> Self {
+        let unix = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        Self {
+            state,
+            job: job.into(),
+            host: std::env::var("SLURMD_NODENAME").ok(),
+            step: None,
+            total: None,
+            steps_per_s: None,
+            exit_code: None,
+            message: None,
+            updated: now_utc(),
+            updated_unix: unix,
+        }
+    }
+
+    fn write(&self, run: &Path) -> Result<()> {
+        let path = run.join(STATE_FILE);
+        write_atomic(&path, serde_json::to_string_pretty(self)?.as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// The state in `run`, if a task or a submission wrote one (a damaged file reads as none).
+    pub(crate) fn read(run: &Path) -> Option<Self> {
+        serde_json::from_str(&std::fs::read_to_string(run.join(STATE_FILE)).ok()?).ok()
+    }
+}
+
+/// Checks a `--slurm-arg`: one sbatch option, `--name=value` or a flag.
+pub(crate) fn check_arg(arg: &str) -> Result<()> {
+    if !arg.starts_with("--") || arg.contains(char::is_whitespace) && !arg.contains('=') {
+        bail!("--slurm-arg {arg:?}: give one long sbatch option, as --name=value (e.g. --slurm-arg=--partition=gpu)");
+    }
+    Ok(())
+}
+
+fn option_name(arg: &str) -> &str {
+    arg.split_once('=').map_or(arg, |(n, _)| n)
+}
+
+/// The jobs this user has in Slurm's queue (`squeue -r`: one line per array task), by id
+/// (`JOB_TASK` or `JOB`) with their state; an error when Slurm cannot be asked.
+fn queued() -> Result<BTreeMap<String, String>> {
+    let user = std::env::var("USER").ok().or_else(|| {
+        Command::new("id").arg("-un").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    });
+    let mut cmd = Command::new("squeue");
+    cmd.args(["-h", "-r", "-o", "%i %T"]);
+    if let Some(user) = user.filter(|u| !u.is_empty()) {
+        cmd.args(["-u", &user]);
+    }
+    let out = cmd.output().context("cannot run squeue (is Slurm installed here, and on the PATH?)")?;
+    if !out.status.success() {
+        bail!("squeue failed: {}", String::from_utf8_lossy(&out.stderr).trim());
+    }
+    Ok(String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_once(' ').map(|(id, st)| (id.to_string(), st.to_string())))
+        .collect())
+}
+
+/// Whether a run's recorded state is a task Slurm still holds (pending, running, requeued).
+fn in_queue(state: &TaskState, queue: &BTreeMap<String, String>) -> bool {
+    matches!(state.state, State::Submitted | State::Running | State::Requeued) && queue.contains_key(&state.job)
+}
+
+/// The `--time` for tasks of `runs`: the longest training at the measured speed, times 1.5, plus
+/// 10 minutes for start-up, checkpoints and evaluations; none without a speed.
+fn time_limit(runs: &[&Run], steps_per_s: Option<f64>) -> Option<String> {
+    let speed = steps_per_s.filter(|s| *s > 0.0)?;
+    let steps = runs.iter().map(|r| if r.todo == Todo::Train { r.train_steps } else { 0 }).max()?;
+    let minutes = (steps as f64 / speed * 1.5 / 60.0).ceil() as u64 + 10 + WARNING_S / 60;
+    Some(format!("{}:{:02}:00", minutes / 60, minutes % 60))
+}
+
+fn quote(s: &str) -> String {
+    if !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c)) {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+/// The next submission folder `OUT/slurm/N`.
+fn next_folder(out: &Path) -> Result<(usize, PathBuf)> {
+    let root = out.join("slurm");
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let mut n = 1;
+    for e in std::fs::read_dir(&root).with_context(|| format!("reading {}", root.display()))?.flatten() {
+        if let Some(k) = e.file_name().to_str().and_then(|s| s.parse::<usize>().ok()) {
+            n = n.max(k + 1);
+        }
+    }
+    Ok((n, root.join(n.to_string())))
+}
+
+/// The options of the batch script: ours (unless a `--slurm-arg` names the same option), then
+/// the user's.
+fn sbatch_options(plan: &Plan, n: usize, folder: &Path, threads: usize, time: Option<&str>, a: &super::RunnerArgs) -> Vec<String> {
+    let stem = Path::new(&plan.args[1]).file_stem().map_or("sacmoe".into(), |s| s.to_string_lossy().into_owned());
+    let array = match a.max_parallel {
+        Some(k) => format!("0-{}%{k}", n - 1),
+        None => format!("0-{}", n - 1),
+    };
+    let mut ours = vec![
+        format!("--job-name=sacmoe-{stem}"),
+        format!("--array={array}"),
+        format!("--cpus-per-task={threads}"),
+    ];
+    if let Some(t) = time {
+        ours.push(format!("--time={t}"));
+    }
+    ours.extend([
+        format!("--signal=B:USR1@{WARNING_S}"),
+        "--requeue".into(),
+        "--open-mode=append".into(),
+        format!("--output={}/tasks/%a/slurm-%A_%a.out", folder.display()),
+    ]);
+    let user: Vec<&str> = a.slurm_args.iter().map(|s| option_name(s)).collect();
+    debug_assert!(ours.iter().all(|o| OURS.contains(&option_name(o))));
+    let mut all: Vec<String> = ours.into_iter().filter(|o| !user.contains(&option_name(o))).collect();
+    all.extend(a.slurm_args.iter().cloned());
+    all
+}
+
+/// Submits the unfinished runs of `plan` that Slurm does not already hold, as one array.
+pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
+    let _lock = super::lock_out(&plan.out)?;
+    let queue = if a.dry_run { queued().unwrap_or_default() } else { queued()? };
+    let mut held = 0;
+    let todo: Vec<&Run> = plan
+        .runs
+        .iter()
+        .filter(|r| r.todo != Todo::Nothing)
+        .filter(|r| {
+            let q = TaskState::read(&r.dir).is_some_and(|s| in_queue(&s, &queue));
+            held += usize::from(q);
+            !q
+        })
+        .collect();
+    let done = plan.runs.iter().filter(|r| r.todo == Todo::Nothing).count();
+    if todo.is_empty() {
+        eprintln!(
+            "reproduce {}: nothing to submit ({done} of {} runs done, {held} in Slurm's queue); see --status",
+            plan.title,
+            plan.runs.len()
+        );
+        return Ok(());
+    }
+    let (_, folder) = next_folder(&plan.out)?;
+    std::fs::create_dir_all(folder.join("tasks")).with_context(|| format!("creating {}", folder.display()))?;
+    let exe = std::env::current_exe().context("cannot find the sacmoe binary's path")?;
+    let command = |r: &Run| {
+        let mut words = vec![exe.display().to_string(), "reproduce".into()];
+        words.extend(plan.args.iter().cloned());
+        words.extend(["--task".into(), r.id()]);
+        words.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" ")
+    };
+    let mut tsv = String::from("index\tunit\tseed\trun\twork\tcommand\n");
+    for (i, r) in todo.iter().enumerate() {
+        let work = match r.todo {
+            Todo::Train => "train".to_string(),
+            Todo::Evaluate(n) => format!("evaluate ({n})"),
+            Todo::Nothing => unreachable!(),
+        };
+        let _ = writeln!(tsv, "{i}\t{}\t{}\t{}\t{work}\t{}", r.unit, r.seed, r.dir.display(), command(r));
+        std::fs::create_dir_all(&r.dir).with_context(|| format!("creating {}", r.dir.display()))?;
+        let link = folder.join("tasks").join(i.to_string());
+        let target = std::path::absolute(&r.dir)?;
+        std::os::unix::fs::symlink(&target, &link).with_context(|| format!("linking {}", link.display()))?;
+    }
+    let speed = plan.steps_per_s.map(|s| s * a.threads as f64);
+    let time = time_limit(&todo, speed);
+    let options = sbatch_options(plan, todo.len(), &folder, a.threads, time.as_deref(), a);
+    let cwd = std::env::current_dir().context("the current folder")?;
+    let mut script = format!(
+        "#!/bin/bash\n# sacmoe reproduce {}: {} tasks, one per line of jobs.tsv (written by sacmoe {}).\n\
+         # Submit again with `sbatch {}`; follow with `sacmoe reproduce {} --status`.\n",
+        plan.title,
+        todo.len(),
+        env!("CARGO_PKG_VERSION"),
+        folder.join("array.sbatch").display(),
+        plan.args.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" "),
+    );
+    for o in &options {
+        let _ = writeln!(script, "#SBATCH {o}");
+    }
+    let _ = writeln!(script, "#SBATCH --chdir={}", cwd.display());
+    let _ = writeln!(script, "set -euo pipefail");
+    let _ = writeln!(script, "tasks=({})", todo.iter().map(|r| quote(&r.id())).collect::<Vec<_>>().join(" "));
+    let mut words = vec![exe.display().to_string(), "reproduce".into()];
+    words.extend(plan.args.iter().cloned());
+    let _ = writeln!(
+        script,
+        "# exec: the training is the batch step's main process and gets Slurm's signals itself.\n\
+         exec {} --task \"${{tasks[$SLURM_ARRAY_TASK_ID]}}\"",
+        words.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" ")
+    );
+    let sbatch = folder.join("array.sbatch");
+    write_atomic(&folder.join("jobs.tsv"), tsv.as_bytes())?;
+    write_atomic(&sbatch, script.as_bytes())?;
+    let time_note = match &time {
+        Some(t) => format!("--time={t} from {:.0} steps/s per run", speed.unwrap_or(0.0)),
+        None => "no --time (the partition's default; pass --slurm-arg=--time=...)".into(),
+    };
+    if a.dry_run {
+        eprintln!(
+            "reproduce {}: dry run: {} tasks in {} ({time_note}); nothing submitted. Submit with\n  sbatch --parsable {}",
+            plan.title,
+            todo.len(),
+            folder.join("jobs.tsv").display(),
+            sbatch.display()
+        );
+        return Ok(());
+    }
+    // Held until every run's state says submitted: a task that starts at once must not have its
+    // first state overwritten.
+    let hold = !a.slurm_args.iter().any(|o| option_name(o) == "--hold");
+    let mut cmd = Command::new("sbatch");
+    cmd.arg("--parsable");
+    if hold {
+        cmd.arg("--hold");
+    }
+    let out = cmd
+        .arg(&sbatch)
+        .output()
+        .context("cannot run sbatch (is Slurm installed here, and on the PATH?)")?;
+    if !out.status.success() {
+        bail!(
+            "sbatch refused {}: {}; nothing was submitted (fix the --slurm-arg options and rerun)",
+            sbatch.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let job = text.trim().split(';').next().unwrap_or_default().to_string();
+    if job.is_empty() || !job.chars().all(|c| c.is_ascii_digit()) {
+        bail!("sbatch printed no job id ({:?})", text.trim());
+    }
+    for (i, r) in todo.iter().enumerate() {
+        TaskState::new(State::Submitted, &format!("{job}_{i}")).write(&r.dir)?;
+    }
+    if hold {
+        let o = Command::new("scontrol").args(["release", &job]).output().context("cannot run scontrol")?;
+        if !o.status.success() {
+            bail!(
+                "job {job} was submitted held and `scontrol release {job}` failed: {}; release it by hand",
+                String::from_utf8_lossy(&o.stderr).trim()
+            );
+        }
+    }
+    let max = a.max_parallel.map(|k| format!(", at most {k} at once")).unwrap_or_default();
+    println!("{job}");
+    eprintln!(
+        "reproduce {}: submitted job {job}: {} tasks{max} ({done} runs done, {held} already queued; {time_note}).\n\
+         Follow it with `squeue -j {job}` and `sacmoe reproduce {} --status`; the same command writes the results \
+         when every task is done. Task logs: each run folder's slurm-{job}_<task>.out",
+        plan.title,
+        todo.len(),
+        plan.args.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" ")
+    );
+    Ok(())
+}
+
+/// `JOB_TASK` of this Slurm task, when the process is one.
+fn this_task() -> Option<String> {
+    let job = std::env::var("SLURM_ARRAY_JOB_ID").or_else(|_| std::env::var("SLURM_JOB_ID")).ok()?;
+    Some(match std::env::var("SLURM_ARRAY_TASK_ID") {
+        Ok(t) => format!("{job}_{t}"),
+        Err(_) => job,
+    })
+}
+
+/// Does one run's work as a Slurm task (or by hand): records the state in the run folder as it
+/// goes; on the time-limit warning (USR1) checkpoints and requeues the task.
+pub(crate) fn run_task(run: &Run, work: super::Work<'_>) -> Result<()> {
+    let job = this_task().unwrap_or_else(|| "local".into());
+    TaskState::new(State::Running, &job).write(&run.dir)?;
+    let (start, mut last) = (Instant::now(), Instant::now());
+    let mut first: Option<usize> = None;
+    let mut report = |p: Progress| {
+        let from = *first.get_or_insert(p.step);
+        if last.elapsed().as_secs_f64() < 5.0 && p.step < p.total {
+            return;
+        }
+        last = Instant::now();
+        let mut s = TaskState::new(State::Running, &job);
+        s.step = Some(p.step);
+        s.total = Some(p.total);
+        s.steps_per_s = Some((p.step - from) as f64 / start.elapsed().as_secs_f64().max(1e-9));
+        // A failed write is noticed at the end (the final state write reports it).
+        let _ = s.write(&run.dir);
+    };
+    let result = work(&mut report);
+    let mut end = TaskState::new(State::Done, &job);
+    match &result {
+        Ok(()) => end.exit_code = Some(0),
+        Err(e) => {
+            let interrupted = e.chain().find_map(|c| match c.downcast_ref::<TrainError>() {
+                Some(TrainError::Interrupted { signal, step, .. }) => Some((*signal, Some(*step))),
+                _ => c.downcast_ref::<Interrupted>().map(|i| (i.0, None)),
+            });
+            match interrupted {
+                Some((signal, step)) => {
+                    end.step = step;
+                    end.exit_code = Some(128 + signal);
+                    let at = step.map(|s| format!(" at step {s}")).unwrap_or_default();
+                    if signal == signal_hook_usr1() && job != "local" {
+                        end.state = State::Requeued;
+                        end.message = Some(format!("{}{at}: checkpointed, requeued", signal_name(signal)));
+                        end.write(&run.dir)?;
+                        let out = Command::new("scontrol").args(["requeue", &job]).output();
+                        match out {
+                            Ok(o) if o.status.success() => {
+                                eprintln!("sacmoe: {}{at}: checkpoint written; task {job} requeued", signal_name(signal));
+                                return result;
+                            }
+                            Ok(o) => end.message = Some(format!(
+                                "{}{at}: checkpointed, but `scontrol requeue {job}` failed: {}",
+                                signal_name(signal),
+                                String::from_utf8_lossy(&o.stderr).trim()
+                            )),
+                            Err(err) => end.message = Some(format!(
+                                "{}{at}: checkpointed, but scontrol could not run: {err}",
+                                signal_name(signal)
+                            )),
+                        }
+                    } else {
+                        end.message = Some(format!("{}{at}: checkpointed", signal_name(signal)));
+                    }
+                    end.state = State::Stopped;
+                }
+                None => {
+                    end.state = State::Failed;
+                    end.exit_code = Some(2);
+                    end.message = Some(crate::error_message(e));
+                }
+            }
+        }
+    }
+    end.write(&run.dir)?;
+    result
+}
+
+fn signal_hook_usr1() -> i32 {
+    libc::SIGUSR1
+}
+
+/// Prints the state of every run; returns whether all are done. `queue` failing (no Slurm
+/// here) is not an error: states are then shown as last recorded.
+pub(crate) fn status(plan: &Plan) -> bool {
+    let queue = queued().ok();
+    let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut lines = Vec::new();
+    for r in &plan.runs {
+        let state = TaskState::read(&r.dir);
+        let alive = |s: &TaskState| queue.as_ref().is_none_or(|q| q.contains_key(&s.job));
+        let log = |s: &TaskState| r.dir.join(format!("slurm-{}.out", s.job));
+        let (kind, text) = match (r.todo, &state) {
+            (Todo::Nothing, _) => ("done", None),
+            (_, Some(s)) if s.state == State::Failed => (
+                "failed",
+                Some(format!(
+                    "failed (exit {}): {}; log {}",
+                    s.exit_code.unwrap_or(2),
+                    s.message.as_deref().unwrap_or("no error recorded"),
+                    log(s).display()
+                )),
+            ),
+            (_, Some(s)) if matches!(s.state, State::Running | State::Submitted | State::Requeued) && !alive(s) => (
+                "lost",
+                Some(format!(
+                    "lost: task {} ({}) is no longer in Slurm's queue (cancelled, or its node failed); its checkpoint \
+                     is kept: resubmit with --slurm",
+                    s.job,
+                    format!("{:?}", s.state).to_lowercase()
+                )),
+            ),
+            (_, Some(s)) if s.state == State::Running => {
+                let progress = match (s.step, s.total) {
+                    (Some(st), Some(t)) => format!("step {st} of {t}, {:.0} steps/s, ", s.steps_per_s.unwrap_or(0.0)),
+                    _ => String::new(),
+                };
+                let host = s.host.as_ref().map(|h| format!(" on {h}")).unwrap_or_default();
+                let ago = now.saturating_sub(s.updated_unix);
+                ("running", Some(format!("running: {progress}task {}{host} (updated {ago} s ago)", s.job)))
+            }
+            (_, Some(s)) if matches!(s.state, State::Submitted | State::Requeued) => {
+                let why = s.message.as_ref().map(|m| format!(" ({m})")).unwrap_or_default();
+                ("pending", Some(format!("pending: task {} waits in the queue{why}", s.job)))
+            }
+            (_, Some(s)) if s.state == State::Stopped => (
+                "stopped",
+                Some(format!(
+                    "stopped by {}; resubmit with --slurm to continue from its checkpoint",
+                    s.message.as_deref().unwrap_or("a signal")
+                )),
+            ),
+            (Todo::Evaluate(n), _) => ("not started", Some(format!("trained; {n} evaluation(s) not started"))),
+            _ => ("not started", Some("not started".to_string())),
+        };
+        *counts.entry(kind).or_default() += 1;
+        if let Some(t) = text {
+            lines.push(format!("  {} seed {}: {t}", r.unit, r.seed));
+        }
+    }
+    let summary: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    println!("reproduce {}: {} runs: {}", plan.title, plan.runs.len(), summary.join(", "));
+    if queue.is_none() {
+        println!("  (squeue is not reachable: states as the tasks last recorded them)");
+    }
+    for l in &lines {
+        println!("{l}");
+    }
+    counts.get("done").copied().unwrap_or(0) == plan.runs.len()
+}
