@@ -123,9 +123,11 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
             }
         }
         Mode::Task { unit, seed } => {
-            let p = spec.policy.iter().position(|q| &q.name == unit).with_context(|| {
-                format!("--task {unit}/{seed}: {} has no policy {unit}", path.display())
-            })?;
+            let p = spec
+                .policy
+                .iter()
+                .position(|q| &q.name == unit)
+                .with_context(|| format!("--task {unit}/{seed}: {} has no policy {unit}", path.display()))?;
             if *seed >= a.seeds {
                 bail!("--task {unit}/{seed}: only seeds 0..{} are in this example", a.seeds);
             }

@@ -267,9 +267,12 @@ impl Table {
     /// One Slurm task: trains run (cell, seed) if it is not finished, then evaluates it on every
     /// set not cached yet.
     fn run_task(&self, unit: &str, seed: u64, on: Machine) -> Result<()> {
-        let cell = self.spec.cell.iter().position(|c| c.name == unit).with_context(|| {
-            format!("--task {unit}/{seed}: {} has no cell {unit}", self.path.display())
-        })?;
+        let cell = self
+            .spec
+            .cell
+            .iter()
+            .position(|c| c.name == unit)
+            .with_context(|| format!("--task {unit}/{seed}: {} has no cell {unit}", self.path.display()))?;
         if seed >= self.seeds {
             bail!("--task {unit}/{seed}: only seeds 0..{} are in this table", self.seeds);
         }
@@ -290,8 +293,16 @@ impl Table {
             let crc = checkpoints_crc(&dir)?;
             for set in self.missing_evals(cell, seed, &crc, true) {
                 let key = self.eval_key(&crc, set);
-                eval_one(&self.spec, &dir, set, self.preset.eval_episodes, on.device, &self.eval_file(cell, seed, set), &key)
-                    .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
+                eval_one(
+                    &self.spec,
+                    &dir,
+                    set,
+                    self.preset.eval_episodes,
+                    on.device,
+                    &self.eval_file(cell, seed, set),
+                    &key,
+                )
+                .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
             }
             Ok(())
         });
@@ -303,8 +314,9 @@ impl Table {
         let _lock = lock_out(&a.out)?;
         // Phase 1: trainings not finished yet.
         let walls: Mutex<BTreeMap<(usize, u64), f64>> = Mutex::new(BTreeMap::new());
-        let dirs =
-            |cell: usize, seed: u64| (self.run_dir(cell, seed), format!("train {} seed {seed}", self.spec.cell[cell].name));
+        let dirs = |cell: usize, seed: u64| {
+            (self.run_dir(cell, seed), format!("train {} seed {seed}", self.spec.cell[cell].name))
+        };
         let (jobs, done) = training_tasks(&self.configs, a.seeds, self.preset.steps, on, &walls, &dirs)?;
         eprintln!(
             "reproduce {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
@@ -399,7 +411,6 @@ impl Cell {
         Self { values: (0..n - 1).map(|i| MeanCi::of(&col(i))).collect(), ret: MeanCi::of(&col(n - 1)) }
     }
 }
-
 
 fn eval_one(
     spec: &TableSpec,

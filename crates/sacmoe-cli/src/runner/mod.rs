@@ -155,7 +155,14 @@ pub(crate) struct Plan {
 
 /// The `reproduce` arguments a Slurm task repeats: the experiment (`--table FILE` or
 /// `--example FILE`, absolute), the preset, the seeds, the output folder and the machine.
-pub(crate) fn task_args(what: &str, file: &Path, preset: &str, seeds: u64, out: &Path, r: &RunnerArgs) -> Result<Vec<String>> {
+pub(crate) fn task_args(
+    what: &str,
+    file: &Path,
+    preset: &str,
+    seeds: u64,
+    out: &Path,
+    r: &RunnerArgs,
+) -> Result<Vec<String>> {
     let abs = |p: &Path| std::path::absolute(p).with_context(|| format!("{}", p.display()));
     Ok(vec![
         what.to_string(),
@@ -221,7 +228,6 @@ pub(crate) fn spec_path(folder: &str, name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs")).join(folder).join(file)
 }
 
-
 /// A unit of work for [`run_tasks`]: its name (for the progress view and errors) and the work,
 /// which reports its progress (trainings do, evaluations need not).
 pub(crate) struct Task<'a> {
@@ -250,7 +256,13 @@ pub(crate) fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
 
 /// Trains (or continues) the run in `dir` to `cfg.train.steps` and marks it finished; returns
 /// the wall time of this call.
-pub(crate) fn run_train(cfg: Config, dir: &Path, seed: u64, on: &Machine, report: &mut dyn FnMut(Progress)) -> Result<f64> {
+pub(crate) fn run_train(
+    cfg: Config,
+    dir: &Path,
+    seed: u64,
+    on: &Machine,
+    report: &mut dyn FnMut(Progress),
+) -> Result<f64> {
     let t = Instant::now();
     let steps = cfg.train.steps;
     let opts = RunOptions {
@@ -355,4 +367,3 @@ pub(crate) fn lock_out(out: &Path) -> Result<sacmoe_core::runlock::RunLock> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     Ok(sacmoe_core::runlock::RunLock::acquire(out)?)
 }
-

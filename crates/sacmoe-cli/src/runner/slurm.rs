@@ -170,17 +170,21 @@ fn next_folder(out: &Path) -> Result<(usize, PathBuf)> {
 
 /// The options of the batch script: ours (unless a `--slurm-arg` names the same option), then
 /// the user's.
-fn sbatch_options(plan: &Plan, n: usize, folder: &Path, threads: usize, time: Option<&str>, a: &super::RunnerArgs) -> Vec<String> {
+fn sbatch_options(
+    plan: &Plan,
+    n: usize,
+    folder: &Path,
+    threads: usize,
+    time: Option<&str>,
+    a: &super::RunnerArgs,
+) -> Vec<String> {
     let stem = Path::new(&plan.args[1]).file_stem().map_or("sacmoe".into(), |s| s.to_string_lossy().into_owned());
     let array = match a.max_parallel {
         Some(k) => format!("0-{}%{k}", n - 1),
         None => format!("0-{}", n - 1),
     };
-    let mut ours = vec![
-        format!("--job-name=sacmoe-{stem}"),
-        format!("--array={array}"),
-        format!("--cpus-per-task={threads}"),
-    ];
+    let mut ours =
+        vec![format!("--job-name=sacmoe-{stem}"), format!("--array={array}"), format!("--cpus-per-task={threads}")];
     if let Some(t) = time {
         ours.push(format!("--time={t}"));
     }
@@ -295,10 +299,7 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
     if hold {
         cmd.arg("--hold");
     }
-    let out = cmd
-        .arg(&sbatch)
-        .output()
-        .context("cannot run sbatch (is Slurm installed here, and on the PATH?)")?;
+    let out = cmd.arg(&sbatch).output().context("cannot run sbatch (is Slurm installed here, and on the PATH?)")?;
     if !out.status.success() {
         bail!(
             "sbatch refused {}: {}; nothing was submitted (fix the --slurm-arg options and rerun)",
@@ -386,18 +387,25 @@ pub(crate) fn run_task(run: &Run, work: super::Work<'_>) -> Result<()> {
                         let out = Command::new("scontrol").args(["requeue", &job]).output();
                         match out {
                             Ok(o) if o.status.success() => {
-                                eprintln!("sacmoe: {}{at}: checkpoint written; task {job} requeued", signal_name(signal));
+                                eprintln!(
+                                    "sacmoe: {}{at}: checkpoint written; task {job} requeued",
+                                    signal_name(signal)
+                                );
                                 return result;
                             }
-                            Ok(o) => end.message = Some(format!(
-                                "{}{at}: checkpointed, but `scontrol requeue {job}` failed: {}",
-                                signal_name(signal),
-                                String::from_utf8_lossy(&o.stderr).trim()
-                            )),
-                            Err(err) => end.message = Some(format!(
-                                "{}{at}: checkpointed, but scontrol could not run: {err}",
-                                signal_name(signal)
-                            )),
+                            Ok(o) => {
+                                end.message = Some(format!(
+                                    "{}{at}: checkpointed, but `scontrol requeue {job}` failed: {}",
+                                    signal_name(signal),
+                                    String::from_utf8_lossy(&o.stderr).trim()
+                                ))
+                            }
+                            Err(err) => {
+                                end.message = Some(format!(
+                                    "{}{at}: checkpointed, but scontrol could not run: {err}",
+                                    signal_name(signal)
+                                ))
+                            }
                         }
                     } else {
                         end.message = Some(format!("{}{at}: checkpointed", signal_name(signal)));
