@@ -18,10 +18,13 @@ import sys
 T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 out = sys.argv[1]
 rows = collections.defaultdict(list)  # (tag, set) -> [per-seed dict]
+latest = {}  # (tag, set, seed) -> the last evaluation (lq_runs.sh re-evaluates finished runs)
 with open(os.path.join(out, "results.jsonl")) as f:
     for line in f:
         r = json.loads(line)
-        rows[(r["tag"], r["set"])].append(r)
+        latest[(r["tag"], r["set"], r["seed"])] = r
+for (tag, s, _), r in latest.items():
+    rows[(tag, s)].append(r)
 for path in sorted(glob.glob(os.path.join(out, "sb3-*-seed_*.json"))):
     v = json.load(open(path))
     tag = "sb3-" + os.path.basename(path).split("-", 1)[1].rsplit("-seed_", 1)[0]
