@@ -15,7 +15,7 @@ pilot() {
     local env=$1 algo=$2 config=$3
     local line
     line=$("$SACMOE" train --config "$config" --algo "$algo" --steps "$STEPS" --out "$tmp/$env-$algo" \
-        --set train.learning_starts=100 --set train.eval_every=0 2>&1 | grep -o '([0-9]* steps/s)' | tr -d '()')
+        --set sac.learning_starts=100 --set train.eval_every=0 2>&1 | grep -o '([0-9]* steps/s)' | tr -d '()')
     echo "$env $algo ${line% steps/s}"
 }
 cores=$(nproc)

@@ -265,3 +265,32 @@ fn dry_run_writes_the_scripts_and_submits_nothing_and_bad_options_lose_nothing()
     let o = sacmoe(&[&args[..], &["--status"]].concat());
     assert!(stdout(&o).contains("11 runs: 11 not started"), "{}", stdout(&o));
 }
+
+#[test]
+#[ignore = "needs a local Slurm (scripts/slurm-local.sh start; scripts/test.sh runs these)"]
+fn the_switching_example_through_slurm_equals_the_local_one() {
+    let d = tempfile::tempdir().unwrap();
+    let (local, cluster) = (d.path().join("local"), d.path().join("slurm"));
+    let args = |out: &Path| {
+        ["reproduce", "--example", "switching", "--preset", "smoke", "--seeds", "2", "--out"]
+            .into_iter()
+            .map(String::from)
+            .chain([out.to_str().unwrap().to_string()])
+            .collect::<Vec<_>>()
+    };
+    let o = sacmoe(&args(&local));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = args(&cluster);
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    let job = submit(&a, &[]);
+    wait_for(&job, Duration::from_secs(300));
+    // --status makes the figures once every training is done.
+    let o = sacmoe(&[&a[..], &["--status"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("6 runs: 6 done"), "{}", stdout(&o));
+    for f in ["returns.csv", "trajectories.csv", "switching_trace.csv"] {
+        let read = |dir: &Path| std::fs::read_to_string(dir.join(f)).unwrap();
+        assert_eq!(read(&cluster), read(&local), "{f}");
+    }
+    assert!(cluster.join("returns.png").exists());
+}

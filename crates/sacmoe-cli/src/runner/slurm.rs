@@ -277,9 +277,10 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
     let sbatch = folder.join("array.sbatch");
     write_atomic(&folder.join("jobs.tsv"), tsv.as_bytes())?;
     write_atomic(&sbatch, script.as_bytes())?;
-    let time_note = match &time {
-        Some(t) => format!("--time={t} from {:.0} steps/s per run", speed.unwrap_or(0.0)),
-        None => "no --time (the partition's default; pass --slurm-arg=--time=...)".into(),
+    let time_note = match (a.slurm_args.iter().find(|o| option_name(o) == "--time"), &time) {
+        (Some(yours), _) => format!("{yours}, yours"),
+        (None, Some(t)) => format!("--time={t} from {:.0} steps/s per run", speed.unwrap_or(0.0)),
+        (None, None) => "no --time (the partition's default; pass --slurm-arg=--time=...)".into(),
     };
     if a.dry_run {
         eprintln!(
