@@ -2,7 +2,9 @@
 //! decay), on one flat parameter tensor. Written out here because its moments must go into our
 //! checkpoints, which tch's C++ optimiser wrapper does not expose.
 
-use tch::Tensor;
+use tch::{Kind, Tensor};
+
+use crate::host::{distinct, f32s, f32s_mut, is_host};
 
 pub struct Adam {
     pub lr: f64,
@@ -27,17 +29,58 @@ impl Adam {
         }
     }
 
-    /// One step on `param` (flat, no grad) with gradient `grad` (same shape).
-    ///
-    /// torch computes `param -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`; here the scalar
-    /// factors are folded so that the whole step is eight in-place kernels on the flat tensor
-    /// (the same value up to float rounding).
+    /// One step on `param` (flat, no grad) with gradient `grad` (same shape): on the CPU one
+    /// pass over the four vectors ([`Adam::step_host`]), elsewhere [`Adam::step_kernels`].
     pub fn step(&mut self, param: &Tensor, grad: &Tensor) {
+        if self.on_host(param, grad) {
+            self.step_host(param, grad);
+        } else {
+            self.step_kernels(param, grad);
+        }
+    }
+
+    /// Whether the step can run as one host loop: parameters, gradient and moments contiguous f32
+    /// CPU tensors of one size that share no memory.
+    pub fn on_host(&self, param: &Tensor, grad: &Tensor) -> bool {
+        let all = [param, grad, &self.exp_avg, &self.exp_avg_sq];
+        all.iter().all(|t| is_host(t, Kind::Float) && t.numel() == param.numel()) && distinct(&all)
+    }
+
+    /// The step's scalars: the step size `lr / bc1` and `sqrt(bc2)`.
+    fn advance(&mut self) -> (f64, f64) {
+        self.step += 1;
+        let bias_correction1 = 1.0 - self.beta1.powi(self.step as i32);
+        let bias_correction2_sqrt = (1.0 - self.beta2.powi(self.step as i32)).sqrt();
+        (self.lr / bias_correction1, bias_correction2_sqrt)
+    }
+
+    /// The step as torch's single-tensor Adam computes it, element by element in one loop
+    /// (`m = lerp(m, g, 1 - beta1)`, `v = beta2 v + (1 - beta2) g^2`, `p -= step_size m /
+    /// (sqrt(v) / sqrt(bc2) + eps)`, in f32 as torch's CPU kernels do): one read and one write
+    /// of each vector instead of eight kernels. Needs contiguous f32 CPU tensors that share no
+    /// memory (checked by [`Adam::step`]).
+    pub fn step_host(&mut self, param: &Tensor, grad: &Tensor) {
+        let (step_size, bc2_sqrt) = self.advance();
+        let (w, b2, eps) = ((1.0 - self.beta1) as f32, self.beta2 as f32, self.eps as f32);
+        let (one_minus_b2, step_size, bc2_sqrt) = ((1.0 - self.beta2) as f32, step_size as f32, bc2_sqrt as f32);
+        assert!(self.on_host(param, grad), "Adam::step_host needs contiguous f32 CPU tensors of one size");
+        // SAFETY: checked just above: the four tensors are contiguous f32 CPU tensors of the same
+        // size with distinct memory; nothing else touches them during the loop.
+        let (p, g, m, v) =
+            unsafe { (f32s_mut(param), f32s(grad), f32s_mut(&self.exp_avg), f32s_mut(&self.exp_avg_sq)) };
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m += w * (g - *m);
+            *v = b2 * *v + one_minus_b2 * (g * g);
+            *p -= step_size * *m / (v.sqrt() / bc2_sqrt + eps);
+        }
+    }
+
+    /// The step in libtorch kernels (any device): torch's formula with the scalar factors folded
+    /// so that the whole step is eight in-place kernels on the flat tensor (the same value up to
+    /// float rounding).
+    pub fn step_kernels(&mut self, param: &Tensor, grad: &Tensor) {
         tch::no_grad(|| {
-            self.step += 1;
-            let bias_correction1 = 1.0 - self.beta1.powi(self.step as i32);
-            let bias_correction2_sqrt = (1.0 - self.beta2.powi(self.step as i32)).sqrt();
-            let step_size = self.lr / bias_correction1;
+            let (step_size, bias_correction2_sqrt) = self.advance();
             // m = lerp(m, g, 1 - beta1); v = beta2 v + (1 - beta2) g^2
             let _ = self.exp_avg.lerp_(grad, 1.0 - self.beta1);
             let _ = self.exp_avg_sq.g_mul_scalar_(self.beta2);
@@ -77,5 +120,35 @@ mod tests {
         for i in 0..2 {
             assert!((f64::from(got[i]) - x[i]).abs() < 1e-5, "{got:?} vs {x:?}");
         }
+    }
+
+    /// The one-loop CPU step and the kernel step agree to float rounding over many steps, with
+    /// gradients of very different scales (and zeros), and the moments too.
+    #[test]
+    fn the_host_loop_equals_the_kernel_step() {
+        tch::manual_seed(3);
+        let n = 10_010;
+        let init = Tensor::randn([n], (Kind::Float, tch::Device::Cpu));
+        let (a, b) = (init.copy(), init.copy());
+        let (mut host, mut kernels) = (Adam::new(&a, 3e-4), Adam::new(&b, 3e-4));
+        for t in 0..50 {
+            let scale = 10f64.powi(t % 7 - 3);
+            let g = Tensor::randn([n], (Kind::Float, tch::Device::Cpu)) * scale;
+            let g = g.where_self(&Tensor::rand([n], (Kind::Float, tch::Device::Cpu)).gt(0.1), &g.zeros_like());
+            assert!(host.on_host(&a, &g));
+            host.step(&a, &g);
+            kernels.step_kernels(&b, &g);
+        }
+        assert_eq!(host.step, 50);
+        for (x, y, what) in
+            [(&a, &b, "param"), (&host.exp_avg, &kernels.exp_avg, "m"), (&host.exp_avg_sq, &kernels.exp_avg_sq, "v")]
+        {
+            let diff = f64::try_from((x - y).abs().max()).unwrap();
+            let size = f64::try_from(y.abs().max()).unwrap();
+            assert!(diff <= 1e-5 * size, "{what}: max difference {diff} of {size}");
+        }
+        // A view of the parameters (another shape) or a bf16 gradient takes the kernel path.
+        assert!(!host.on_host(&a.view([7, 1430]).tr(), &a));
+        assert!(!host.on_host(&a, &a.to_kind(Kind::BFloat16)));
     }
 }

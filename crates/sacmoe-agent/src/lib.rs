@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod device;
 pub mod eval;
 pub mod gaussian;
+mod host;
 pub mod memory;
 pub mod moe;
 pub mod nets;

@@ -11,6 +11,8 @@ use tch::{Device, Kind, Tensor};
 
 use sacmoe_core::seed::Rng;
 
+use crate::host::{bf16_bits, bf16_to_f32, f32s, f32s_mut, is_host};
+
 pub struct ParamStore {
     flat: Tensor,
     names: Vec<String>,
@@ -237,6 +239,58 @@ impl ParamStore {
     pub fn flatten_grads(&self, grads: &[Tensor]) -> Tensor {
         let n = self.views.len();
         assert!(grads.len() == n || grads.len() == 2 * n, "{} gradients for {n} parameters", grads.len());
+        self.flatten_grads_host(grads).unwrap_or_else(|| self.flatten_grads_kernels(grads))
+    }
+
+    /// [`ParamStore::flatten_grads`] in one pass on the CPU: each parameter's f32 gradient plus
+    /// (bf16 mode) its copy's bf16 gradient, written into one new f32 vector; the same bits as
+    /// the kernel path (bfloat16 to f32 is exact, and the sum is the same f32 addition), without
+    /// a conversion, an addition and a reshape per parameter and the concatenation. None when a
+    /// gradient is not a contiguous CPU tensor of the expected kind and size.
+    pub fn flatten_grads_host(&self, grads: &[Tensor]) -> Option<Tensor> {
+        let n = self.views.len();
+        let fits =
+            |g: &Tensor, i: usize, kind: Kind| !g.defined() || (is_host(g, kind) && g.numel() == self.views[i].numel());
+        if !is_host(&self.flat, Kind::Float) {
+            return None;
+        }
+        for i in 0..n {
+            let copy_kind = self.shadow.as_ref().map_or(Kind::Float, |(flat, _)| flat.kind());
+            if !fits(&grads[i], i, Kind::Float) || grads.get(n + i).is_some_and(|c| !fits(c, i, copy_kind)) {
+                return None;
+            }
+        }
+        let out = Tensor::empty([self.numel() as i64], (Kind::Float, Device::Cpu));
+        // SAFETY: `out` is new and only written through this slice; the gradients were checked to
+        // be contiguous CPU tensors of their kinds and sizes, and are only read.
+        let dst = unsafe { f32s_mut(&out) };
+        let mut at = 0;
+        for i in 0..n {
+            let d = &mut dst[at..at + self.views[i].numel()];
+            at += d.len();
+            let own = Some(&grads[i]).filter(|g| g.defined());
+            let copy = grads.get(n + i).filter(|g| g.defined());
+            // SAFETY: as above.
+            unsafe {
+                match (own, copy) {
+                    (Some(g), None) => d.copy_from_slice(f32s(g)),
+                    (None, Some(c)) if c.kind() == Kind::BFloat16 => {
+                        d.iter_mut().zip(bf16_bits(c)).for_each(|(x, &b)| *x = bf16_to_f32(b));
+                    }
+                    (Some(g), Some(c)) if c.kind() == Kind::BFloat16 => {
+                        d.iter_mut().zip(f32s(g)).zip(bf16_bits(c)).for_each(|((x, &a), &b)| *x = a + bf16_to_f32(b));
+                    }
+                    (None, None) => d.fill(0.0),
+                    _ => return None,
+                }
+            }
+        }
+        Some(out)
+    }
+
+    /// [`ParamStore::flatten_grads`] in libtorch kernels (any device and kind).
+    pub fn flatten_grads_kernels(&self, grads: &[Tensor]) -> Tensor {
+        let n = self.views.len();
         let kind = self.flat.kind();
         let parts: Vec<Tensor> = (0..n)
             .map(|i| {
@@ -313,5 +367,34 @@ mod tests {
         store.load(&[1.0; 8]).unwrap();
         assert_eq!(tensor_to_vec(store.get(bias)), vec![1.0, 1.0]);
         assert!(store.load(&[1.0; 7]).is_err());
+    }
+
+    /// The one-pass gradient gathering gives the kernel path's bits, for f32 stores and for bf16
+    /// stores (own gradient + the copy's bf16 gradient), with a parameter that got no gradient.
+    #[test]
+    fn gathering_gradients_on_the_host_equals_the_kernels() {
+        for compute in [Kind::Float, Kind::BFloat16] {
+            let mut b = ParamBuilder::new();
+            let (w1, b1) = b.linear("fc1", 5, 7, &mut stream(1, "init"));
+            let (w2, _unused) = b.linear("fc2", 7, 3, &mut stream(2, "init"));
+            let mut store = b.build(Device::Cpu, Kind::Float);
+            store.set_compute(compute);
+            let x = Tensor::randn([4, 5], (Kind::Float, Device::Cpu));
+            // fc1 in the compute kind (through the copy when there is one), fc2's weight in f32.
+            let h = x.to_kind(store.compute()).matmul(&store.get_compute(w1).tr()) + store.get_compute(b1);
+            let loss = h.to_kind(Kind::Float).relu().matmul(&store.get(w2).tr()).square().sum(Kind::Float);
+            let inputs = store.grad_inputs();
+            let grads = Tensor::run_backward(&[loss], &inputs, false, false);
+            let grads: Vec<Tensor> = grads.into_iter().collect();
+            let host = store.flatten_grads_host(&grads).expect("host path");
+            let kernels = store.flatten_grads_kernels(&grads);
+            assert_eq!(tensor_to_vec(&host), tensor_to_vec(&kernels), "{compute:?}");
+            assert!(tensor_to_vec(&host).iter().any(|g| *g != 0.0));
+            // A gradient on another layout falls back to the kernels.
+            let mut odd = grads.iter().map(Tensor::shallow_clone).collect::<Vec<_>>();
+            let first = odd.iter().position(Tensor::defined).unwrap();
+            odd[first] = odd[first].tr().contiguous().tr();
+            assert!(store.flatten_grads_host(&odd).is_none());
+        }
     }
 }
