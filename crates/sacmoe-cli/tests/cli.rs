@@ -588,3 +588,19 @@ fn serve_env_answers_the_line_protocol() {
     writeln!(stdin, r#"{{"cmd": "close"}}"#).unwrap();
     assert!(child.wait().unwrap().success());
 }
+
+/// `--slurm` where Slurm cannot be reached (no squeue on the PATH, or one that cannot find its
+/// controller): a clear error, exit 2, nothing written for the cluster; a malformed
+/// `--slurm-arg` is refused before anything.
+#[test]
+fn reproduce_slurm_without_slurm_is_a_clean_error() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("results");
+    let args =
+        ["reproduce", "--table", "1", "--preset", "smoke", "--seeds", "1", "--out", out.to_str().unwrap(), "--slurm"];
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_sacmoe")).args(args).env("PATH", d.path()).output().unwrap();
+    assert_clean_error(&o, &["cannot run squeue", "Slurm installed"]);
+    assert!(!out.join("slurm").exists());
+    assert_clean_error(&sacmoe(&[&args[..], &["--slurm-arg", "partition=gpu"]].concat()), &["--name=value"]);
+    assert_clean_error(&sacmoe(&[&args[..1], &["--status", "--slurm-arg=--partition=x"]].concat()), &["--slurm"]);
+}

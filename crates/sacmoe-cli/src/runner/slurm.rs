@@ -125,7 +125,12 @@ fn queued() -> Result<BTreeMap<String, String>> {
     }
     let out = cmd.output().context("cannot run squeue (is Slurm installed here, and on the PATH?)")?;
     if !out.status.success() {
-        bail!("squeue failed: {}", String::from_utf8_lossy(&out.stderr).trim());
+        let err = String::from_utf8_lossy(&out.stderr);
+        bail!(
+            "Slurm does not answer here: squeue failed ({}); submit from a node of the cluster (or set SLURM_CONF), \
+             or run without --slurm",
+            err.lines().last().unwrap_or("no message").trim()
+        );
     }
     Ok(String::from_utf8_lossy(&out.stdout)
         .lines()
