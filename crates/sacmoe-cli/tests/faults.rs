@@ -15,7 +15,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{assert_clean_error, pendulum_train_args, racetrack_train, sacmoe, small_train, stderr};
+use common::{assert_clean_error, pendulum_train_args, racetrack_train, sacmoe, small_train, stderr, write_table_base};
 
 use sacmoe_core::logs::read_csv;
 
@@ -222,12 +222,7 @@ fn a_corrupted_replay_buffer_is_named() {
 
 /// A table of one cell and three evaluation sets, smoke-sized, for the cache checks.
 fn tiny_table(dir: &Path) -> PathBuf {
-    let base = dir.join("base.toml");
-    std::fs::write(
-        &base,
-        "algo = \"sac\"\n[env]\nname = \"racetrack-track1\"\n[env.racetrack]\nobservation = \"state\"\n",
-    )
-    .unwrap();
+    write_table_base(dir);
     let table = dir.join("tiny.toml");
     std::fs::write(
         &table,

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{assert_clean_error, sacmoe, stderr};
+use common::{assert_clean_error, sacmoe, stderr, write_table_base};
 
 const NEEDS: &str = "needs a local Slurm (scripts/slurm-local.sh start; scripts/test.sh runs these)";
 
@@ -122,12 +122,7 @@ fn the_smoke_table_1_through_slurm_equals_the_local_table() {
 /// cell whose runs ask for bf16 (refused on a node without bf16 instructions, which the tasks
 /// are told they are on).
 fn long_table(dir: &Path, steps: usize) -> PathBuf {
-    let base = dir.join("base.toml");
-    std::fs::write(
-        &base,
-        "algo = \"sac\"\n[env]\nname = \"racetrack-track1\"\n[env.racetrack]\nobservation = \"state\"\n",
-    )
-    .unwrap();
+    write_table_base(dir);
     let table = dir.join("long.toml");
     let text = format!(
         r#"title = "long"

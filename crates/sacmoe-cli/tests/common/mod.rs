@@ -49,3 +49,9 @@ pub fn racetrack_train(out: &Path, algo: &str, steps: &str, sets: &[&str]) -> Ou
     }
     sacmoe(&args)
 }
+
+/// `base.toml` in `dir` for a test's own table file: SAC on Track 1 with the state observation.
+pub fn write_table_base(dir: &Path) {
+    let base = "algo = \"sac\"\n[env]\nname = \"racetrack-track1\"\n[env.racetrack]\nobservation = \"state\"\n";
+    std::fs::write(dir.join("base.toml"), base).unwrap();
+}
