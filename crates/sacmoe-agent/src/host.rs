@@ -70,3 +70,56 @@ pub(crate) fn distinct(tensors: &[&Tensor]) -> bool {
     let ptrs: Vec<usize> = tensors.iter().filter(|t| t.numel() > 0).map(|t| t.data_ptr() as usize).collect();
     ptrs.iter().enumerate().all(|(i, p)| !ptrs[..i].contains(p))
 }
+
+/// Polyak averaging `target = target (1 - tau) + online tau` in one pass over two contiguous
+/// f32 CPU tensors of one size that share no memory: the same two f32 operations per element as
+/// the kernels (`mul_` by `1 - tau`, then `add_` of `online * tau`), so the same bits. Returns
+/// false, doing nothing, for anything else.
+pub(crate) fn polyak(target: &Tensor, online: &Tensor, tau: f64) -> bool {
+    let ok = [target, online].iter().all(|t| is_host(t, Kind::Float)) && target.numel() == online.numel();
+    if !ok || !distinct(&[target, online]) {
+        return false;
+    }
+    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+    // SAFETY: checked just above: contiguous f32 CPU tensors of one size with distinct memory;
+    // nothing else touches them during the loop.
+    let (t, p) = unsafe { (f32s_mut(target), f32s(online)) };
+    for (t, &p) in t.iter_mut().zip(p) {
+        *t = *t * keep + p * take;
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polyak_on_the_host_gives_the_kernels_bits() {
+        tch::manual_seed(5);
+        let online = Tensor::randn([4099], (Kind::Float, Device::Cpu));
+        let host = Tensor::randn([4099], (Kind::Float, Device::Cpu));
+        let kernels = host.copy();
+        for tau in [0.005, 0.25, 1.0, 0.0] {
+            assert!(polyak(&host, &online, tau));
+            let mut k = kernels.shallow_clone();
+            let _ = k.g_mul_scalar_(1.0 - tau);
+            let _ = k.g_add_(&(&online * tau));
+            let (a, b) = (Vec::<f32>::try_from(&host).unwrap(), Vec::<f32>::try_from(&kernels).unwrap());
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "tau {tau}");
+        }
+        // Not for f64, another size, or one tensor twice.
+        assert!(!polyak(&host.to_kind(Kind::Double), &online.to_kind(Kind::Double), 0.5));
+        assert!(!polyak(&host, &online.narrow(0, 0, 10), 0.5));
+        assert!(!polyak(&host, &host, 0.5));
+    }
+
+    #[test]
+    fn bf16_bits_widen_exactly() {
+        let x = Tensor::from_slice(&[1.0f32, -2.5, 3.140625, 1e-30, f32::INFINITY]).to_kind(Kind::BFloat16);
+        // SAFETY: a fresh contiguous bf16 CPU tensor, only read.
+        let bits = unsafe { bf16_bits(&x) };
+        let wide: Vec<f32> = bits.iter().map(|&b| bf16_to_f32(b)).collect();
+        assert_eq!(wide, Vec::<f32>::try_from(&x.to_kind(Kind::Float)).unwrap());
+    }
+}

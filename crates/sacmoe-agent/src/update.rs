@@ -169,6 +169,13 @@ impl Sac {
         -(log_alpha * (log_pi.detach() + self.target_entropy)).mean(self.kind)
     }
 
+    /// The gradient of [`Sac::alpha_loss`] with respect to `log_alpha`, `-mean(log_pi +
+    /// target_entropy)`, as a flat one-element tensor: computed directly (the update's
+    /// temperature step), not through autograd's graph.
+    pub fn alpha_grad(&self, log_pi: &Tensor) -> Tensor {
+        tch::no_grad(|| -(log_pi.detach() + self.target_entropy).mean(self.kind).reshape([1]))
+    }
+
     /// `y = r + gamma (1 - terminated) (min_j Q'_j(s', a') - alpha log pi(a'|s'))`, no gradient.
     /// Bootstrap on truncation, not on termination: the buffer's mask is `terminated` only.
     pub fn td_target(&self, batch: &DeviceBatch, noise: &StepNoise, alpha: &Tensor) -> Tensor {
@@ -226,9 +233,8 @@ impl Sac {
         lap(Phase::ActorForward);
         let alpha = self.log_alpha.params()[0].detach().exp();
         let ent_coef = alpha.double_value(&[0]);
-        let ent_coef_loss = self.alpha_loss(&log_pi);
-        let g = Tensor::run_backward(&[&ent_coef_loss], self.log_alpha.params(), false, false);
-        self.alpha_opt.step(self.log_alpha.flat(), &g[0].reshape([-1]));
+        let ent_coef_loss = tch::no_grad(|| self.alpha_loss(&log_pi));
+        self.alpha_opt.step(self.log_alpha.flat(), &self.alpha_grad(&log_pi));
         lap(Phase::Temperature);
 
         // (2) The TD target, from the target critics and the current actor.
@@ -272,11 +278,15 @@ impl Sac {
     }
 
     pub fn polyak(&self, tau: f64) {
-        tch::no_grad(|| {
-            let mut t = self.critic_target.flat().shallow_clone();
-            let _ = t.g_mul_scalar_(1.0 - tau);
-            let _ = t.g_add_(&(self.critic.params.flat() * tau));
-        });
+        let (target, online) = (self.critic_target.flat(), self.critic.params.flat());
+        // On the CPU one pass with the kernels' bits; elsewhere two kernels.
+        if !crate::host::polyak(target, online, tau) {
+            tch::no_grad(|| {
+                let mut t = target.shallow_clone();
+                let _ = t.g_mul_scalar_(1.0 - tau);
+                let _ = t.g_add_(&(online * tau));
+            });
+        }
         self.critic_target.refresh();
     }
 }

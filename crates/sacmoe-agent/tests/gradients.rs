@@ -79,6 +79,9 @@ fn alpha_loss_gradient_is_minus_mean_of_log_pi_plus_target() {
     let eps = sac.draw_noise(B, &mut stream(3, "update"));
     let (_, lp, _) = sac.sample_actions(&b.obs, &eps.pi, None);
     let grad = common::gradient(&sac.log_alpha, &sac.alpha_loss(&lp));
+    // The update's direct gradient is autograd's.
+    let direct = tensor_to_vec(&sac.alpha_grad(&lp));
+    assert!((direct[0] - grad[0]).abs() <= 1e-6 * grad[0].abs().max(1.0), "{direct:?} vs {grad:?}");
     let lp = tensor_to_vec(&lp);
     let expected = -(lp.iter().map(|&v| f64::from(v)).sum::<f64>() / B as f64 + sac.target_entropy);
     assert!((f64::from(grad[0]) - expected).abs() < 1e-5, "{} vs {expected}", grad[0]);
