@@ -68,11 +68,7 @@ impl Adam {
         // size with distinct memory; nothing else touches them during the loop.
         let (p, g, m, v) =
             unsafe { (f32s_mut(param), f32s(grad), f32s_mut(&self.exp_avg), f32s_mut(&self.exp_avg_sq)) };
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *m += w * (g - *m);
-            *v = b2 * *v + one_minus_b2 * (g * g);
-            *p -= step_size * *m / (v.sqrt() / bc2_sqrt + eps);
-        }
+        adam_loop(p, g, m, v, [w, b2, one_minus_b2, step_size, bc2_sqrt, eps]);
     }
 
     /// The step in libtorch kernels (any device): torch's formula with the scalar factors folded
@@ -92,6 +88,39 @@ impl Adam {
             let _ = denom.g_mul_scalar_(-1.0 / (step_size * bias_correction2_sqrt));
             let _ = param.shallow_clone().addcdiv_(&self.exp_avg, &denom);
         });
+    }
+}
+
+/// The host step's loop, `c` = [1 - beta1, beta2, 1 - beta2, step size, sqrt(bc2), eps]. With
+/// AVX2 where the CPU has it (8 lanes instead of SSE2's 4): the same IEEE operations per element
+/// either way (no fused multiply-add), so the same bits on every x86-64 machine.
+fn adam_loop(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 6]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { adam_loop_avx2(p, g, m, v, c) };
+    }
+    adam_body(p, g, m, v, c);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn adam_loop_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 6]) {
+    adam_body(p, g, m, v, c);
+}
+
+#[inline(always)]
+fn adam_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 6]) {
+    let [w, b2, one_minus_b2, step_size, bc2_sqrt, eps] = c;
+    let n = p.len();
+    let (g, m, v) = (&g[..n], &mut m[..n], &mut v[..n]);
+    for i in 0..n {
+        let gi = g[i];
+        let mi = m[i] + w * (gi - m[i]);
+        let vi = b2 * v[i] + one_minus_b2 * (gi * gi);
+        m[i] = mi;
+        v[i] = vi;
+        p[i] -= step_size * mi / (vi.sqrt() / bc2_sqrt + eps);
     }
 }
 
@@ -150,5 +179,25 @@ mod tests {
         // A view of the parameters (another shape) or a bf16 gradient takes the kernel path.
         assert!(!host.on_host(&a.view([7, 1430]).tr(), &a));
         assert!(!host.on_host(&a, &a.to_kind(Kind::BFloat16)));
+    }
+
+    /// The AVX2 build of the loop gives the plain build's bits (no fused multiply-add, IEEE sqrt
+    /// and division in every lane), so runs agree across x86-64 machines.
+    #[test]
+    fn the_loop_has_the_same_bits_with_and_without_avx2() {
+        let n = 1003;
+        let vals = |k: u32| {
+            (0..n)
+                .map(|i| ((i as f32 + 0.5) * 0.37 * k as f32).sin() * 10f32.powi((i % 9) as i32 - 4))
+                .collect::<Vec<f32>>()
+        };
+        let g = vals(1);
+        let c = [0.1, 0.999, 0.001, 3e-4 / 0.1, 0.001f32.sqrt(), 1e-8];
+        let (mut p1, mut m1, mut v1) = (vals(2), vals(3), vals(4).iter().map(|x| x.abs()).collect::<Vec<_>>());
+        let (mut p2, mut m2, mut v2) = (p1.clone(), m1.clone(), v1.clone());
+        adam_body(&mut p1, &g, &mut m1, &mut v1, c);
+        adam_loop(&mut p2, &g, &mut m2, &mut v2, c);
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!((bits(&p1), bits(&m1), bits(&v1)), (bits(&p2), bits(&m2), bits(&v2)));
     }
 }
