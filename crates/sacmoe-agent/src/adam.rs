@@ -188,7 +188,7 @@ mod tests {
         let n = 1003;
         let vals = |k: u32| {
             (0..n)
-                .map(|i| ((i as f32 + 0.5) * 0.37 * k as f32).sin() * 10f32.powi((i % 9) as i32 - 4))
+                .map(|i| ((i as f32 + 0.5) * 0.37 * k as f32).sin() * 10f32.powi((i % 9) - 4))
                 .collect::<Vec<f32>>()
         };
         let g = vals(1);
