@@ -4,6 +4,8 @@
 //! 95% CI, the best per column in bold) and `tableN.csv`. Finished trainings and evaluations
 //! are kept (`DIR/runs/<cell>/seed_<s>/`, `DIR/evals/...`), so a killed run continues where it
 //! stopped; cells with the same name are shared between tables written to the same `DIR`.
+//! With `--slurm` the unfinished runs go to Slurm instead (`runner::slurm`), each task training
+//! and evaluating one run; `--status` writes the table once they are all done.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
