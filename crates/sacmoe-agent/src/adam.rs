@@ -117,7 +117,9 @@ fn adam_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 6]
     for i in 0..n {
         let gi = g[i];
         let mi = m[i] + w * (gi - m[i]);
-        let vi = b2 * v[i] + one_minus_b2 * (gi * gi);
+        // In torch's order: mul_(beta2), then addcmul_ (value * g) * g, then addcdiv_
+        // (value * m) / denom.
+        let vi = v[i] * b2 + one_minus_b2 * gi * gi;
         m[i] = mi;
         v[i] = vi;
         p[i] -= step_size * mi / (vi.sqrt() / bc2_sqrt + eps);
