@@ -1,0 +1,49 @@
+#!/usr/bin/env python3
+"""The bf16 parity table from OUT/parity.jsonl (benches/bf16_parity.sh): for each environment,
+algorithm, precision and evaluation set, every metric's mean over seeds with its 95% CI
+(Student t), as a Markdown table on stdout, and the rows as OUT/parity-summary.csv.
+
+    python3 benches/bf16_parity_summary.py ~/.cache/sacmoe/experiments/bf16
+"""
+import collections
+import csv
+import json
+import math
+import os
+import sys
+
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+out = sys.argv[1]
+latest = {}
+with open(os.path.join(out, "parity.jsonl")) as f:
+    for line in f:
+        r = json.loads(line)
+        latest[(r["env"], r["algo"], r["precision"], r["set"], r["seed"])] = r
+groups = collections.defaultdict(list)
+for (env, algo, precision, s, _), r in sorted(latest.items()):
+    groups[(env, algo, s, precision)].append(r)
+
+
+def mean_ci(xs):
+    m = sum(xs) / len(xs)
+    if len(xs) < 2:
+        return m, float("nan")
+    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+    return m, T975.get(len(xs) - 1, 1.96) * sd / math.sqrt(len(xs))
+
+
+keys = {"walker": ["distance", "forward_velocity", "return"], "racetrack": ["laps", "crashed", "return"]}
+rows = []
+print("| env | algo | set | precision | seeds | " + " | ".join(["metric 1", "metric 2", "return"]) + " | per seed (metric 1) |")
+print("|---|---|---|---|---|---|---|---|---|")
+for (env, algo, s, precision), rs in sorted(groups.items()):
+    ks = keys[env]
+    stats = [mean_ci([r[k] for r in rs]) for k in ks]
+    cells = [f"{k} {m:.2f} ± {c:.2f}" if not math.isnan(c) else f"{k} {m:.2f}" for k, (m, c) in zip(ks, stats)]
+    per_seed = " / ".join(f"{r[ks[0]]:.2f}" for r in sorted(rs, key=lambda r: r["seed"]))
+    print(f"| {env} | {algo} | {s} | {precision} | {len(rs)} | " + " | ".join(cells) + f" | {per_seed} |")
+    rows.append([env, algo, s, precision, len(rs)] + [x for st in stats for x in st])
+with open(os.path.join(out, "parity-summary.csv"), "w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(["env", "algo", "set", "precision", "seeds", "m1_mean", "m1_ci95", "m2_mean", "m2_ci95", "return_mean", "return_ci95"])
+    w.writerows(rows)
