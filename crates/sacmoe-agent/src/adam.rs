@@ -189,9 +189,7 @@ mod tests {
     fn the_loop_has_the_same_bits_with_and_without_avx2() {
         let n = 1003;
         let vals = |k: u32| {
-            (0..n)
-                .map(|i| ((i as f32 + 0.5) * 0.37 * k as f32).sin() * 10f32.powi((i % 9) - 4))
-                .collect::<Vec<f32>>()
+            (0..n).map(|i| ((i as f32 + 0.5) * 0.37 * k as f32).sin() * 10f32.powi((i % 9) - 4)).collect::<Vec<f32>>()
         };
         let g = vals(1);
         let c = [0.1, 0.999, 0.001, 3e-4 / 0.1, 0.001f32.sqrt(), 1e-8];

@@ -142,6 +142,55 @@ impl TwinCritic {
         self.forward_with(&self.params, obs, action)
     }
 
+    /// The critic loss `0.5 * sum_j MSE(Q_j(s, a), y)` and its gradient with respect to the
+    /// online parameters, flat in `params.flat()`'s layout and kind, with the backward pass
+    /// written out (the products autograd would run, in the same compute kind, but without its
+    /// graph: about a quarter less time for this phase). In bf16 the gradient is taken in bf16
+    /// through the bf16 copy, as autograd does, and widened once at the end. Tested against
+    /// autograd (f64, f32 and bf16) in `tests/gradients.rs`.
+    pub fn loss_and_grad(&self, obs: &Tensor, action: &Tensor, target: &Tensor) -> (Tensor, Tensor) {
+        tch::no_grad(|| {
+            let p = &self.params;
+            let kind = p.compute();
+            let w = |id: ParamId| p.get_compute(id);
+            let x = Tensor::cat(&[obs, action], 1).to_kind(kind);
+            let bsz = x.size()[0];
+            let h1 = self.hidden[0] as i64;
+            // Forward, keeping each layer's input: [2, B, h] after the stacked first layer.
+            let first = x.linear(w(self.first.0), Some(w(self.first.1))).relu();
+            let mut inputs = vec![first.view([bsz, 2, h1]).transpose(0, 1)];
+            let last = self.rest.len() - 1;
+            let mut q = Tensor::new();
+            for (i, &(wi, bi)) in self.rest.iter().enumerate() {
+                let z = w(bi).baddbmm(&inputs[i], &w(wi).transpose(1, 2), 1.0, 1.0);
+                if i < last {
+                    inputs.push(z.relu());
+                } else {
+                    q = z;
+                }
+            }
+            // [2, B, 1] in the parameters' kind; d = Q_j - y.
+            let d = q.to_kind(obs.kind()) - target;
+            let loss = d.square().mean_dim(&[1i64, 2][..], false, obs.kind()).sum(obs.kind()) * 0.5;
+            // dL/dQ_j = (Q_j - y) / B.
+            let mut g = (d / bsz as f64).to_kind(kind);
+            let mut grads: Vec<Tensor> = Vec::with_capacity(2 * (self.rest.len() + 1));
+            for (i, &(wi, _)) in self.rest.iter().enumerate().rev() {
+                let input = &inputs[i];
+                grads.push(g.sum_dim_intlist(1, true, kind)); // bias [2, 1, out]
+                grads.push(g.transpose(1, 2).bmm(input)); // weight [2, out, in]
+                                                          // Through the product and the ReLU that made this layer's input.
+                g = input.threshold_backward(&g.bmm(w(wi)), 0.0);
+            }
+            let g = g.transpose(0, 1).reshape([bsz, 2 * h1]);
+            grads.push(g.sum_dim_intlist(0, false, kind));
+            grads.push(g.tr().mm(&x));
+            // Collected last layer first, bias before weight: the store's order reversed.
+            let parts: Vec<Tensor> = grads.iter().rev().map(|t| t.reshape([-1])).collect();
+            (loss, Tensor::cat(&parts, 0).to_kind(p.flat().kind()))
+        })
+    }
+
     /// Multiply-adds per sample of one forward pass of both nets.
     pub fn macs(&self) -> usize {
         let mut sizes = vec![self.inp];

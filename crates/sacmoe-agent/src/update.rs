@@ -242,9 +242,7 @@ impl Sac {
         lap(Phase::TdTarget);
 
         // (3) Critics.
-        let critic_loss = self.critic_loss(batch, &target);
-        let grads = Tensor::run_backward(&[&critic_loss], &self.critic.params.grad_inputs(), false, false);
-        let grads = self.critic.params.flatten_grads(&grads);
+        let (critic_loss, grads) = self.critic.loss_and_grad(&batch.obs, &batch.actions, &target);
         lap(Phase::CriticLoss);
         self.critic_opt.step(self.critic.params.flat(), &grads);
         self.critic.params.refresh();

@@ -151,3 +151,45 @@ fn an_update_moves_every_network() {
     assert_eq!(sac.n_updates, 50);
     assert_eq!((sac.actor_opt.step, sac.critic_opt.step, sac.alpha_opt.step), (50, 50, 50));
 }
+
+/// The critic's hand-written backward ([`TwinCritic::loss_and_grad`], what the update uses)
+/// gives autograd's loss and gradient: to 1e-12 in f64, to float rounding in f32, and within
+/// bf16's precision in bf16 (where both take the gradient through the bf16 copy); for one and
+/// for three hidden layers.
+#[test]
+fn the_critics_hand_written_backward_equals_autograd() {
+    use sacmoe_agent::nets::TwinCritic;
+    let cases = [
+        (Kind::Double, vec![8, 8], 1e-12, 1e-12),
+        (Kind::Float, vec![64, 64], 1e-5, 1e-5),
+        (Kind::Float, vec![32], 1e-5, 1e-5),
+        (Kind::Float, vec![16, 24, 8], 1e-5, 1e-5),
+        (Kind::BFloat16, vec![64, 64], 2e-2, 2e-2),
+    ];
+    for (kind, hidden, loss_tol, grad_tol) in cases {
+        let store_kind = if kind == Kind::Double { Kind::Double } else { Kind::Float };
+        let mut critic = TwinCritic::new(5, 3, &hidden, &mut stream(4, "init"), Device::Cpu, store_kind);
+        if kind == Kind::BFloat16 {
+            critic.params.set_compute(Kind::BFloat16);
+        }
+        let o = (store_kind, Device::Cpu);
+        let (obs, act, y) = (Tensor::randn([33, 5], o), Tensor::randn([33, 3], o), Tensor::randn([33, 1], o));
+        let (q1, q2) = critic.forward(&obs, &act);
+        let loss = 0.5 * (q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean));
+        let inputs = critic.params.grad_inputs();
+        let grads = Tensor::run_backward(&[&loss], &inputs, false, false);
+        let auto = critic.params.flatten_grads(&grads);
+        let (manual_loss, manual) = critic.loss_and_grad(&obs, &act, &y);
+        let rel = |a: &Tensor, b: &Tensor| {
+            f64::try_from((a - b).abs().max()).unwrap() / f64::try_from(b.abs().max()).unwrap().max(1e-30)
+        };
+        assert_eq!(manual.size(), auto.size());
+        assert_eq!(manual.kind(), store_kind);
+        assert!(rel(&manual_loss, &loss) < loss_tol, "{kind:?} {hidden:?}: loss");
+        assert!(rel(&manual, &auto) < grad_tol, "{kind:?} {hidden:?}: gradient off by {}", rel(&manual, &auto));
+        // Every parameter has a gradient (a misplaced piece would leave zeros or mismatch).
+        let cos = f64::try_from((&manual * &auto).sum(store_kind)).unwrap()
+            / (f64::try_from(manual.norm()).unwrap() * f64::try_from(auto.norm()).unwrap());
+        assert!(cos > 0.999, "{kind:?} {hidden:?}: cosine {cos}");
+    }
+}
