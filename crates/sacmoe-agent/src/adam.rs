@@ -30,13 +30,24 @@ impl Adam {
     }
 
     /// One step on `param` (flat, no grad) with gradient `grad` (same shape): on the CPU one
-    /// pass over the four vectors ([`Adam::step_host`]), elsewhere [`Adam::step_kernels`].
+    /// pass over the four vectors, elsewhere [`Adam::step_kernels`].
+    ///
+    /// The CPU pass is torch's single-tensor Adam element by element (`m = lerp(m, g, 1 -
+    /// beta1)`, `v = beta2 v + (1 - beta2) g^2`, `p -= step_size m / (sqrt(v) / sqrt(bc2) +
+    /// eps)`, in f32 as torch's CPU kernels do): one read and one write of each vector instead
+    /// of eight kernels.
     pub fn step(&mut self, param: &Tensor, grad: &Tensor) {
-        if self.on_host(param, grad) {
-            self.step_host(param, grad);
-        } else {
-            self.step_kernels(param, grad);
+        if !self.on_host(param, grad) {
+            return self.step_kernels(param, grad);
         }
+        let (step_size, bc2_sqrt) = self.advance();
+        let (w, b2, eps) = ((1.0 - self.beta1) as f32, self.beta2 as f32, self.eps as f32);
+        let (one_minus_b2, step_size, bc2_sqrt) = ((1.0 - self.beta2) as f32, step_size as f32, bc2_sqrt as f32);
+        // SAFETY: `on_host` checked that the four tensors are contiguous f32 CPU tensors of the
+        // same size with distinct memory; nothing else touches them during the loop.
+        let (p, g, m, v) =
+            unsafe { (f32s_mut(param), f32s(grad), f32s_mut(&self.exp_avg), f32s_mut(&self.exp_avg_sq)) };
+        adam_loop(p, g, m, v, [w, b2, one_minus_b2, step_size, bc2_sqrt, eps]);
     }
 
     /// Whether the step can run as one host loop: parameters, gradient and moments contiguous f32
@@ -52,23 +63,6 @@ impl Adam {
         let bias_correction1 = 1.0 - self.beta1.powi(self.step as i32);
         let bias_correction2_sqrt = (1.0 - self.beta2.powi(self.step as i32)).sqrt();
         (self.lr / bias_correction1, bias_correction2_sqrt)
-    }
-
-    /// The step as torch's single-tensor Adam computes it, element by element in one loop
-    /// (`m = lerp(m, g, 1 - beta1)`, `v = beta2 v + (1 - beta2) g^2`, `p -= step_size m /
-    /// (sqrt(v) / sqrt(bc2) + eps)`, in f32 as torch's CPU kernels do): one read and one write
-    /// of each vector instead of eight kernels. Needs contiguous f32 CPU tensors that share no
-    /// memory (checked by [`Adam::step`]).
-    pub fn step_host(&mut self, param: &Tensor, grad: &Tensor) {
-        let (step_size, bc2_sqrt) = self.advance();
-        let (w, b2, eps) = ((1.0 - self.beta1) as f32, self.beta2 as f32, self.eps as f32);
-        let (one_minus_b2, step_size, bc2_sqrt) = ((1.0 - self.beta2) as f32, step_size as f32, bc2_sqrt as f32);
-        assert!(self.on_host(param, grad), "Adam::step_host needs contiguous f32 CPU tensors of one size");
-        // SAFETY: checked just above: the four tensors are contiguous f32 CPU tensors of the same
-        // size with distinct memory; nothing else touches them during the loop.
-        let (p, g, m, v) =
-            unsafe { (f32s_mut(param), f32s(grad), f32s_mut(&self.exp_avg), f32s_mut(&self.exp_avg_sq)) };
-        adam_loop(p, g, m, v, [w, b2, one_minus_b2, step_size, bc2_sqrt, eps]);
     }
 
     /// The step in libtorch kernels (any device): torch's formula with the scalar factors folded

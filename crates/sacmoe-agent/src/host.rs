@@ -11,20 +11,30 @@ pub(crate) fn is_host(t: &Tensor, kind: Kind) -> bool {
     t.defined() && t.device() == Device::Cpu && t.kind() == kind && t.is_contiguous()
 }
 
-/// The elements of a contiguous CPU f32 tensor.
+/// The elements of a contiguous CPU tensor whose elements are `T`s (f32 for `Kind::Float`, the
+/// raw `u16` bits for `Kind::BFloat16`).
 ///
 /// # Safety
-/// `t` must satisfy [`is_host`] for `Kind::Float`, and nothing may write its memory while the
-/// slice lives.
-pub(crate) unsafe fn f32s(t: &Tensor) -> &[f32] {
-    debug_assert!(is_host(t, Kind::Float));
+/// `t` must satisfy [`is_host`] for a kind whose elements `T` is, and nothing may write its
+/// memory while the slice lives.
+pub(crate) unsafe fn elements<T>(t: &Tensor) -> &[T] {
+    debug_assert!(t.is_contiguous() && t.kind().elt_size_in_bytes() == std::mem::size_of::<T>());
     let n = t.numel();
     if n == 0 {
         return &[];
     }
-    // SAFETY: the caller guarantees a contiguous f32 buffer of numel elements that lives as
-    // long as `t` and is not written meanwhile.
-    unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, n) }
+    // SAFETY: the caller guarantees a contiguous buffer of numel `T`s that lives as long as `t`
+    // and is not written meanwhile.
+    unsafe { std::slice::from_raw_parts(t.data_ptr() as *const T, n) }
+}
+
+/// The elements of a contiguous CPU f32 tensor.
+///
+/// # Safety
+/// As [`elements`] for `Kind::Float`.
+pub(crate) unsafe fn f32s(t: &Tensor) -> &[f32] {
+    // SAFETY: passed on to the caller.
+    unsafe { elements(t) }
 }
 
 /// The elements of a contiguous CPU f32 tensor, for writing.
@@ -41,21 +51,6 @@ pub(crate) unsafe fn f32s_mut(t: &Tensor) -> &mut [f32] {
     }
     // SAFETY: as above, and the caller guarantees exclusive access for the slice's lifetime.
     unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
-}
-
-/// The raw bits of a contiguous CPU bfloat16 tensor.
-///
-/// # Safety
-/// `t` must satisfy [`is_host`] for `Kind::BFloat16`, and nothing may write its memory while
-/// the slice lives.
-pub(crate) unsafe fn bf16_bits(t: &Tensor) -> &[u16] {
-    debug_assert!(is_host(t, Kind::BFloat16));
-    let n = t.numel();
-    if n == 0 {
-        return &[];
-    }
-    // SAFETY: as for `f32s`, with 2-byte elements.
-    unsafe { std::slice::from_raw_parts(t.data_ptr() as *const u16, n) }
 }
 
 /// A bfloat16 value as f32 (exact: bfloat16 is f32's upper half).
@@ -118,7 +113,7 @@ mod tests {
     fn bf16_bits_widen_exactly() {
         let x = Tensor::from_slice(&[1.0f32, -2.5, 3.140625, 1e-30, f32::INFINITY]).to_kind(Kind::BFloat16);
         // SAFETY: a fresh contiguous bf16 CPU tensor, only read.
-        let bits = unsafe { bf16_bits(&x) };
+        let bits = unsafe { elements::<u16>(&x) };
         let wide: Vec<f32> = bits.iter().map(|&b| bf16_to_f32(b)).collect();
         assert_eq!(wide, Vec::<f32>::try_from(&x.to_kind(Kind::Float)).unwrap());
     }

@@ -120,22 +120,32 @@ impl TwinCritic {
     /// online ones or the target copy, which share the layout).
     /// The products run in `p`'s compute kind; the values come back in `obs`'s kind.
     pub fn forward_with(&self, p: &ParamStore, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
-        let kind = p.compute();
-        let x = Tensor::cat(&[obs, action], 1).to_kind(kind);
+        let (_, _, q) = self.layers(p, obs, action);
+        let q = q.to_kind(obs.kind());
+        (q.get(0), q.get(1))
+    }
+
+    /// The forward pass in `p`'s compute kind: the input `[B, in]`, each batched layer's input
+    /// (`[2, B, h]`: the stacked first layer's ReLU output, then each hidden layer's) and both
+    /// nets' values `[2, B, 1]`.
+    fn layers(&self, p: &ParamStore, obs: &Tensor, action: &Tensor) -> (Tensor, Vec<Tensor>, Tensor) {
+        let x = Tensor::cat(&[obs, action], 1).to_kind(p.compute());
         let bsz = x.size()[0];
-        let h1 = self.hidden[0] as i64;
         let w = |id: ParamId| p.get_compute(id);
         // [B, 2 h1] -> [2, B, h1]
-        let mut h = x.linear(w(self.first.0), Some(w(self.first.1))).relu().view([bsz, 2, h1]).transpose(0, 1);
+        let first = x.linear(w(self.first.0), Some(w(self.first.1))).relu();
+        let mut inputs = vec![first.view([bsz, 2, self.hidden[0] as i64]).transpose(0, 1)];
         let last = self.rest.len() - 1;
+        let mut q = Tensor::new();
         for (i, &(wi, bi)) in self.rest.iter().enumerate() {
-            h = w(bi).baddbmm(&h, &w(wi).transpose(1, 2), 1.0, 1.0);
+            let z = w(bi).baddbmm(&inputs[i], &w(wi).transpose(1, 2), 1.0, 1.0);
             if i < last {
-                h = h.relu();
+                inputs.push(z.relu());
+            } else {
+                q = z;
             }
         }
-        let h = h.to_kind(obs.kind());
-        (h.get(0), h.get(1))
+        (x, inputs, q)
     }
 
     pub fn forward(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
@@ -153,22 +163,8 @@ impl TwinCritic {
             let p = &self.params;
             let kind = p.compute();
             let w = |id: ParamId| p.get_compute(id);
-            let x = Tensor::cat(&[obs, action], 1).to_kind(kind);
-            let bsz = x.size()[0];
-            let h1 = self.hidden[0] as i64;
-            // Forward, keeping each layer's input: [2, B, h] after the stacked first layer.
-            let first = x.linear(w(self.first.0), Some(w(self.first.1))).relu();
-            let mut inputs = vec![first.view([bsz, 2, h1]).transpose(0, 1)];
-            let last = self.rest.len() - 1;
-            let mut q = Tensor::new();
-            for (i, &(wi, bi)) in self.rest.iter().enumerate() {
-                let z = w(bi).baddbmm(&inputs[i], &w(wi).transpose(1, 2), 1.0, 1.0);
-                if i < last {
-                    inputs.push(z.relu());
-                } else {
-                    q = z;
-                }
-            }
+            let (x, inputs, q) = self.layers(p, obs, action);
+            let (bsz, h1) = (x.size()[0], self.hidden[0] as i64);
             // [2, B, 1] in the parameters' kind; d = Q_j - y.
             let d = q.to_kind(obs.kind()) - target;
             let loss = d.square().mean_dim(&[1i64, 2][..], false, obs.kind()).sum(obs.kind()) * 0.5;

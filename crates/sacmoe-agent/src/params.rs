@@ -11,7 +11,7 @@ use tch::{Device, Kind, Tensor};
 
 use sacmoe_core::seed::Rng;
 
-use crate::host::{bf16_bits, bf16_to_f32, f32s, f32s_mut, is_host};
+use crate::host::{bf16_to_f32, elements, f32s, f32s_mut, is_host};
 
 pub struct ParamStore {
     flat: Tensor,
@@ -254,9 +254,9 @@ impl ParamStore {
         if !is_host(&self.flat, Kind::Float) {
             return None;
         }
+        // The copies' gradients, when given, are bf16 (the only compute kind with a copy).
         for i in 0..n {
-            let copy_kind = self.shadow.as_ref().map_or(Kind::Float, |(flat, _)| flat.kind());
-            if !fits(&grads[i], i, Kind::Float) || grads.get(n + i).is_some_and(|c| !fits(c, i, copy_kind)) {
+            if !fits(&grads[i], i, Kind::Float) || grads.get(n + i).is_some_and(|c| !fits(c, i, Kind::BFloat16)) {
                 return None;
             }
         }
@@ -274,14 +274,15 @@ impl ParamStore {
             unsafe {
                 match (own, copy) {
                     (Some(g), None) => d.copy_from_slice(f32s(g)),
-                    (None, Some(c)) if c.kind() == Kind::BFloat16 => {
-                        d.iter_mut().zip(bf16_bits(c)).for_each(|(x, &b)| *x = bf16_to_f32(b));
+                    (None, Some(c)) => {
+                        d.iter_mut().zip(elements::<u16>(c)).for_each(|(x, &b)| *x = bf16_to_f32(b));
                     }
-                    (Some(g), Some(c)) if c.kind() == Kind::BFloat16 => {
-                        d.iter_mut().zip(f32s(g)).zip(bf16_bits(c)).for_each(|((x, &a), &b)| *x = a + bf16_to_f32(b));
-                    }
+                    (Some(g), Some(c)) => d
+                        .iter_mut()
+                        .zip(f32s(g))
+                        .zip(elements::<u16>(c))
+                        .for_each(|((x, &a), &b)| *x = a + bf16_to_f32(b)),
                     (None, None) => d.fill(0.0),
-                    _ => return None,
                 }
             }
         }

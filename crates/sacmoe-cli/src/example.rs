@@ -27,8 +27,8 @@ use sacmoe_envs::bicycle::{GOAL, GOAL_RADIUS, MODE2_BAND, SIZE};
 use crate::render::{draw_error, init_fonts, series_legend};
 use crate::reproduce::ReproduceArgs;
 use crate::runner::{
-    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, train_steps,
-    training_tasks, Machine, Mode, Plan, Preset, Run, Todo,
+    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, task_unit,
+    train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, Todo,
 };
 
 /// The evaluation seed: every policy meets the same starts.
@@ -123,36 +123,18 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
             }
         }
         Mode::Task { unit, seed } => {
-            let p = spec
-                .policy
-                .iter()
-                .position(|q| &q.name == unit)
-                .with_context(|| format!("--task {unit}/{seed}: {} has no policy {unit}", path.display()))?;
-            if *seed >= a.seeds {
-                bail!("--task {unit}/{seed}: only seeds 0..{} are in this example", a.seeds);
-            }
+            let p = task_unit(spec.policy.iter().map(|q| q.name.as_str()), unit, *seed, a.seeds, &path)?;
             sacmoe_agent::device::set_threads(on.threads);
-            let dir = run_dir(p, *seed);
-            let run = plan()?.runs.into_iter().find(|r| r.dir == dir).context("the task's run")?;
-            let (cfg, seed) = (configs[p].clone(), *seed);
-            return slurm::run_task(
-                &run,
-                Box::new(move |report| {
-                    if finished(&dir, preset.steps)?.is_none() {
-                        run_train(cfg, &dir, seed, &on, report)?;
-                    }
-                    Ok(())
-                }),
-            );
+            let (dir, cfg, seed) = (run_dir(p, *seed), configs[p].clone(), *seed);
+            return slurm::run_task(&run_dir(p, seed), Box::new(move |report| run_train(cfg, &dir, seed, &on, report)));
         }
         Mode::Local => {}
     }
     let _lock = lock_out(&a.out)?;
 
     // Trainings not finished yet (none after --status said all are done).
-    let walls = std::sync::Mutex::new(BTreeMap::new());
     let dirs = |p: usize, seed: u64| (run_dir(p, seed), format!("train {} seed {seed}", spec.policy[p].name));
-    let (tasks, _) = training_tasks(&configs, a.seeds, preset.steps, on, &walls, &dirs)?;
+    let (tasks, _) = training_tasks(&configs, a.seeds, preset.steps, on, &dirs)?;
     eprintln!(
         "reproduce {title}: {} policies x {} seeds, {} trainings to run, {} steps each",
         spec.policy.len(),
@@ -161,7 +143,14 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
         preset.steps
     );
     run_tasks(tasks, a.runner.jobs, on.threads)?;
-    let walls = walls.into_inner().unwrap_or_default();
+    let mut walls = BTreeMap::new();
+    for seed in 0..a.seeds {
+        for p in 0..configs.len() {
+            if let Some(w) = wall_s(&run_dir(p, seed), preset.steps)? {
+                walls.insert((p, seed), w);
+            }
+        }
+    }
     let device = on.device;
 
     // Every policy and pi_sw in the mixed workspace, the same starts for all.

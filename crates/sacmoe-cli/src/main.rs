@@ -185,7 +185,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             let message = error_message(&e);
-            if let Some((signal, dir)) = interrupted(&e) {
+            if let Some(runner::Stop { signal, dir, .. }) = runner::stop_of(&e) {
                 let hint = match dir {
                     Some(dir) if !reproducing => format!("continue with `sacmoe train --resume {dir}`"),
                     _ => "rerun the same command to continue".to_string(),
@@ -197,15 +197,6 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
-}
-
-/// The signal that interrupted the command, and the run folder it checkpointed when a training
-/// was interrupted (`reproduce`'s queue stops between tasks without one).
-fn interrupted(e: &anyhow::Error) -> Option<(i32, Option<&str>)> {
-    e.chain().find_map(|c| match c.downcast_ref::<train::TrainError>() {
-        Some(train::TrainError::Interrupted { signal, dir, .. }) => Some((*signal, Some(dir.as_str()))),
-        _ => c.downcast_ref::<runner::Interrupted>().map(|i| (i.0, None)),
-    })
 }
 
 /// The error and its causes joined by ": ", each cause once: a cause whose text the message

@@ -9,7 +9,6 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
@@ -21,8 +20,8 @@ use sacmoe_core::logs::write_atomic;
 use sacmoe_core::stats::MeanCi;
 
 use crate::runner::{
-    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, train_steps,
-    training_tasks, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task, Todo, Work,
+    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, task_unit,
+    train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task, Todo, Work,
 };
 
 /// The evaluation seed: every policy of every cell meets the same contexts and starts.
@@ -244,6 +243,13 @@ impl Table {
         Ok(if missing == 0 { Todo::Nothing } else { Todo::Evaluate(missing) })
     }
 
+    /// Evaluates the trained run (cell, seed), whose checkpoints have the CRC `crc`, on `set`
+    /// into its cache file.
+    fn evaluate(&self, cell: usize, seed: u64, set: usize, crc: &str, device: tch::Device) -> Result<()> {
+        let (file, key) = (self.eval_file(cell, seed, set), self.eval_key(crc, set));
+        eval_one(&self.spec, &self.run_dir(cell, seed), set, self.preset.eval_episodes, device, &file, &key)
+    }
+
     fn plan(&self, a: &ReproduceArgs) -> Result<Plan> {
         let mut runs = Vec::new();
         for seed in 0..self.seeds {
@@ -269,57 +275,30 @@ impl Table {
     /// One Slurm task: trains run (cell, seed) if it is not finished, then evaluates it on every
     /// set not cached yet.
     fn run_task(&self, unit: &str, seed: u64, on: Machine) -> Result<()> {
-        let cell = self
-            .spec
-            .cell
-            .iter()
-            .position(|c| c.name == unit)
-            .with_context(|| format!("--task {unit}/{seed}: {} has no cell {unit}", self.path.display()))?;
-        if seed >= self.seeds {
-            bail!("--task {unit}/{seed}: only seeds 0..{} are in this table", self.seeds);
-        }
+        let cell = task_unit(self.spec.cell.iter().map(|c| c.name.as_str()), unit, seed, self.seeds, &self.path)?;
         sacmoe_agent::device::set_threads(on.threads);
         let dir = self.run_dir(cell, seed);
-        let run = Run {
-            unit: unit.into(),
-            seed,
-            dir: dir.clone(),
-            train_steps: train_steps(&self.configs[cell]),
-            todo: self.todo(cell, seed)?,
-        };
         let cfg = self.configs[cell].clone();
-        let work: Work<'_> = Box::new(move |report| {
-            if finished(&dir, self.preset.steps)?.is_none() {
-                run_train(cfg, &dir, seed, &on, report)?;
-            }
+        let work: Work<'_> = Box::new(|report| {
+            run_train(cfg, &dir, seed, &on, report)?;
             let crc = checkpoints_crc(&dir)?;
             for set in self.missing_evals(cell, seed, &crc, true) {
-                let key = self.eval_key(&crc, set);
-                eval_one(
-                    &self.spec,
-                    &dir,
-                    set,
-                    self.preset.eval_episodes,
-                    on.device,
-                    &self.eval_file(cell, seed, set),
-                    &key,
-                )
-                .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
+                self.evaluate(cell, seed, set, &crc, on.device)
+                    .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
             }
             Ok(())
         });
-        slurm::run_task(&run, work)
+        slurm::run_task(&self.run_dir(cell, seed), work)
     }
 
     /// Trains and evaluates what is unfinished on this machine, then writes the table.
     fn run_local(&self, a: &ReproduceArgs, on: Machine) -> Result<()> {
         let _lock = lock_out(&a.out)?;
         // Phase 1: trainings not finished yet.
-        let walls: Mutex<BTreeMap<(usize, u64), f64>> = Mutex::new(BTreeMap::new());
         let dirs = |cell: usize, seed: u64| {
             (self.run_dir(cell, seed), format!("train {} seed {seed}", self.spec.cell[cell].name))
         };
-        let (jobs, done) = training_tasks(&self.configs, a.seeds, self.preset.steps, on, &walls, &dirs)?;
+        let (jobs, done) = training_tasks(&self.configs, a.seeds, self.preset.steps, on, &dirs)?;
         eprintln!(
             "reproduce {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
             self.title(a),
@@ -336,15 +315,12 @@ impl Table {
         let mut jobs = VecDeque::new();
         for seed in 0..a.seeds {
             for cell in 0..self.spec.cell.len() {
-                let run = self.run_dir(cell, seed);
-                let crc = checkpoints_crc(&run)?;
+                let crc = checkpoints_crc(&self.run_dir(cell, seed))?;
                 for set in self.missing_evals(cell, seed, &crc, true) {
-                    let (file, key, run) = (self.eval_file(cell, seed, set), self.eval_key(&crc, set), run.clone());
+                    let crc = crc.clone();
                     jobs.push_back(Task {
                         name: format!("eval {} seed {seed} on {}", self.spec.cell[cell].name, self.spec.eval_sets[set]),
-                        work: Box::new(move |_| {
-                            eval_one(&self.spec, &run, set, self.preset.eval_episodes, on.device, &file, &key)
-                        }),
+                        work: Box::new(move |_| self.evaluate(cell, seed, set, &crc, on.device)),
                     });
                 }
             }
@@ -380,7 +356,7 @@ impl Table {
             }
             results.push(row);
             let w: Vec<f64> = (0..a.seeds)
-                .map(|seed| finished(&self.run_dir(cell, seed), self.preset.steps).map(|f| f.map(|f| f.wall_s)))
+                .map(|seed| wall_s(&self.run_dir(cell, seed), self.preset.steps))
                 .collect::<Result<Vec<_>>>()?
                 .into_iter()
                 .flatten()

@@ -14,7 +14,7 @@ use sacmoe_agent::train::Progress;
 use super::{Interrupted, Task};
 
 /// Locks a mutex, also when another worker panicked holding it (the data are plain maps).
-pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 

@@ -9,7 +9,6 @@ pub(crate) mod slurm;
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context as _, Result};
@@ -21,7 +20,7 @@ use sacmoe_agent::train::{self, Progress, RunOptions, TrainError};
 use sacmoe_core::config::{Algo, Config, RawConfig};
 use sacmoe_core::logs::write_atomic;
 
-pub(crate) use local::{lock, run_tasks};
+pub(crate) use local::run_tasks;
 
 /// Where and how the runs of `reproduce` are done.
 #[derive(clap::Args, Debug, Clone)]
@@ -254,17 +253,20 @@ pub(crate) fn finished(dir: &Path, steps: usize) -> Result<Option<Finished>> {
     Ok(Some(f))
 }
 
-/// Trains (or continues) the run in `dir` to `cfg.train.steps` and marks it finished; returns
-/// the wall time of this call.
+/// Trains (or continues) the run in `dir` to `cfg.train.steps` and marks it finished, unless
+/// it is finished already.
 pub(crate) fn run_train(
     cfg: Config,
     dir: &Path,
     seed: u64,
     on: &Machine,
     report: &mut dyn FnMut(Progress),
-) -> Result<f64> {
+) -> Result<()> {
     let t = Instant::now();
     let steps = cfg.train.steps;
+    if finished(dir, steps)?.is_some() {
+        return Ok(());
+    }
     let opts = RunOptions {
         out: dir.to_path_buf(),
         seed,
@@ -291,10 +293,9 @@ pub(crate) fn run_train(
     } else {
         train::train(cfg, opts, report)?;
     }
-    let wall = t.elapsed().as_secs_f64();
-    let marker = serde_json::to_string(&Finished { steps, wall_s: wall })?;
+    let marker = serde_json::to_string(&Finished { steps, wall_s: t.elapsed().as_secs_f64() })?;
     write_atomic(&dir.join(FINISHED), marker.as_bytes())?;
-    Ok(wall)
+    Ok(())
 }
 
 /// The preset `name` of an experiment file at `path`, or an error listing the file's presets.
@@ -312,38 +313,53 @@ pub(crate) fn read_base(path: &Path, base: &str) -> Result<RawConfig> {
 }
 
 /// The trainings of `configs` x seeds `0..seeds` not finished yet, as tasks for [`run_tasks`];
-/// `run(i, seed)` gives run `i`'s folder and task name. Every run's wall time (the finished
-/// ones' from their marker) goes into `walls`; also returns how many were already finished.
-pub(crate) fn training_tasks<'a>(
+/// `run(i, seed)` gives run `i`'s folder and task name. Also returns how many were already
+/// finished.
+pub(crate) fn training_tasks(
     configs: &[Config],
     seeds: u64,
     steps: usize,
     on: Machine,
-    walls: &'a Mutex<BTreeMap<(usize, u64), f64>>,
     run: &dyn Fn(usize, u64) -> (PathBuf, String),
-) -> Result<(VecDeque<Task<'a>>, usize)> {
+) -> Result<(VecDeque<Task<'static>>, usize)> {
     let mut tasks = VecDeque::new();
     let mut done = 0;
     for seed in 0..seeds {
         for (i, cfg) in configs.iter().enumerate() {
             let (dir, name) = run(i, seed);
-            if let Some(f) = finished(&dir, steps)? {
-                lock(walls).insert((i, seed), f.wall_s);
+            if finished(&dir, steps)?.is_some() {
                 done += 1;
                 continue;
             }
             let cfg = cfg.clone();
-            tasks.push_back(Task {
-                name,
-                work: Box::new(move |report| {
-                    let wall = run_train(cfg, &dir, seed, &on, report)?;
-                    lock(walls).insert((i, seed), wall);
-                    Ok(())
-                }),
-            });
+            tasks.push_back(Task { name, work: Box::new(move |report| run_train(cfg, &dir, seed, &on, report)) });
         }
     }
     Ok((tasks, done))
+}
+
+/// The training wall time recorded in a finished run's marker (none before it is finished).
+pub(crate) fn wall_s(dir: &Path, steps: usize) -> Result<Option<f64>> {
+    Ok(finished(dir, steps)?.map(|f| f.wall_s))
+}
+
+/// `--task UNIT/SEED`: the index of `unit` among `units` (an experiment's cells or policies),
+/// or an error naming what the experiment file at `path` has; the seed must be one of its runs.
+pub(crate) fn task_unit<'a>(
+    units: impl IntoIterator<Item = &'a str>,
+    unit: &str,
+    seed: u64,
+    seeds: u64,
+    path: &Path,
+) -> Result<usize> {
+    let i = units
+        .into_iter()
+        .position(|u| u == unit)
+        .with_context(|| format!("--task {unit}/{seed}: {} has no cell or policy {unit}", path.display()))?;
+    if seed >= seeds {
+        bail!("--task {unit}/{seed}: only seeds 0..{seeds} are run");
+    }
+    Ok(i)
 }
 /// A stop asked for by a signal while `reproduce` ran its queue (between tasks).
 #[derive(Debug)]
@@ -360,6 +376,24 @@ impl std::fmt::Display for Interrupted {
 }
 
 impl std::error::Error for Interrupted {}
+
+/// A stop by a signal, found in an error's chain: a training that checkpointed (its step and
+/// run folder) or `reproduce`'s queue stopping between tasks (neither).
+pub(crate) struct Stop<'a> {
+    pub signal: i32,
+    pub step: Option<usize>,
+    pub dir: Option<&'a str>,
+}
+
+/// The stop by a signal that `e` reports, if it is one.
+pub(crate) fn stop_of(e: &anyhow::Error) -> Option<Stop<'_>> {
+    e.chain().find_map(|c| match c.downcast_ref::<TrainError>() {
+        Some(TrainError::Interrupted { signal, step, dir, .. }) => {
+            Some(Stop { signal: *signal, step: Some(*step), dir: Some(dir.as_str()) })
+        }
+        _ => c.downcast_ref::<Interrupted>().map(|i| Stop { signal: i.0, step: None, dir: None }),
+    })
+}
 
 /// Locks `out` (creating it) for this process: two `reproduce` commands on one folder would
 /// train the same runs twice and race on its caches.

@@ -13,7 +13,7 @@
 //! preemption) makes it checkpoint and stop: a cancelled task is not revived, a preempted one is
 //! requeued by Slurm itself (`--requeue`).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -22,20 +22,17 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 
-use sacmoe_agent::train::{Progress, TrainError};
+use sacmoe_agent::train::Progress;
 use sacmoe_core::interrupt::signal_name;
 use sacmoe_core::logs::write_atomic;
 use sacmoe_core::runlock::now_utc;
 
-use super::{Interrupted, Plan, Run, Todo};
+use super::{Plan, Run, Todo};
 
 /// A task's state file in its run folder.
 pub(crate) const STATE_FILE: &str = "slurm.json";
 /// Seconds before the time limit at which Slurm sends the warning signal.
 const WARNING_S: u64 = 300;
-/// The sbatch options `reproduce` sets itself; a `--slurm-arg` with the same name replaces ours.
-const OURS: [&str; 8] =
-    ["--job-name", "--array", "--cpus-per-task", "--time", "--signal", "--requeue", "--open-mode", "--output"];
 
 /// What a task last wrote about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,14 +109,14 @@ fn option_name(arg: &str) -> &str {
     arg.split_once('=').map_or(arg, |(n, _)| n)
 }
 
-/// The jobs this user has in Slurm's queue (`squeue -r`: one line per array task), by id
-/// (`JOB_TASK` or `JOB`) with their state; an error when Slurm cannot be asked.
-fn queued() -> Result<BTreeMap<String, String>> {
+/// The ids of the jobs this user has in Slurm's queue (`squeue -r`: one line per array task,
+/// `JOB_TASK` or `JOB`); an error when Slurm cannot be asked.
+fn queued() -> Result<BTreeSet<String>> {
     let user = std::env::var("USER").ok().or_else(|| {
         Command::new("id").arg("-un").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
     });
     let mut cmd = Command::new("squeue");
-    cmd.args(["-h", "-r", "-o", "%i %T"]);
+    cmd.args(["-h", "-r", "-o", "%i"]);
     if let Some(user) = user.filter(|u| !u.is_empty()) {
         cmd.args(["-u", &user]);
     }
@@ -132,15 +129,12 @@ fn queued() -> Result<BTreeMap<String, String>> {
             err.lines().last().unwrap_or("no message").trim()
         );
     }
-    Ok(String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| l.split_once(' ').map(|(id, st)| (id.to_string(), st.to_string())))
-        .collect())
+    Ok(String::from_utf8_lossy(&out.stdout).lines().map(|l| l.trim().to_string()).filter(|l| !l.is_empty()).collect())
 }
 
 /// Whether a run's recorded state is a task Slurm still holds (pending, running, requeued).
-fn in_queue(state: &TaskState, queue: &BTreeMap<String, String>) -> bool {
-    matches!(state.state, State::Submitted | State::Running | State::Requeued) && queue.contains_key(&state.job)
+fn in_queue(state: &TaskState, queue: &BTreeSet<String>) -> bool {
+    matches!(state.state, State::Submitted | State::Running | State::Requeued) && queue.contains(&state.job)
 }
 
 /// The `--time` for tasks of `runs`: the longest training at the measured speed, times 1.5, plus
@@ -152,6 +146,11 @@ fn time_limit(runs: &[&Run], steps_per_s: Option<f64>) -> Option<String> {
     Some(format!("{}:{:02}:00", minutes / 60, minutes % 60))
 }
 
+/// `words` as one shell command line, each quoted where it needs it.
+fn shell_line<S: AsRef<str>>(words: &[S]) -> String {
+    words.iter().map(|w| quote(w.as_ref())).collect::<Vec<_>>().join(" ")
+}
+
 fn quote(s: &str) -> String {
     if !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c)) {
         s.to_string()
@@ -161,7 +160,7 @@ fn quote(s: &str) -> String {
 }
 
 /// The next submission folder `OUT/slurm/N`.
-fn next_folder(out: &Path) -> Result<(usize, PathBuf)> {
+fn next_folder(out: &Path) -> Result<PathBuf> {
     let root = out.join("slurm");
     std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
     let mut n = 1;
@@ -170,26 +169,19 @@ fn next_folder(out: &Path) -> Result<(usize, PathBuf)> {
             n = n.max(k + 1);
         }
     }
-    Ok((n, root.join(n.to_string())))
+    Ok(root.join(n.to_string()))
 }
 
 /// The options of the batch script: ours (unless a `--slurm-arg` names the same option), then
 /// the user's.
-fn sbatch_options(
-    plan: &Plan,
-    n: usize,
-    folder: &Path,
-    threads: usize,
-    time: Option<&str>,
-    a: &super::RunnerArgs,
-) -> Vec<String> {
+fn sbatch_options(plan: &Plan, n: usize, folder: &Path, time: Option<&str>, a: &super::RunnerArgs) -> Vec<String> {
     let stem = Path::new(&plan.args[1]).file_stem().map_or("sacmoe".into(), |s| s.to_string_lossy().into_owned());
     let array = match a.max_parallel {
         Some(k) => format!("0-{}%{k}", n - 1),
         None => format!("0-{}", n - 1),
     };
     let mut ours =
-        vec![format!("--job-name=sacmoe-{stem}"), format!("--array={array}"), format!("--cpus-per-task={threads}")];
+        vec![format!("--job-name=sacmoe-{stem}"), format!("--array={array}"), format!("--cpus-per-task={}", a.threads)];
     if let Some(t) = time {
         ours.push(format!("--time={t}"));
     }
@@ -200,7 +192,6 @@ fn sbatch_options(
         format!("--output={}/tasks/%a/slurm-%A_%a.out", folder.display()),
     ]);
     let user: Vec<&str> = a.slurm_args.iter().map(|s| option_name(s)).collect();
-    debug_assert!(ours.iter().all(|o| OURS.contains(&option_name(o))));
     let mut all: Vec<String> = ours.into_iter().filter(|o| !user.contains(&option_name(o))).collect();
     all.extend(a.slurm_args.iter().cloned());
     all
@@ -230,15 +221,12 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let (_, folder) = next_folder(&plan.out)?;
+    let folder = next_folder(&plan.out)?;
     std::fs::create_dir_all(folder.join("tasks")).with_context(|| format!("creating {}", folder.display()))?;
     let exe = std::env::current_exe().context("cannot find the sacmoe binary's path")?;
-    let command = |r: &Run| {
-        let mut words = vec![exe.display().to_string(), "reproduce".into()];
-        words.extend(plan.args.iter().cloned());
-        words.extend(["--task".into(), r.id()]);
-        words.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" ")
-    };
+    // `sacmoe reproduce ARGS`, which every task runs with its `--task UNIT/SEED`.
+    let reproduce = shell_line(&[&[exe.display().to_string(), "reproduce".into()], &plan.args[..]].concat());
+    let args = shell_line(&plan.args);
     let mut tsv = String::from("index\tunit\tseed\trun\twork\tcommand\n");
     for (i, r) in todo.iter().enumerate() {
         let work = match r.todo {
@@ -246,7 +234,14 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
             Todo::Evaluate(n) => format!("evaluate ({n})"),
             Todo::Nothing => unreachable!(),
         };
-        let _ = writeln!(tsv, "{i}\t{}\t{}\t{}\t{work}\t{}", r.unit, r.seed, r.dir.display(), command(r));
+        let _ = writeln!(
+            tsv,
+            "{i}\t{}\t{}\t{}\t{work}\t{reproduce} --task {}",
+            r.unit,
+            r.seed,
+            r.dir.display(),
+            quote(&r.id())
+        );
         std::fs::create_dir_all(&r.dir).with_context(|| format!("creating {}", r.dir.display()))?;
         let link = folder.join("tasks").join(i.to_string());
         let target = std::path::absolute(&r.dir)?;
@@ -254,30 +249,27 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
     }
     let speed = plan.steps_per_s.map(|s| s * a.threads as f64);
     let time = time_limit(&todo, speed);
-    let options = sbatch_options(plan, todo.len(), &folder, a.threads, time.as_deref(), a);
+    let options = sbatch_options(plan, todo.len(), &folder, time.as_deref(), a);
     let cwd = std::env::current_dir().context("the current folder")?;
     let mut script = format!(
         "#!/bin/bash\n# sacmoe reproduce {}: {} tasks, one per line of jobs.tsv (written by sacmoe {}).\n\
-         # Submit again with `sbatch {}`; follow with `sacmoe reproduce {} --status`.\n",
+         # Submit again with `sbatch {}`; follow with `sacmoe reproduce {args} --status`.\n",
         plan.title,
         todo.len(),
         env!("CARGO_PKG_VERSION"),
         folder.join("array.sbatch").display(),
-        plan.args.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" "),
     );
     for o in &options {
         let _ = writeln!(script, "#SBATCH {o}");
     }
     let _ = writeln!(script, "#SBATCH --chdir={}", cwd.display());
     let _ = writeln!(script, "set -euo pipefail");
-    let _ = writeln!(script, "tasks=({})", todo.iter().map(|r| quote(&r.id())).collect::<Vec<_>>().join(" "));
-    let mut words = vec![exe.display().to_string(), "reproduce".into()];
-    words.extend(plan.args.iter().cloned());
+    let ids: Vec<String> = todo.iter().map(|r| r.id()).collect();
+    let _ = writeln!(script, "tasks=({})", shell_line(&ids));
     let _ = writeln!(
         script,
         "# exec: the training is the batch step's main process and gets Slurm's signals itself.\n\
-         exec {} --task \"${{tasks[$SLURM_ARRAY_TASK_ID]}}\"",
-        words.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" ")
+         exec {reproduce} --task \"${{tasks[$SLURM_ARRAY_TASK_ID]}}\""
     );
     let sbatch = folder.join("array.sbatch");
     write_atomic(&folder.join("jobs.tsv"), tsv.as_bytes())?;
@@ -334,11 +326,10 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
     println!("{job}");
     eprintln!(
         "reproduce {}: submitted job {job}: {} tasks{max} ({done} runs done, {held} already queued; {time_note}).\n\
-         Follow it with `squeue -j {job}` and `sacmoe reproduce {} --status`; the same command writes the results \
-         when every task is done. Task logs: each run folder's slurm-{job}_<task>.out",
+         Follow it with `squeue -j {job}` and `sacmoe reproduce {args} --status`; the same command writes the \
+         results when every task is done. Task logs: each run folder's slurm-{job}_<task>.out",
         plan.title,
         todo.len(),
-        plan.args.iter().map(|w| quote(w)).collect::<Vec<_>>().join(" ")
     );
     Ok(())
 }
@@ -352,11 +343,12 @@ fn this_task() -> Option<String> {
     })
 }
 
-/// Does one run's work as a Slurm task (or by hand): records the state in the run folder as it
-/// goes; on the time-limit warning (USR1) checkpoints and requeues the task.
-pub(crate) fn run_task(run: &Run, work: super::Work<'_>) -> Result<()> {
+/// Does one run's work (in the run folder `dir`) as a Slurm task, or by hand: records the state
+/// in the run folder as it goes; on the time-limit warning (USR1) checkpoints and requeues the
+/// task.
+pub(crate) fn run_task(dir: &Path, work: super::Work<'_>) -> Result<()> {
     let job = this_task().unwrap_or_else(|| "local".into());
-    TaskState::new(State::Running, &job).write(&run.dir)?;
+    TaskState::new(State::Running, &job).write(dir)?;
     let (start, mut last) = (Instant::now(), Instant::now());
     let mut first: Option<usize> = None;
     let mut report = |p: Progress| {
@@ -370,68 +362,50 @@ pub(crate) fn run_task(run: &Run, work: super::Work<'_>) -> Result<()> {
         s.total = Some(p.total);
         s.steps_per_s = Some((p.step - from) as f64 / start.elapsed().as_secs_f64().max(1e-9));
         // A failed write is noticed at the end (the final state write reports it).
-        let _ = s.write(&run.dir);
+        let _ = s.write(dir);
     };
     let result = work(&mut report);
     let mut end = TaskState::new(State::Done, &job);
     match &result {
         Ok(()) => end.exit_code = Some(0),
-        Err(e) => {
-            let interrupted = e.chain().find_map(|c| match c.downcast_ref::<TrainError>() {
-                Some(TrainError::Interrupted { signal, step, .. }) => Some((*signal, Some(*step))),
-                _ => c.downcast_ref::<Interrupted>().map(|i| (i.0, None)),
-            });
-            match interrupted {
-                Some((signal, step)) => {
-                    end.step = step;
-                    end.exit_code = Some(128 + signal);
-                    let at = step.map(|s| format!(" at step {s}")).unwrap_or_default();
-                    if signal == signal_hook_usr1() && job != "local" {
-                        end.state = State::Requeued;
-                        end.message = Some(format!("{}{at}: checkpointed, requeued", signal_name(signal)));
-                        end.write(&run.dir)?;
-                        let out = Command::new("scontrol").args(["requeue", &job]).output();
-                        match out {
-                            Ok(o) if o.status.success() => {
-                                eprintln!(
-                                    "sacmoe: {}{at}: checkpoint written; task {job} requeued",
-                                    signal_name(signal)
-                                );
-                                return result;
-                            }
-                            Ok(o) => {
-                                end.message = Some(format!(
-                                    "{}{at}: checkpointed, but `scontrol requeue {job}` failed: {}",
-                                    signal_name(signal),
-                                    String::from_utf8_lossy(&o.stderr).trim()
-                                ))
-                            }
-                            Err(err) => {
-                                end.message = Some(format!(
-                                    "{}{at}: checkpointed, but scontrol could not run: {err}",
-                                    signal_name(signal)
-                                ))
-                            }
+        Err(e) => match super::stop_of(e) {
+            Some(stop) => {
+                end.step = stop.step;
+                end.exit_code = Some(128 + stop.signal);
+                let what = format!(
+                    "{}{}",
+                    signal_name(stop.signal),
+                    stop.step.map(|s| format!(" at step {s}")).unwrap_or_default()
+                );
+                end.state = State::Stopped;
+                end.message = Some(format!("{what}: checkpointed"));
+                if stop.signal == libc::SIGUSR1 && job != "local" {
+                    end.state = State::Requeued;
+                    end.message = Some(format!("{what}: checkpointed, requeued"));
+                    end.write(dir)?;
+                    let why = match Command::new("scontrol").args(["requeue", &job]).output() {
+                        Ok(o) if o.status.success() => {
+                            eprintln!("sacmoe: {what}: checkpoint written; task {job} requeued");
+                            return result;
                         }
-                    } else {
-                        end.message = Some(format!("{}{at}: checkpointed", signal_name(signal)));
-                    }
+                        Ok(o) => {
+                            format!("`scontrol requeue {job}` failed: {}", String::from_utf8_lossy(&o.stderr).trim())
+                        }
+                        Err(err) => format!("scontrol could not run: {err}"),
+                    };
                     end.state = State::Stopped;
-                }
-                None => {
-                    end.state = State::Failed;
-                    end.exit_code = Some(2);
-                    end.message = Some(crate::error_message(e));
+                    end.message = Some(format!("{what}: checkpointed, but {why}"));
                 }
             }
-        }
+            None => {
+                end.state = State::Failed;
+                end.exit_code = Some(2);
+                end.message = Some(crate::error_message(e));
+            }
+        },
     }
-    end.write(&run.dir)?;
+    end.write(dir)?;
     result
-}
-
-fn signal_hook_usr1() -> i32 {
-    libc::SIGUSR1
 }
 
 /// Prints the state of every run; returns whether all are done. `queue` failing (no Slurm
@@ -443,7 +417,7 @@ pub(crate) fn status(plan: &Plan) -> bool {
     let mut lines = Vec::new();
     for r in &plan.runs {
         let state = TaskState::read(&r.dir);
-        let alive = |s: &TaskState| queue.as_ref().is_none_or(|q| q.contains_key(&s.job));
+        let alive = |s: &TaskState| queue.as_ref().is_none_or(|q| q.contains(&s.job));
         let log = |s: &TaskState| r.dir.join(format!("slurm-{}.out", s.job));
         let (kind, text) = match (r.todo, &state) {
             (Todo::Nothing, _) => ("done", None),
