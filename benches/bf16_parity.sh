@@ -49,10 +49,10 @@ one() {
     if [ -f "$run/done" ]; then
         :
     elif [ -d "$run" ]; then
-        "$SACMOE" train --resume "$run"
+        "$SACMOE" train --resume "$run" || return 1
     else
         "$SACMOE" train --algo "$algo" --precision "$precision" --seed "$seed" --out "$run" "${args[@]}" \
-            --set train.eval_every=0 --set train.log_every=1000
+            --set train.eval_every=0 --set train.log_every=1000 || return 1
     fi
     touch "$run/done"
     local rows="$run/parity.jsonl.tmp"

@@ -39,7 +39,9 @@ esac
 mkdir -p "$OUT/runs"
 for seed in $SEEDS; do
     run="$OUT/runs/$TAG/seed_$seed"
-    if [ ! -f "$run/checkpoint.ckpt" ] || ! grep -q "steps = $STEPS" "$run/config.toml" 2>/dev/null; then
+    # `done` is written only after a training that exited 0: a stopped run (Ctrl-C, the end of
+    # a session) has a checkpoint too, and is resumed, not evaluated half-trained.
+    if [ ! -f "$run/done" ] || ! grep -q "steps = $STEPS" "$run/config.toml" 2>/dev/null; then
         sets=("${base[@]}" --set "train.curriculum=\"$CURRICULUM\"" --set 'train.eval_every=0'
             --set 'train.log_every=1000')
         for e in $EXTRA; do sets+=(--set "$e"); done
@@ -48,6 +50,7 @@ for seed in $SEEDS; do
         else
             "$SACMOE" train --algo "$ALGO" --steps "$STEPS" --seed "$seed" --out "$run" "${sets[@]}"
         fi
+        touch "$run/done"
     fi
     for set in $EVAL_SETS; do
         json=$("$SACMOE" eval --run "$run" --contexts "$set" --episodes "$EPISODES" --json)

@@ -187,6 +187,35 @@ impl TwinCritic {
         })
     }
 
+    /// `min_j Q_j(s, a)` `[B, 1]` and its gradient with respect to the action, `[B, A]` (row
+    /// `i`: `d min_j Q_j(s_i, a_i) / d a_i`), with the backward pass written out: the actor loss
+    /// needs the critics' gradient in the action only, so this runs one product per layer
+    /// (none for the weights) and no graph. The minimum's gradient goes to the smaller value
+    /// and is split in half on a tie, as torch's `minimum` does (ties are common in bf16). In
+    /// bf16 the backward runs through the bf16 copy, as autograd's would. Tested against
+    /// autograd in `tests/gradients.rs`.
+    pub fn min_q_and_action_grad(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
+        tch::no_grad(|| {
+            let p = &self.params;
+            let kind = p.compute();
+            let w = |id: ParamId| p.get_compute(id);
+            let (x, inputs, q) = self.layers(p, obs, action);
+            let (bsz, h1, obs_dim) = (x.size()[0], self.hidden[0] as i64, obs.size()[1]);
+            let q = q.to_kind(obs.kind());
+            let (q1, q2) = (q.get(0), q.get(1));
+            let first = q1.lt_tensor(&q2).to_kind(obs.kind()) + q1.eq_tensor(&q2).to_kind(obs.kind()) * 0.5;
+            let second = 1.0 - &first;
+            let mut g = Tensor::stack(&[first, second], 0).to_kind(kind);
+            for (i, &(wi, _)) in self.rest.iter().enumerate().rev() {
+                g = inputs[i].threshold_backward(&g.bmm(w(wi)), 0.0);
+            }
+            let g = g.transpose(0, 1).reshape([bsz, 2 * h1]);
+            // Only the first layer's action columns: x = [obs, action].
+            let w_action = w(self.first.0).narrow(1, obs_dim, self.inp as i64 - obs_dim);
+            (q1.minimum(&q2), g.mm(&w_action).to_kind(obs.kind()))
+        })
+    }
+
     /// Multiply-adds per sample of one forward pass of both nets.
     pub fn macs(&self) -> usize {
         let mut sizes = vec![self.inp];

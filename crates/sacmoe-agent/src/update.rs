@@ -211,6 +211,37 @@ impl Sac {
         }
     }
 
+    /// [`Sac::actor_loss`] (its value, detached, and the unweighted load loss) and its gradient
+    /// in the actor's parameters, flat in their layout. The critics' part of the backward pass
+    /// is written out ([`TwinCritic::min_q_and_action_grad`]): autograd then runs through the
+    /// actor only, on the surrogate `mean(alpha log_pi) - sum(a_pi * g) / B + lambda_load
+    /// L_load` with `g = d min_j Q_j / d a` held fixed, whose gradient in the actor's parameters
+    /// is the actor loss's. Tested against autograd on [`Sac::actor_loss`].
+    ///
+    /// [`TwinCritic::min_q_and_action_grad`]: crate::nets::TwinCritic::min_q_and_action_grad
+    pub fn actor_loss_and_grad(
+        &self,
+        obs: &Tensor,
+        a_pi: &Tensor,
+        log_pi: &Tensor,
+        alpha: &Tensor,
+        routing: Option<&Routing>,
+    ) -> (Tensor, Option<Tensor>, Tensor) {
+        let (min_q, dq_da) = self.critic.min_q_and_action_grad(obs, &a_pi.detach());
+        let bsz = a_pi.size()[0] as f64;
+        let entropy = (alpha * log_pi).mean(self.kind);
+        let mut surrogate = &entropy - (a_pi * dq_da).sum(self.kind) / bsz;
+        let mut loss = entropy.detach() - min_q.mean(self.kind);
+        let load = self.actor.weighted_load_loss(routing).map(|(weighted, raw)| {
+            surrogate = &surrogate + &weighted;
+            loss = &loss + weighted.detach();
+            raw
+        });
+        let params = self.actor.params();
+        let grads = Tensor::run_backward(&[&surrogate], &params.grad_inputs(), false, false);
+        (loss, load, params.flatten_grads(&grads))
+    }
+
     /// One gradient step on `batch`, with reparameterisation noise from `noise`.
     pub fn update(&mut self, batch: &DeviceBatch, noise: &mut Rng) -> UpdateStats {
         self.update_timed(batch, noise, &mut PhaseTimes::default())
@@ -249,13 +280,13 @@ impl Sac {
         lap(Phase::CriticAdam);
 
         // (4) Actor, through the just-updated critics. Gradients are taken for the actor's
-        // parameters only (SB3 also fills the critics' gradients here and discards them).
+        // parameters only (SB3 also fills the critics' gradients here and discards them); the
+        // critics' part of the backward pass is written out.
         // MoE: plus lambda_load * L_load from this forward pass (not from the target's).
-        let (actor_loss, load_loss) = self.actor_loss(&batch.obs, &a_pi, &log_pi, &alpha, routing.as_ref());
-        let params = self.actor.params();
-        let grads = Tensor::run_backward(&[&actor_loss], &params.grad_inputs(), false, false);
-        let grads = params.flatten_grads(&grads);
+        let (actor_loss, load_loss, grads) =
+            self.actor_loss_and_grad(&batch.obs, &a_pi, &log_pi, &alpha, routing.as_ref());
         lap(Phase::ActorLoss);
+        let params = self.actor.params();
         self.actor_opt.step(params.flat(), &grads);
         params.refresh();
         lap(Phase::ActorAdam);

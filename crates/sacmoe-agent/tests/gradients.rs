@@ -193,3 +193,79 @@ fn the_critics_hand_written_backward_equals_autograd() {
         assert!(cos > 0.999, "{kind:?} {hidden:?}: cosine {cos}");
     }
 }
+
+/// The actor's gradient with the critics' part of the backward pass written out
+/// ([`Sac::actor_loss_and_grad`], what the update uses) is autograd's through
+/// [`Sac::actor_loss`], with the same loss value: SAC in f64 (to 1e-12), SAC and SAC-MoE (with
+/// its load loss and routing noise) in f32 and in bf16; and with twin critics made equal, where
+/// every `min` is a tie (torch splits its gradient in half: a tie rule whose shares do not sum
+/// to one would double or drop the gradient).
+#[test]
+fn the_actor_losss_hand_written_critic_backward_equals_autograd() {
+    use sacmoe_core::config::{Precision, RawConfig};
+    let small = |algo: &str, precision: Precision| {
+        let mut raw = RawConfig::default()
+            .with_overrides(&[
+                format!("algo={algo:?}"),
+                "sac.actor_hidden=[32, 32]".into(),
+                "sac.critic_hidden=[24, 16]".into(),
+                "moe.encoder_hidden=[32]".into(),
+                "moe.expert_hidden=16".into(),
+            ])
+            .unwrap();
+        raw.sac.precision = precision;
+        Sac::from_config(OBS, ACT, &raw, &mut stream(8, "init"), Device::Cpu)
+    };
+    let tied = {
+        let sac = tiny();
+        // Q2's parameters := Q1's (the stacked first layer's rows, then each [2, ...] pair).
+        for t in sac.critic.params.grad_inputs() {
+            tch::no_grad(|| {
+                let n = t.size()[0];
+                t.narrow(0, n / 2, n / 2).copy_(&t.narrow(0, 0, n / 2));
+            });
+        }
+        sac.critic.params.refresh();
+        sac
+    };
+    let eps_of = |sac: &Sac| sac.draw_noise(B, &mut stream(3, "update"));
+    let cases = [
+        ("sac f64", tiny(), 1e-12),
+        ("sac f64, tied critics", tied, 1e-12),
+        ("sac f32", small("sac", Precision::F32), 1e-5),
+        ("sac-moe f32", small("sac-moe", Precision::F32), 1e-5),
+        ("sac bf16", small("sac", Precision::Bf16), 2e-2),
+        ("sac-moe bf16", small("sac-moe", Precision::Bf16), 2e-2),
+    ];
+    for (name, sac, tol) in cases {
+        let b = batch(&sac);
+        if name.contains("tied") {
+            let (a, _, _) = sac.sample_actions(&b.obs, &eps_of(&sac).pi, None);
+            let (q1, q2) = sac.critic.forward(&b.obs, &a);
+            assert_eq!(tensor_to_vec(&q1), tensor_to_vec(&q2), "the tied critics differ");
+        }
+        let eps = eps_of(&sac);
+        let alpha = Tensor::from_slice(&[0.3f64]).to_kind(sac.kind);
+        let forward = || sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
+        let (a, lp, r) = forward();
+        let (loss, load) = sac.actor_loss(&b.obs, &a, &lp, &alpha, r.as_ref());
+        let auto = common::gradient(sac.actor.params(), &loss);
+        let (a, lp, r) = forward();
+        let (manual_loss, manual_load, manual) = sac.actor_loss_and_grad(&b.obs, &a, &lp, &alpha, r.as_ref());
+        let manual = tensor_to_vec(&manual);
+        let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-30);
+        assert!(rel(manual_loss.double_value(&[]), loss.double_value(&[])) < tol, "{name}: loss");
+        assert_eq!(manual_load.is_some(), load.is_some(), "{name}: load loss");
+        if let (Some(m), Some(l)) = (manual_load, load) {
+            assert_eq!(m.double_value(&[]), l.double_value(&[]), "{name}: load loss");
+        }
+        assert_eq!(manual.len(), auto.len());
+        let scale = auto.iter().map(|g| f64::from(g.abs())).fold(0.0, f64::max);
+        let off = manual.iter().zip(&auto).map(|(m, a)| f64::from((m - a).abs())).fold(0.0, f64::max) / scale;
+        assert!(off < tol, "{name}: gradient off by {off} of its largest entry");
+        let dot: f64 = manual.iter().zip(&auto).map(|(m, a)| f64::from(*m) * f64::from(*a)).sum();
+        let norm = |v: &[f32]| v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+        let cos = dot / (norm(&manual) * norm(&auto));
+        assert!(cos > 0.999, "{name}: cosine {cos}");
+    }
+}
