@@ -22,6 +22,28 @@ pub fn sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, Tensor)
     (a, log_prob)
 }
 
+/// The gradient through [`sample`], without autograd: given a loss's gradients `g_a` `[B, A]`
+/// in `a` and `g_log_prob` (`[B, 1]`, or one element for all rows) in the log-prob, returns
+/// its gradients in `mean` and `log_std`, by the steps autograd takes backward through
+/// `sample`'s operations (the correction's `log` and square, `tanh`'s `1 - a^2`, the product
+/// `std * eps`, the Gaussian term's `-log_std`). Tested against autograd in `tests/gradients.rs`.
+pub fn sample_backward(
+    log_std: &Tensor,
+    eps: &Tensor,
+    a: &Tensor,
+    g_a: &Tensor,
+    g_log_prob: &Tensor,
+) -> (Tensor, Tensor) {
+    tch::no_grad(|| {
+        let one_minus_a2 = -(a * a) + 1.0;
+        // d log_prob / d a = 2 a / ((1 - a^2) + eps), from the correction's -log.
+        let d_a = g_a + (a * 2.0) * (g_log_prob / (&one_minus_a2 + TANH_EPS));
+        let d_u = d_a * one_minus_a2;
+        let d_log_std = &d_u * eps * log_std.exp() - g_log_prob;
+        (d_u, d_log_std)
+    })
+}
+
 /// The same log-prob in f64 for one sample, for tests and rollouts on the host.
 pub fn log_prob_f64(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
     mean.iter()

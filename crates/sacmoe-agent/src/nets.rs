@@ -37,10 +37,67 @@ impl Mlp {
         h.to_kind(x.kind())
     }
 
+    /// [`Mlp::forward`] without autograd's graph, keeping what [`Mlp::backward`] needs: each
+    /// layer's input in `p`'s compute kind.
+    pub fn forward_kept(&self, p: &ParamStore, x: &Tensor) -> (Tensor, MlpPass) {
+        tch::no_grad(|| {
+            let last = self.layers.len() - 1;
+            let mut inputs = vec![x.to_kind(p.compute())];
+            let mut out = Tensor::new();
+            for (i, &(w, b)) in self.layers.iter().enumerate() {
+                let z = inputs[i].linear(p.get_compute(w), Some(p.get_compute(b)));
+                if i < last {
+                    inputs.push(z.relu());
+                } else {
+                    out = z.to_kind(x.kind());
+                }
+            }
+            (out, MlpPass { inputs })
+        })
+    }
+
+    /// The gradient of a loss in the parameters of `p`, given its gradient `d_out` in the
+    /// output of the forward pass `pass`, flat in `p.flat()`'s layout and kind: the products
+    /// autograd would run (in the compute kind; bf16 through the bf16 copy, widened once), none
+    /// for the input, and no graph. Only for a store that holds this MLP alone.
+    pub fn backward(&self, p: &ParamStore, pass: &MlpPass, d_out: &Tensor) -> Tensor {
+        tch::no_grad(|| {
+            let kind = p.compute();
+            let mut g = d_out.to_kind(kind);
+            let mut grads: Vec<Tensor> = Vec::with_capacity(2 * self.layers.len());
+            for (i, &(w, _)) in self.layers.iter().enumerate().rev() {
+                let input = &pass.inputs[i];
+                grads.push(g.sum_dim_intlist(0, false, kind)); // bias [out]
+                grads.push(g.tr().mm(input)); // weight [out, in]
+                if i > 0 {
+                    // Through the product and the ReLU that made this layer's input.
+                    g = input.threshold_backward(&g.mm(p.get_compute(w)), 0.0);
+                }
+            }
+            // Collected last layer first, bias before weight: the store's order reversed.
+            let parts: Vec<Tensor> = grads.iter().rev().map(|t| t.reshape([-1])).collect();
+            let flat = Tensor::cat(&parts, 0).to_kind(p.flat().kind());
+            assert_eq!(flat.numel(), p.flat().numel(), "Mlp::backward: the store holds more than this MLP");
+            flat
+        })
+    }
+
     /// Multiply-adds per sample of a forward pass.
     pub fn macs(&self, p: &ParamStore) -> usize {
         self.layers.iter().map(|&(w, _)| p.get(w).numel()).sum()
     }
+}
+
+/// What [`Mlp::backward`] needs from [`Mlp::forward_kept`].
+pub struct MlpPass {
+    inputs: Vec<Tensor>,
+}
+
+/// What [`Actor::backward`] needs from [`Actor::forward_kept`].
+pub struct ActorPass {
+    mlp: MlpPass,
+    /// Where the log_std head was inside the clamp's range (its gradient passes there only).
+    unclamped: Tensor,
 }
 
 /// SB3's SAC actor: an MLP trunk and a linear head giving the mean and log_std of the
@@ -75,6 +132,26 @@ impl Actor {
         // SB3: log_std clamped to [-20, 2]
         let log_std = out.narrow(1, self.act_dim as i64, self.act_dim as i64).clamp(self.log_std_min, self.log_std_max);
         (mean, log_std)
+    }
+
+    /// [`Actor::forward`] without autograd's graph, keeping what [`Actor::backward`] needs.
+    pub fn forward_kept(&self, obs: &Tensor) -> (Tensor, Tensor, ActorPass) {
+        let (out, mlp) = self.net.forward_kept(&self.params, obs);
+        tch::no_grad(|| {
+            let a = self.act_dim as i64;
+            let mean = out.narrow(1, 0, a);
+            let raw = out.narrow(1, a, a);
+            let unclamped = raw.ge(self.log_std_min).logical_and(&raw.le(self.log_std_max));
+            (mean, raw.clamp(self.log_std_min, self.log_std_max), ActorPass { mlp, unclamped })
+        })
+    }
+
+    /// The gradient in the actor's parameters (flat) of a loss whose gradients in the mean and
+    /// the (clamped) log_std of the pass are `d_mean` and `d_log_std`; the clamp passes the
+    /// gradient where the head was inside its range, as torch's `clamp`.
+    pub fn backward(&self, pass: &ActorPass, d_mean: &Tensor, d_log_std: &Tensor) -> Tensor {
+        let d_out = tch::no_grad(|| Tensor::cat(&[d_mean, &(d_log_std * &pass.unclamped)], 1));
+        self.net.backward(&self.params, &pass.mlp, &d_out)
     }
 
     pub fn act_dim(&self) -> usize {

@@ -7,6 +7,8 @@ use tch::Tensor;
 
 use crate::gaussian;
 use crate::moe::{routing_stats, Routing};
+use crate::nets::ActorPass;
+use crate::policy::Policy;
 use crate::sac::{normal, Sac};
 use sacmoe_core::replay::Batch;
 use sacmoe_core::seed::Rng;
@@ -131,6 +133,21 @@ impl DeviceBatch {
     }
 }
 
+/// An update's draw of `a_pi ~ pi(.|s)` ([`Sac::actor_sample`]).
+pub struct ActorSample {
+    pub a: Tensor,
+    pub log_pi: Tensor,
+    pub routing: Option<Routing>,
+    /// SB3's MLP actor: what its hand-written backward needs (else autograd's graph is kept).
+    kept: Option<Kept>,
+}
+
+struct Kept {
+    pass: ActorPass,
+    log_std: Tensor,
+    eps: Tensor,
+}
+
 /// The noise of one step: reparameterisation noise for the actions at `s` and at `s'`, and
 /// (MoE with routing noise) standard-normal routing noise for both forward passes.
 pub struct StepNoise {
@@ -161,6 +178,24 @@ impl Sac {
         let out = self.actor.forward(obs, routing_noise);
         let (a, log_pi) = gaussian::sample(&out.mean, &out.log_std, eps);
         (a, log_pi, out.routing)
+    }
+
+    /// The update's draw of `a_pi ~ pi(.|s)` and its log-prob: for SB3's MLP actor without
+    /// autograd's graph, keeping what the hand-written backward of [`Sac::actor_loss_and_grad`]
+    /// needs; for the MoE actor through autograd ([`Sac::sample_actions`]).
+    pub fn actor_sample(&self, obs: &Tensor, eps: &Tensor, routing_noise: Option<&Tensor>) -> ActorSample {
+        match &self.actor {
+            Policy::Mlp(actor) => {
+                let (mean, log_std, pass) = actor.forward_kept(obs);
+                let (a, log_pi) = tch::no_grad(|| gaussian::sample(&mean, &log_std, eps));
+                let kept = Some(Kept { pass, log_std, eps: eps.shallow_clone() });
+                ActorSample { a, log_pi, routing: None, kept }
+            }
+            Policy::Moe(_) => {
+                let (a, log_pi, routing) = self.sample_actions(obs, eps, routing_noise);
+                ActorSample { a, log_pi, routing, kept: None }
+            }
+        }
     }
 
     /// `-mean(log_alpha * (log_pi + target_entropy).detach())`.
@@ -211,28 +246,38 @@ impl Sac {
         }
     }
 
-    /// [`Sac::actor_loss`] (its value, detached, and the unweighted load loss) and its gradient
-    /// in the actor's parameters, flat in their layout. The critics' part of the backward pass
-    /// is written out ([`TwinCritic::min_q_and_action_grad`]): autograd then runs through the
-    /// actor only, on the surrogate `mean(alpha log_pi) - sum(a_pi * g) / B + lambda_load
-    /// L_load` with `g = d min_j Q_j / d a` held fixed, whose gradient in the actor's parameters
-    /// is the actor loss's. Tested against autograd on [`Sac::actor_loss`].
+    /// [`Sac::actor_loss`] (its value, detached, and the unweighted load loss) for the draw
+    /// `s` from [`Sac::actor_sample`], and its gradient in the actor's parameters, flat in
+    /// their layout. The critics' part of the backward pass is written out
+    /// ([`TwinCritic::min_q_and_action_grad`]); SB3's MLP actor's too (the squashed Gaussian,
+    /// the clamp, the MLP: [`gaussian::sample_backward`], [`Actor::backward`]). The MoE actor
+    /// keeps autograd, on the surrogate `mean(alpha log_pi) - sum(a_pi * g) / B + lambda_load
+    /// L_load` with `g = d min_j Q_j / d a` held fixed, whose gradient in the actor's
+    /// parameters is the actor loss's. Tested against autograd on [`Sac::actor_loss`].
     ///
     /// [`TwinCritic::min_q_and_action_grad`]: crate::nets::TwinCritic::min_q_and_action_grad
+    /// [`Actor::backward`]: crate::nets::Actor::backward
     pub fn actor_loss_and_grad(
         &self,
         obs: &Tensor,
-        a_pi: &Tensor,
-        log_pi: &Tensor,
+        s: &ActorSample,
         alpha: &Tensor,
-        routing: Option<&Routing>,
     ) -> (Tensor, Option<Tensor>, Tensor) {
-        let (min_q, dq_da) = self.critic.min_q_and_action_grad(obs, &a_pi.detach());
-        let bsz = a_pi.size()[0] as f64;
-        let entropy = (alpha * log_pi).mean(self.kind);
-        let mut surrogate = &entropy - (a_pi * dq_da).sum(self.kind) / bsz;
-        let mut loss = entropy.detach() - min_q.mean(self.kind);
-        let load = self.actor.weighted_load_loss(routing).map(|(weighted, raw)| {
+        let (min_q, dq_da) = self.critic.min_q_and_action_grad(obs, &s.a.detach());
+        let bsz = s.a.size()[0] as f64;
+        let loss = tch::no_grad(|| (alpha * s.log_pi.detach()).mean(self.kind) - min_q.mean(self.kind));
+        if let (Some(k), Policy::Mlp(actor)) = (&s.kept, &self.actor) {
+            let (d_mean, d_log_std) = tch::no_grad(|| {
+                let g_a = dq_da * (-1.0 / bsz);
+                let g_log_pi = alpha / bsz;
+                gaussian::sample_backward(&k.log_std, &k.eps, &s.a, &g_a, &g_log_pi)
+            });
+            return (loss, None, actor.backward(&k.pass, &d_mean, &d_log_std));
+        }
+        let entropy = (alpha * &s.log_pi).mean(self.kind);
+        let mut surrogate = entropy - (&s.a * dq_da).sum(self.kind) / bsz;
+        let mut loss = loss;
+        let load = self.actor.weighted_load_loss(s.routing.as_ref()).map(|(weighted, raw)| {
             surrogate = &surrogate + &weighted;
             loss = &loss + weighted.detach();
             raw
@@ -260,12 +305,13 @@ impl Sac {
         lap(Phase::Noise);
 
         // (1) Temperature. alpha for this step is the value before its update (SB3).
-        let (a_pi, log_pi, routing) = self.sample_actions(&batch.obs, &eps.pi, eps.route_pi.as_ref());
+        let sample = self.actor_sample(&batch.obs, &eps.pi, eps.route_pi.as_ref());
+        let log_pi = &sample.log_pi;
         lap(Phase::ActorForward);
         let alpha = self.log_alpha.params()[0].detach().exp();
         let ent_coef = alpha.double_value(&[0]);
-        let ent_coef_loss = tch::no_grad(|| self.alpha_loss(&log_pi));
-        self.alpha_opt.step(self.log_alpha.flat(), &self.alpha_grad(&log_pi));
+        let ent_coef_loss = tch::no_grad(|| self.alpha_loss(log_pi));
+        self.alpha_opt.step(self.log_alpha.flat(), &self.alpha_grad(log_pi));
         lap(Phase::Temperature);
 
         // (2) The TD target, from the target critics and the current actor.
@@ -280,11 +326,10 @@ impl Sac {
         lap(Phase::CriticAdam);
 
         // (4) Actor, through the just-updated critics. Gradients are taken for the actor's
-        // parameters only (SB3 also fills the critics' gradients here and discards them); the
-        // critics' part of the backward pass is written out.
+        // parameters only (SB3 also fills the critics' gradients here and discards them), with
+        // the backward pass written out except through the MoE actor.
         // MoE: plus lambda_load * L_load from this forward pass (not from the target's).
-        let (actor_loss, load_loss, grads) =
-            self.actor_loss_and_grad(&batch.obs, &a_pi, &log_pi, &alpha, routing.as_ref());
+        let (actor_loss, load_loss, grads) = self.actor_loss_and_grad(&batch.obs, &sample, &alpha);
         lap(Phase::ActorLoss);
         let params = self.actor.params();
         self.actor_opt.step(params.flat(), &grads);
@@ -301,7 +346,7 @@ impl Sac {
             ent_coef,
             ent_coef_loss: ent_coef_loss.detach(),
             moe: load_loss
-                .zip(routing)
+                .zip(sample.routing)
                 .map(|(l, r)| (l.detach(), RoutingSnapshot { mask: r.mask.detach(), noisy: r.noisy.detach() })),
         }
     }

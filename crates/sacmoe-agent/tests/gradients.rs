@@ -194,10 +194,12 @@ fn the_critics_hand_written_backward_equals_autograd() {
     }
 }
 
-/// The actor's gradient with the critics' part of the backward pass written out
-/// ([`Sac::actor_loss_and_grad`], what the update uses) is autograd's through
-/// [`Sac::actor_loss`], with the same loss value: SAC in f64 (to 1e-12), SAC and SAC-MoE (with
-/// its load loss and routing noise) in f32 and in bf16; and with twin critics made equal, where
+/// The actor's gradient with the backward pass written out ([`Sac::actor_loss_and_grad`], what
+/// the update uses: through the critics for both actors, through SB3's MLP actor and its
+/// squashed Gaussian too) is autograd's through [`Sac::actor_loss`], with the same actions,
+/// log-probs and loss value: SAC in f64 (to 1e-12, also with log_stds at the clamp's bounds),
+/// SAC and SAC-MoE (with its load loss and routing noise) in f32 and in bf16; and with twin
+/// critics made equal, where
 /// every `min` is a tie (torch splits its gradient in half: a tie rule whose shares do not sum
 /// to one would double or drop the gradient).
 #[test]
@@ -229,8 +231,20 @@ fn the_actor_losss_hand_written_critic_backward_equals_autograd() {
         sac
     };
     let eps_of = |sac: &Sac| sac.draw_noise(B, &mut stream(3, "update"));
+    // Heads outside [-0.1, 0.1] are clamped: the clamp's gradient mask is exercised.
+    let clamped = {
+        let cfg = SacConfig {
+            actor_hidden: vec![8, 8],
+            critic_hidden: vec![8, 8],
+            log_std_min: -0.1,
+            log_std_max: 0.1,
+            ..SacConfig::default()
+        };
+        Sac::with_kind(OBS, ACT, &cfg, &mut stream(1, "init"), Device::Cpu, Kind::Double)
+    };
     let cases = [
         ("sac f64", tiny(), 1e-12),
+        ("sac f64, log_std clamped", clamped, 1e-12),
         ("sac f64, tied critics", tied, 1e-12),
         ("sac f32", small("sac", Precision::F32), 1e-5),
         ("sac-moe f32", small("sac-moe", Precision::F32), 1e-5),
@@ -239,6 +253,14 @@ fn the_actor_losss_hand_written_critic_backward_equals_autograd() {
     ];
     for (name, sac, tol) in cases {
         let b = batch(&sac);
+        if name.contains("clamped") {
+            let (_, log_std) = match &sac.actor {
+                sacmoe_agent::policy::Policy::Mlp(actor) => actor.forward(&b.obs),
+                _ => unreachable!(),
+            };
+            let at_bound = tensor_to_vec(&log_std).iter().filter(|v| v.abs() == 0.1f32).count();
+            assert!(at_bound > 0 && at_bound < B * ACT, "{at_bound} of the log_stds clamped");
+        }
         if name.contains("tied") {
             let (a, _, _) = sac.sample_actions(&b.obs, &eps_of(&sac).pi, None);
             let (q1, q2) = sac.critic.forward(&b.obs, &a);
@@ -246,12 +268,13 @@ fn the_actor_losss_hand_written_critic_backward_equals_autograd() {
         }
         let eps = eps_of(&sac);
         let alpha = Tensor::from_slice(&[0.3f64]).to_kind(sac.kind);
-        let forward = || sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
-        let (a, lp, r) = forward();
+        let (a, lp, r) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
         let (loss, load) = sac.actor_loss(&b.obs, &a, &lp, &alpha, r.as_ref());
         let auto = common::gradient(sac.actor.params(), &loss);
-        let (a, lp, r) = forward();
-        let (manual_loss, manual_load, manual) = sac.actor_loss_and_grad(&b.obs, &a, &lp, &alpha, r.as_ref());
+        let sample = sac.actor_sample(&b.obs, &eps.pi, eps.route_pi.as_ref());
+        assert_eq!(tensor_to_vec(&sample.a), tensor_to_vec(&a), "{name}: actions");
+        assert_eq!(tensor_to_vec(&sample.log_pi), tensor_to_vec(&lp), "{name}: log-probs");
+        let (manual_loss, manual_load, manual) = sac.actor_loss_and_grad(&b.obs, &sample, &alpha);
         let manual = tensor_to_vec(&manual);
         let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-30);
         assert!(rel(manual_loss.double_value(&[]), loss.double_value(&[])) < tol, "{name}: loss");
