@@ -58,14 +58,8 @@ one() {
     local rows="$run/parity.jsonl.tmp"
     : >"$rows"
     for set in $sets; do
-        "$SACMOE" eval --run "$run" --contexts "$set" --episodes 10 --json | python3 -c '
-import json, sys
-v = json.load(sys.stdin)
-row = dict(zip(["env", "algo", "precision", "seed", "set"], sys.argv[1:]))
-row["seed"] = int(row["seed"])
-row.update({k: m["mean"] for k, m in v["metrics"].items()})
-row["return"] = v["mean_return"]
-print(json.dumps(row))' "$env" "$algo" "$precision" "$seed" "$set" >>"$rows"
+        "$SACMOE" eval --run "$run" --contexts "$set" --episodes 10 --json |
+            python3 "$root/benches/eval_row.py" env="$env" algo="$algo" precision="$precision" seed="$seed" set="$set" >>"$rows"
     done
     mv "$rows" "$run/parity.jsonl"
 }

@@ -32,7 +32,7 @@ def mean_ci(xs):
     return m, T975.get(len(xs) - 1, 1.96) * sd / math.sqrt(len(xs))
 
 
-keys = {"walker": ["distance", "forward_velocity", "return"], "racetrack": ["laps", "crashed", "return"]}
+keys = {"walker": ["distance", "forward_velocity", "return"], "racetrack": ["laps", "crash_rate", "return"]}
 rows = []
 print("| env | algo | set | precision | seeds | " + " | ".join(["metric 1", "metric 2", "return"]) + " | per seed (metric 1) |")
 print("|---|---|---|---|---|---|---|---|---|")

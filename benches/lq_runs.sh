@@ -53,13 +53,7 @@ for seed in $SEEDS; do
         touch "$run/done"
     fi
     for set in $EVAL_SETS; do
-        json=$("$SACMOE" eval --run "$run" --contexts "$set" --episodes "$EPISODES" --json)
-        python3 -c '
-import json, sys
-v = json.loads(sys.argv[1])
-row = {"tag": sys.argv[2], "seed": int(sys.argv[3]), "set": sys.argv[4]}
-row.update({("crash_rate" if k == "crashed" else k): m["mean"] for k, m in v["metrics"].items()})
-row["return"] = v["mean_return"]
-print(json.dumps(row))' "$json" "$TAG" "$seed" "$set" >> "$OUT/results.jsonl"
+        "$SACMOE" eval --run "$run" --contexts "$set" --episodes "$EPISODES" --json |
+            python3 "$root/benches/eval_row.py" tag="$TAG" seed="$seed" set="$set" >> "$OUT/results.jsonl"
     done
 done
