@@ -384,10 +384,14 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 report.insert(format!("sac_updates_per_s_{key}{sfx}"), json!(u));
                 report.insert(format!("update_gflops_{key}{sfx}"), json!(g));
                 report.insert(format!("update_peak_fraction_{key}{sfx}"), json!(g / peak));
+                // What no implementation on these products can pass: the update's products
+                // alone, run at the f32 peak (`peak / (GFLOP per update)`).
+                let bound = peak * u / g;
+                report.insert(format!("f32_products_bound_updates_per_s_{key}"), json!(bound));
                 headline(&format!("sac_updates_per_s{sfx}"), u, &mut report);
                 headline(&format!("update_gflops{sfx}"), g, &mut report);
                 lines.push(format!(
-                    "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s), {}: {u:.1} ({g:.1} GFLOP/s, {:.0}% of the f32 peak){}",
+                    "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s), {}: {u:.1} ({g:.1} GFLOP/s, {:.0}% of the f32 peak; its products alone at that peak: {bound:.0}/s){}",
                     precision.name(),
                     100.0 * g / peak,
                     peers_line(u)
