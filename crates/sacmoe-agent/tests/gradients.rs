@@ -203,7 +203,7 @@ fn the_critics_hand_written_backward_equals_autograd() {
 /// every `min` is a tie (torch splits its gradient in half: a tie rule whose shares do not sum
 /// to one would double or drop the gradient).
 #[test]
-fn the_actor_losss_hand_written_critic_backward_equals_autograd() {
+fn the_actors_hand_written_backward_equals_autograd() {
     use sacmoe_core::config::{Precision, RawConfig};
     let small = |algo: &str, precision: Precision| {
         let mut raw = RawConfig::default()
