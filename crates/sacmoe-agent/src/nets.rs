@@ -25,41 +25,34 @@ impl Mlp {
     /// `x: [batch, inp] -> [batch, out]`, the products in `p`'s compute kind (the hidden
     /// activations too), the output in `x`'s.
     pub fn forward(&self, p: &ParamStore, x: &Tensor) -> Tensor {
-        let last = self.layers.len() - 1;
-        let kind = p.compute();
-        let mut h = x.to_kind(kind);
-        for (i, &(w, b)) in self.layers.iter().enumerate() {
-            h = h.linear(p.get_compute(w), Some(p.get_compute(b)));
-            if i < last {
-                h = h.relu();
-            }
-        }
-        h.to_kind(x.kind())
+        self.layers(p, x).0
     }
 
-    /// [`Mlp::forward`] without autograd's graph, keeping what [`Mlp::backward`] needs: each
-    /// layer's input in `p`'s compute kind.
+    /// [`Mlp::forward`] without autograd's graph, keeping what [`Mlp::backward`] needs.
     pub fn forward_kept(&self, p: &ParamStore, x: &Tensor) -> (Tensor, MlpPass) {
-        tch::no_grad(|| {
-            let last = self.layers.len() - 1;
-            let mut inputs = vec![x.to_kind(p.compute())];
-            let mut out = Tensor::new();
-            for (i, &(w, b)) in self.layers.iter().enumerate() {
-                let z = inputs[i].linear(p.get_compute(w), Some(p.get_compute(b)));
-                if i < last {
-                    inputs.push(z.relu());
-                } else {
-                    out = z.to_kind(x.kind());
-                }
+        let (out, inputs) = tch::no_grad(|| self.layers(p, x));
+        (out, MlpPass { inputs })
+    }
+
+    /// The output and each layer's input (in `p`'s compute kind: `x`, then the ReLU outputs).
+    fn layers(&self, p: &ParamStore, x: &Tensor) -> (Tensor, Vec<Tensor>) {
+        let last = self.layers.len() - 1;
+        let mut inputs = vec![x.to_kind(p.compute())];
+        for (i, &(w, b)) in self.layers.iter().enumerate() {
+            let z = inputs[i].linear(p.get_compute(w), Some(p.get_compute(b)));
+            if i == last {
+                return (z.to_kind(x.kind()), inputs);
             }
-            (out, MlpPass { inputs })
-        })
+            inputs.push(z.relu());
+        }
+        unreachable!("an MLP has at least one layer")
     }
 
     /// The gradient of a loss in the parameters of `p`, given its gradient `d_out` in the
     /// output of the forward pass `pass`, flat in `p.flat()`'s layout and kind: the products
     /// autograd would run (in the compute kind; bf16 through the bf16 copy, widened once), none
-    /// for the input, and no graph. Only for a store that holds this MLP alone.
+    /// for the input, and no graph. Only for a store that holds this MLP alone (checked by
+    /// [`ParamStore::flatten_grads`]).
     pub fn backward(&self, p: &ParamStore, pass: &MlpPass, d_out: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let kind = p.compute();
@@ -75,10 +68,8 @@ impl Mlp {
                 }
             }
             // Collected last layer first, bias before weight: the store's order reversed.
-            let parts: Vec<Tensor> = grads.iter().rev().map(|t| t.reshape([-1])).collect();
-            let flat = Tensor::cat(&parts, 0).to_kind(p.flat().kind());
-            assert_eq!(flat.numel(), p.flat().numel(), "Mlp::backward: the store holds more than this MLP");
-            flat
+            grads.reverse();
+            p.flatten_compute_grads(grads)
         })
     }
 
@@ -127,20 +118,22 @@ impl Actor {
 
     /// `obs: [B, obs_dim] -> (mean [B, A], log_std [B, A])`, log_std clamped.
     pub fn forward(&self, obs: &Tensor) -> (Tensor, Tensor) {
-        let out = self.net.forward(&self.params, obs);
-        let mean = out.narrow(1, 0, self.act_dim as i64);
+        let (mean, raw) = self.heads(&self.net.forward(&self.params, obs));
         // SB3: log_std clamped to [-20, 2]
-        let log_std = out.narrow(1, self.act_dim as i64, self.act_dim as i64).clamp(self.log_std_min, self.log_std_max);
-        (mean, log_std)
+        (mean, raw.clamp(self.log_std_min, self.log_std_max))
+    }
+
+    /// The MLP's output split into the mean and the (unclamped) log_std heads.
+    fn heads(&self, out: &Tensor) -> (Tensor, Tensor) {
+        let a = self.act_dim as i64;
+        (out.narrow(1, 0, a), out.narrow(1, a, a))
     }
 
     /// [`Actor::forward`] without autograd's graph, keeping what [`Actor::backward`] needs.
     pub fn forward_kept(&self, obs: &Tensor) -> (Tensor, Tensor, ActorPass) {
         let (out, mlp) = self.net.forward_kept(&self.params, obs);
         tch::no_grad(|| {
-            let a = self.act_dim as i64;
-            let mean = out.narrow(1, 0, a);
-            let raw = out.narrow(1, a, a);
+            let (mean, raw) = self.heads(&out);
             let unclamped = raw.ge(self.log_std_min).logical_and(&raw.le(self.log_std_max));
             (mean, raw.clamp(self.log_std_min, self.log_std_max), ActorPass { mlp, unclamped })
         })
@@ -259,8 +252,8 @@ impl TwinCritic {
             grads.push(g.sum_dim_intlist(0, false, kind));
             grads.push(g.tr().mm(&x));
             // Collected last layer first, bias before weight: the store's order reversed.
-            let parts: Vec<Tensor> = grads.iter().rev().map(|t| t.reshape([-1])).collect();
-            (loss, Tensor::cat(&parts, 0).to_kind(p.flat().kind()))
+            grads.reverse();
+            (loss, p.flatten_compute_grads(grads))
         })
     }
 

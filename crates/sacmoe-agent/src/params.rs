@@ -242,6 +242,18 @@ impl ParamStore {
         self.flatten_grads_host(grads).unwrap_or_else(|| self.flatten_grads_kernels(grads))
     }
 
+    /// [`ParamStore::flatten_grads`] for a backward pass written out: one gradient per
+    /// parameter, in the store's order, taken in the compute kind (through the compute copy
+    /// when there is one, so these are the copy's gradients).
+    pub fn flatten_compute_grads(&self, grads: Vec<Tensor>) -> Tensor {
+        if self.shadow.is_none() {
+            return self.flatten_grads(&grads);
+        }
+        let mut both: Vec<Tensor> = (0..self.views.len()).map(|_| Tensor::new()).collect();
+        both.extend(grads);
+        self.flatten_grads(&both)
+    }
+
     /// [`ParamStore::flatten_grads`] in one pass on the CPU: each parameter's f32 gradient plus
     /// (bf16 mode) its copy's bf16 gradient, written into one new f32 vector; the same bits as
     /// the kernel path (bfloat16 to f32 is exact, and the sum is the same f32 addition), without

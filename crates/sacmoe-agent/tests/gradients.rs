@@ -18,9 +18,16 @@ const B: usize = 6;
 const OBS: usize = 3;
 const ACT: usize = 2;
 
+fn tiny_config() -> SacConfig {
+    SacConfig { actor_hidden: vec![8, 8], critic_hidden: vec![8, 8], ..SacConfig::default() }
+}
+
 fn tiny() -> Sac {
-    let cfg = SacConfig { actor_hidden: vec![8, 8], critic_hidden: vec![8, 8], ..SacConfig::default() };
-    let sac = Sac::with_kind(OBS, ACT, &cfg, &mut stream(1, "init"), Device::Cpu, Kind::Double);
+    tiny_with(&tiny_config())
+}
+
+fn tiny_with(cfg: &SacConfig) -> Sac {
+    let sac = Sac::with_kind(OBS, ACT, cfg, &mut stream(1, "init"), Device::Cpu, Kind::Double);
     // Make the targets differ from the critics, so that mixing them up would show.
     let t: Vec<f32> =
         sac.critic_target.to_vec().iter().enumerate().map(|(i, v)| v + 0.05 * ((i % 7) as f32 - 3.0)).collect();
@@ -218,6 +225,7 @@ fn the_actors_hand_written_backward_equals_autograd() {
         raw.sac.precision = precision;
         Sac::from_config(OBS, ACT, &raw, &mut stream(8, "init"), Device::Cpu)
     };
+    let eps_of = |sac: &Sac| sac.draw_noise(B, &mut stream(3, "update"));
     let tied = {
         let sac = tiny();
         // Q2's parameters := Q1's (the stacked first layer's rows, then each [2, ...] pair).
@@ -228,19 +236,22 @@ fn the_actors_hand_written_backward_equals_autograd() {
             });
         }
         sac.critic.params.refresh();
+        let b = batch(&sac);
+        let (a, _, _) = sac.sample_actions(&b.obs, &eps_of(&sac).pi, None);
+        let (q1, q2) = sac.critic.forward(&b.obs, &a);
+        assert_eq!(tensor_to_vec(&q1), tensor_to_vec(&q2), "the tied critics differ");
         sac
     };
-    let eps_of = |sac: &Sac| sac.draw_noise(B, &mut stream(3, "update"));
     // Heads outside [-0.1, 0.1] are clamped: the clamp's gradient mask is exercised.
     let clamped = {
-        let cfg = SacConfig {
-            actor_hidden: vec![8, 8],
-            critic_hidden: vec![8, 8],
-            log_std_min: -0.1,
-            log_std_max: 0.1,
-            ..SacConfig::default()
+        let sac = tiny_with(&SacConfig { log_std_min: -0.1, log_std_max: 0.1, ..tiny_config() });
+        let (_, log_std) = match &sac.actor {
+            sacmoe_agent::policy::Policy::Mlp(actor) => actor.forward(&batch(&sac).obs),
+            _ => unreachable!(),
         };
-        Sac::with_kind(OBS, ACT, &cfg, &mut stream(1, "init"), Device::Cpu, Kind::Double)
+        let at_bound = tensor_to_vec(&log_std).iter().filter(|v| v.abs() == 0.1f32).count();
+        assert!(at_bound > 0 && at_bound < B * ACT, "{at_bound} of the log_stds clamped");
+        sac
     };
     let cases = [
         ("sac f64", tiny(), 1e-12),
@@ -253,19 +264,6 @@ fn the_actors_hand_written_backward_equals_autograd() {
     ];
     for (name, sac, tol) in cases {
         let b = batch(&sac);
-        if name.contains("clamped") {
-            let (_, log_std) = match &sac.actor {
-                sacmoe_agent::policy::Policy::Mlp(actor) => actor.forward(&b.obs),
-                _ => unreachable!(),
-            };
-            let at_bound = tensor_to_vec(&log_std).iter().filter(|v| v.abs() == 0.1f32).count();
-            assert!(at_bound > 0 && at_bound < B * ACT, "{at_bound} of the log_stds clamped");
-        }
-        if name.contains("tied") {
-            let (a, _, _) = sac.sample_actions(&b.obs, &eps_of(&sac).pi, None);
-            let (q1, q2) = sac.critic.forward(&b.obs, &a);
-            assert_eq!(tensor_to_vec(&q1), tensor_to_vec(&q2), "the tied critics differ");
-        }
         let eps = eps_of(&sac);
         let alpha = Tensor::from_slice(&[0.3f64]).to_kind(sac.kind);
         let (a, lp, r) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
