@@ -10,13 +10,14 @@
 //! (`trajectory_experts.png`).
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context as _, Result};
 use plotters::prelude::*;
 
 use sacmoe_agent::device::set_threads;
 use sacmoe_agent::train::{eval_seed_base, load_agent};
+use sacmoe_core::stats::{js_divergence_bits, mutual_information_bits, MeanCi};
 use sacmoe_core::Env;
 use sacmoe_envs::racetrack::driver::run_episode;
 use sacmoe_envs::racetrack::Racetrack;
@@ -25,9 +26,10 @@ use crate::render::{draw_error, init_fonts, series_legend, track_png, Trace};
 
 #[derive(clap::Args)]
 pub struct AnalyzeArgs {
-    /// A SAC-MoE run folder.
-    #[arg(long)]
-    run: PathBuf,
+    /// A SAC-MoE run folder; repeat for several (the seeds of a cell): each gets its figures in
+    /// OUT/<run>/, and OUT/specialisation.csv has every run's numbers and their mean ± 95% CI.
+    #[arg(long, required = true)]
+    run: Vec<PathBuf>,
     /// Context set to roll out over (see `drive --help`); default: the run's own.
     #[arg(long)]
     contexts: Option<String>,
@@ -132,13 +134,14 @@ fn friction_bin(mu: f64) -> i64 {
 /// environment with the first episode's context (for the trajectory figure).
 fn racetrack_rollouts(
     a: &AnalyzeArgs,
+    run: &Path,
     cfg: &sacmoe_core::config::Config,
     sac: &sacmoe_agent::sac::Sac,
     env_name: &str,
     base: u64,
 ) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet, (Racetrack, sacmoe_core::env::Context))> {
     let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
-    sacmoe_agent::train::check_policy_fits(&a.run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
+    sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
     let set = env.contexts().clone();
     let space = env.action_space().clone();
     let mut visits: Vec<Visit> = Vec::new();
@@ -174,19 +177,91 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     set_threads(1);
-    let (cfg, sac, _) = load_agent(&a.run, tch::Device::Cpu)?;
+    // One run: its figures in OUT; several: each in OUT/<run>/.
+    let single = a.run.len() == 1;
+    let mut rows = Vec::new();
+    for (run, name) in a.run.iter().zip(run_names(&a.run)) {
+        let out = if single { a.out.clone() } else { a.out.join(name) };
+        let s = analyze_run(&a, run, &out).with_context(|| format!("--run {}", run.display()))?;
+        rows.push((run.display().to_string(), s));
+    }
+    let csv = specialisation_csv(&rows);
+    sacmoe_core::logs::write_atomic(&a.out.join("specialisation.csv"), csv.as_bytes())?;
+    if single {
+        return Ok(());
+    }
+    let js = MeanCi::of(&rows.iter().map(|r| r.1.js_low_high_bits).collect::<Vec<_>>());
+    let mi = MeanCi::of(&rows.iter().map(|r| r.1.mutual_information_bits).collect::<Vec<_>>());
+    println!(
+        "router specialisation over {} runs (mean ± 95% CI): JS(lowest, highest friction) {js:.3} bits, \
+         I(friction; expert) {mi:.3} bits; wrote {}",
+        rows.len(),
+        a.out.join("specialisation.csv").display()
+    );
+    Ok(())
+}
+
+/// How far a run's expert use is from the same mix at every friction: the Jensen-Shannon
+/// divergence between the expert mixes at the lowest and the highest friction visited, and
+/// the mutual information between the friction (its 0.05 bin) and the chosen expert, both in
+/// bits (0: no specialisation; JS 1 and I = log2(experts) at most).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Specialisation {
+    lowest: f64,
+    highest: f64,
+    js_low_high_bits: f64,
+    mutual_information_bits: f64,
+    steps: usize,
+}
+
+/// The folder names of several runs under OUT: the run folder's name, with its parent's when
+/// names repeat (`sac-moe-C-seed_0`), and a number when they still do.
+fn run_names(runs: &[PathBuf]) -> Vec<String> {
+    let last = |p: &Path, n: usize| -> String {
+        let parts: Vec<String> = p.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+        parts[parts.len().saturating_sub(n)..].join("-")
+    };
+    for n in 1..=2 {
+        let names: Vec<String> = runs.iter().map(|r| last(r, n)).collect();
+        if names.iter().collect::<std::collections::BTreeSet<_>>().len() == names.len() {
+            return names;
+        }
+    }
+    runs.iter().enumerate().map(|(i, r)| format!("{i}-{}", last(r, 1))).collect()
+}
+
+/// One row per run, then the mean and the 95% CI's half width over them.
+fn specialisation_csv(rows: &[(String, Specialisation)]) -> String {
+    let mut csv = String::from("run,lowest_friction,highest_friction,js_low_high_bits,mutual_information_bits,steps\n");
+    for (run, s) in rows {
+        csv.push_str(&format!(
+            "{run},{},{},{},{},{}\n",
+            s.lowest, s.highest, s.js_low_high_bits, s.mutual_information_bits, s.steps
+        ));
+    }
+    if rows.len() > 1 {
+        let js = MeanCi::of(&rows.iter().map(|r| r.1.js_low_high_bits).collect::<Vec<_>>());
+        let mi = MeanCi::of(&rows.iter().map(|r| r.1.mutual_information_bits).collect::<Vec<_>>());
+        csv.push_str(&format!("mean,,,{},{},\nci95,,,{},{},\n", js.mean, mi.mean, js.ci95, mi.ci95));
+    }
+    csv
+}
+
+/// The router analysis of one run, its figures and CSV files into `out`.
+fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation> {
+    let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
     if !cfg.algo.is_moe() {
-        bail!("{} is a {} run; analyze needs a SAC-MoE run (its router)", a.run.display(), cfg.algo.name());
+        bail!("{} is a {} run; analyze needs a SAC-MoE run (its router)", run.display(), cfg.algo.name());
     }
     let env_name = a.env.clone().unwrap_or_else(|| cfg.env.name.clone());
     let base = eval_seed_base(a.seed);
     let walker = env_name.starts_with("walker2d");
     #[cfg(feature = "mujoco")]
     let (visits, set, signals, racetrack) = if walker {
-        let (visits, set) = walker_rollouts(&a.run, &cfg, &sac, a.contexts.as_deref(), a.episodes, base)?;
+        let (visits, set) = walker_rollouts(run, &cfg, &sac, a.contexts.as_deref(), a.episodes, base)?;
         (visits, set, WALKER_SIGNALS, None)
     } else {
-        let (visits, set, rt) = racetrack_rollouts(&a, &cfg, &sac, &env_name, base)?;
+        let (visits, set, rt) = racetrack_rollouts(a, run, &cfg, &sac, &env_name, base)?;
         (visits, set, RACETRACK_SIGNALS, Some(rt))
     };
     #[cfg(not(feature = "mujoco"))]
@@ -194,13 +269,13 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         if walker {
             return Err(sacmoe_envs::MakeError::NeedsMujoco { name: env_name }.into());
         }
-        let (visits, set, rt) = racetrack_rollouts(&a, &cfg, &sac, &env_name, base)?;
+        let (visits, set, rt) = racetrack_rollouts(a, run, &cfg, &sac, &env_name, base)?;
         (visits, set, RACETRACK_SIGNALS, Some(rt))
     };
     if visits.is_empty() {
         bail!("no steps were rolled out");
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
 
     // Routing of every visited observation, in chunks.
     let dim = visits[0].obs.len();
@@ -243,16 +318,27 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         }
         bars.push((*bin as f64 / 20.0, fr));
     }
-    sacmoe_core::logs::write_atomic(&a.out.join("expert_activation.csv"), csv.as_bytes())?;
-    activation_png(&a.out.join("expert_activation.png"), &bars, experts, set.name())?;
+    sacmoe_core::logs::write_atomic(&out.join("expert_activation.csv"), csv.as_bytes())?;
+    let table: Vec<Vec<f64>> = counts.values().map(|row| row.iter().map(|&n| n as f64).collect()).collect();
+    let (low, high) = (counts.iter().next(), counts.iter().next_back());
+    let (Some((&lo, lo_row)), Some((&hi, hi_row))) = (low, high) else { bail!("no friction was visited") };
+    let as_f64 = |row: &[usize]| row.iter().map(|&n| n as f64).collect::<Vec<_>>();
+    let spec = Specialisation {
+        lowest: lo as f64 / 20.0,
+        highest: hi as f64 / 20.0,
+        js_low_high_bits: js_divergence_bits(&as_f64(lo_row), &as_f64(hi_row)),
+        mutual_information_bits: mutual_information_bits(&table),
+        steps: visits.len(),
+    };
+    activation_png(&out.join("expert_activation.png"), &bars, experts, set.name())?;
 
     // (c) traces.
     let mut tr = format!("episode,step,friction,{},{},dominant_expert\n", signals.columns[0], signals.columns[1]);
     for (v, d) in visits.iter().zip(&dominant) {
         tr.push_str(&format!("{},{},{},{},{},{d}\n", v.episode, v.step, v.mu, v.signals[0], v.signals[1]));
     }
-    sacmoe_core::logs::write_atomic(&a.out.join("traces.csv"), tr.as_bytes())?;
-    traces_png(&a.out.join("traces.png"), &visits, &signals, a.trace_episodes, set.name())?;
+    sacmoe_core::logs::write_atomic(&out.join("traces.csv"), tr.as_bytes())?;
+    traces_png(&out.join("traces.png"), &visits, &signals, a.trace_episodes, set.name())?;
 
     // (b) t-SNE of the visited observations.
     let picked: Vec<usize> = spread(visits.len(), a.tsne_points);
@@ -265,54 +351,51 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         ts.push_str(&format!("{},{},{},{},{x},{y}\n", v.episode, v.step, v.mu, dominant[i]));
         points.push((x, y, v.mu, dominant[i]));
     }
-    sacmoe_core::logs::write_atomic(&a.out.join("tsne.csv"), ts.as_bytes())?;
-    tsne_png(&a.out.join("tsne.png"), &points, experts, set.name())?;
+    sacmoe_core::logs::write_atomic(&out.join("tsne.csv"), ts.as_bytes())?;
+    tsne_png(&out.join("tsne.png"), &points, experts, set.name())?;
 
-    // (d) the first episode coloured by the dominant expert: one trace per expert.
-    let Some((env, ctx)) = racetrack else {
-        println!(
-            "analyzed {} steps of {} episodes on {}: {} friction values; wrote expert_activation.png/.csv, tsne.png/.csv, \
-             traces.png/.csv in {}",
-            visits.len(),
-            a.episodes,
-            set.name(),
-            counts.len(),
-            a.out.display()
-        );
-        return Ok(());
-    };
-    let paths: Vec<Vec<[f64; 2]>> = (0..experts)
-        .map(|e| visits.iter().zip(&dominant).filter(|(v, d)| v.episode == 0 && **d == e).map(|(v, _)| v.pos).collect())
-        .collect();
-    let traces: Vec<Trace<'_>> = paths
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| !p.is_empty())
-        .map(|(e, p)| Trace {
-            path: p,
-            color: expert_color(e),
-            label: format!("expert {e} dominant"),
-            crashed: false,
-            dots: true,
-        })
-        .collect();
-    track_png(
-        &a.out.join("trajectory_experts.png"),
-        env.track(),
-        &ctx.segments,
-        &format!("{} · {} · episode 0 by dominant expert", env_name, set.name()),
-        &traces,
-    )?;
+    // (d) on the racetrack, the first episode coloured by the dominant expert: one trace per expert.
+    if let Some((env, ctx)) = racetrack {
+        let paths: Vec<Vec<[f64; 2]>> = (0..experts)
+            .map(|e| {
+                visits.iter().zip(&dominant).filter(|(v, d)| v.episode == 0 && **d == e).map(|(v, _)| v.pos).collect()
+            })
+            .collect();
+        let traces: Vec<Trace<'_>> = paths
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| !p.is_empty())
+            .map(|(e, p)| Trace {
+                path: p,
+                color: expert_color(e),
+                label: format!("expert {e} dominant"),
+                crashed: false,
+                dots: true,
+            })
+            .collect();
+        track_png(
+            &out.join("trajectory_experts.png"),
+            env.track(),
+            &ctx.segments,
+            &format!("{} · {} · episode 0 by dominant expert", env_name, set.name()),
+            &traces,
+        )?;
+    }
     println!(
-        "analyzed {} steps of {} episodes on {}: {} friction values; wrote expert_activation.png/.csv, tsne.png/.csv, \
-         traces.png/.csv, trajectory_experts.png in {}",
+        "analyzed {} steps of {} episodes on {}: {} friction values, JS(mu {}, mu {}) {:.3} bits, I(friction; expert) \
+         {:.3} bits; wrote expert_activation.png/.csv, tsne.png/.csv, traces.png/.csv{} in {}",
         visits.len(),
         a.episodes,
         set.name(),
         counts.len(),
-        a.out.display()
+        spec.lowest,
+        spec.highest,
+        spec.js_low_high_bits,
+        spec.mutual_information_bits,
+        if walker { "" } else { ", trajectory_experts.png" },
+        out.display()
     );
-    Ok(())
+    Ok(spec)
 }
 
 fn expert_color(e: usize) -> RGBColor {

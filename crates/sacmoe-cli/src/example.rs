@@ -27,8 +27,8 @@ use sacmoe_envs::bicycle::{GOAL, GOAL_RADIUS, MODE2_BAND, SIZE};
 use crate::render::{draw_error, init_fonts, series_legend};
 use crate::reproduce::ReproduceArgs;
 use crate::runner::{
-    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, task_unit,
-    train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, Todo,
+    finished, lock_out, pick_preset, read_base, run_order, run_tasks, run_train, slurm, spec_path, task_args,
+    task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, Todo,
 };
 
 /// The evaluation seed: every policy meets the same starts.
@@ -72,6 +72,13 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
         .with_context(|| format!("--example {name}: cannot read {} (examples: switching)", path.display()))?;
     let spec: ExampleSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
     let preset = pick_preset(&spec.preset, &a.preset, &path)?;
+    if preset.cells.is_some() {
+        bail!(
+            "{}: preset {} has `cells`, which only tables have (an example runs all its policies)",
+            path.display(),
+            a.preset
+        );
+    }
     let components: Vec<(usize, f64)> =
         spec.policy.iter().enumerate().filter_map(|(i, p)| p.mode.map(|m| (i, m))).collect();
     if components.len() < 2 {
@@ -134,7 +141,8 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
 
     // Trainings not finished yet (none after --status said all are done).
     let dirs = |p: usize, seed: u64| (run_dir(p, seed), format!("train {} seed {seed}", spec.policy[p].name));
-    let (tasks, _) = training_tasks(&configs, a.seeds, preset.steps, on, &dirs)?;
+    let (tasks, _) =
+        training_tasks(&configs, &run_order(&[(0..configs.len()).collect()], a.seeds), preset.steps, on, &dirs)?;
     eprintln!(
         "reproduce {title}: {} policies x {} seeds, {} trainings to run, {} steps each",
         spec.policy.len(),

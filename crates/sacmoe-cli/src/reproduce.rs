@@ -20,8 +20,8 @@ use sacmoe_core::logs::write_atomic;
 use sacmoe_core::stats::MeanCi;
 
 use crate::runner::{
-    finished, lock_out, pick_preset, read_base, run_tasks, run_train, slurm, spec_path, task_args, task_unit,
-    train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task, Todo, Work,
+    finished, lock_out, pick_preset, read_base, run_order, run_tasks, run_train, slurm, spec_path, task_args,
+    task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task, Todo, Work,
 };
 
 /// The evaluation seed: every policy of every cell meets the same contexts and starts.
@@ -117,6 +117,34 @@ struct CellSpec {
     set: Vec<String>,
 }
 
+/// Keeps the cells `preset` runs (all when it names none), in the table's order, and returns
+/// its groups of them (indices into what is kept), in the order they run; a name that is not
+/// a cell of the table, or one named twice, is an error.
+fn preset_cells(cells: &mut Vec<CellSpec>, preset: &Preset, name: &str, path: &Path) -> Result<Vec<Vec<usize>>> {
+    let Some(groups) = &preset.cells else { return Ok(vec![(0..cells.len()).collect()]) };
+    let mut named = Vec::new();
+    for cell in groups.iter().flatten() {
+        let Some(i) = cells.iter().position(|c| &c.name == cell) else {
+            let all: Vec<&str> = cells.iter().map(|c| c.name.as_str()).collect();
+            bail!(
+                "{}: preset {name} names cell {cell}, which the table has not (cells: {})",
+                path.display(),
+                all.join(", ")
+            )
+        };
+        if named.contains(&i) {
+            bail!("{}: preset {name} names cell {cell} twice", path.display());
+        }
+        named.push(i);
+    }
+    let mut kept = named.clone();
+    kept.sort_unstable();
+    let at = |cell: &String| kept.iter().position(|&k| &cells[k].name == cell).expect("every named cell is kept");
+    let groups = groups.iter().map(|g| g.iter().map(at).collect()).collect();
+    *cells = kept.iter().map(|&k| cells[k].clone()).collect();
+    Ok(groups)
+}
+
 /// A cell's config: the table's base config with the cell's algo, curriculum and overrides
 /// and the preset's budget and overrides.
 fn cell_config(base: &RawConfig, cell: &CellSpec, preset: &Preset) -> Result<Config> {
@@ -162,6 +190,8 @@ struct Table {
     path: PathBuf,
     stem: String,
     configs: Vec<Config>,
+    /// The runs (cell, seed) in the order they are trained.
+    order: Vec<(usize, u64)>,
     out: PathBuf,
     seeds: u64,
 }
@@ -173,8 +203,10 @@ impl Table {
         let text = std::fs::read_to_string(&path).with_context(|| {
             format!("--table {table}: cannot read {} (tables: 1, 2, 3, or a .toml path)", path.display())
         })?;
-        let spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+        let mut spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
         let preset = pick_preset(&spec.preset, &a.preset, &path)?;
+        let groups = preset_cells(&mut spec.cell, &preset, &a.preset, &path)?;
+        let order = run_order(&groups, a.seeds);
         let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
         let base = read_base(&path, &spec.base)?;
         // Every cell's config, checked before anything runs.
@@ -188,7 +220,7 @@ impl Table {
         for set in &spec.eval_sets {
             sacmoe_envs::resolve_contexts(&eval_cfg.env, set).with_context(|| format!("eval set {set}"))?;
         }
-        Ok(Self { spec, preset, path, stem, configs, out: a.out.clone(), seeds: a.seeds })
+        Ok(Self { spec, preset, path, stem, configs, order, out: a.out.clone(), seeds: a.seeds })
     }
 
     fn title(&self, a: &ReproduceArgs) -> String {
@@ -252,16 +284,14 @@ impl Table {
 
     fn plan(&self, a: &ReproduceArgs) -> Result<Plan> {
         let mut runs = Vec::new();
-        for seed in 0..self.seeds {
-            for (cell, cfg) in self.configs.iter().enumerate() {
-                runs.push(Run {
-                    unit: self.spec.cell[cell].name.clone(),
-                    seed,
-                    dir: self.run_dir(cell, seed),
-                    train_steps: train_steps(cfg),
-                    todo: self.todo(cell, seed)?,
-                });
-            }
+        for &(cell, seed) in &self.order {
+            runs.push(Run {
+                unit: self.spec.cell[cell].name.clone(),
+                seed,
+                dir: self.run_dir(cell, seed),
+                train_steps: train_steps(&self.configs[cell]),
+                todo: self.todo(cell, seed)?,
+            });
         }
         Ok(Plan {
             title: self.title(a),
@@ -298,7 +328,7 @@ impl Table {
         let dirs = |cell: usize, seed: u64| {
             (self.run_dir(cell, seed), format!("train {} seed {seed}", self.spec.cell[cell].name))
         };
-        let (jobs, done) = training_tasks(&self.configs, a.seeds, self.preset.steps, on, &dirs)?;
+        let (jobs, done) = training_tasks(&self.configs, &self.order, self.preset.steps, on, &dirs)?;
         eprintln!(
             "reproduce {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
             self.title(a),

@@ -280,6 +280,56 @@ fn reproduce_smoke_tables_are_complete_and_resumable() {
     );
 }
 
+/// A preset that names its cells runs only those, group by group (every seed of a group
+/// first), and its table has only their rows, in the table's order; a name the table lacks, or
+/// one named twice, is a clean error.
+#[test]
+fn a_preset_runs_the_cells_it_names_group_by_group() {
+    let d = tempfile::tempdir().unwrap();
+    common::write_table_base(d.path());
+    let cell = |name: &str, curriculum: &str| {
+        format!("[[cell]]\nname = \"{name}\"\nlabel = \"SAC\"\nalgo = \"sac\"\ncurriculum = \"{curriculum}\"\n")
+    };
+    let table = |cells: &str| {
+        format!(
+            "title = \"t\"\nbase = \"base.toml\"\nlayout = \"rows\"\neval_env = \"racetrack-track1\"\n\
+             eval_sets = [\"track1-eval:H\"]\n{}{}{}[preset.smoke]\nsteps = 150\neval_episodes = 1\ncells = {cells}\n\
+             set = [\"sac.actor_hidden = [8]\", \"sac.critic_hidden = [8]\", \"sac.batch_size = 8\", \
+             \"train.eval_every = 0\", \"train.eval_episodes = 1\", \"train.log_every = 50\"]\n",
+            cell("a", "A"),
+            cell("b", "B"),
+            cell("c", "C")
+        )
+    };
+    let path = d.path().join("t.toml");
+    std::fs::write(&path, table(r#"[["c"], ["a"]]"#)).unwrap();
+    let out = d.path().join("results");
+    let args = ["reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", "2"];
+    let args = [&args[..], &["--out", out.to_str().unwrap()]].concat();
+    // The order the runs go in (a Slurm array lists them as they would run here).
+    let o = sacmoe(&[&args[..], &["--slurm", "--dry-run"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let jobs = std::fs::read_to_string(out.join("slurm/1/jobs.tsv")).unwrap();
+    let order: Vec<String> =
+        jobs.lines().skip(1).map(|l| l.split('\t').skip(1).take(2).collect::<Vec<_>>().join("/")).collect();
+    assert_eq!(order, ["c/0", "c/1", "a/0", "a/1"], "{jobs}");
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("2 cells x 2 seeds, 4 trainings to run"), "{}", stderr(&o));
+    assert!(!out.join("runs/b").exists());
+    let md = std::fs::read_to_string(out.join("t.md")).unwrap();
+    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| SAC")).collect();
+    assert_eq!(rows.len(), 2, "{md}");
+    assert!(rows[0].starts_with("| SAC | A |") && rows[1].starts_with("| SAC | C |"), "{md}");
+    for (cells, needles) in [
+        (r#"[["c"], ["x"]]"#, &["names cell x", "cells: a, b, c"][..]),
+        (r#"[["c", "a"], ["c"]]"#, &["names cell c twice"][..]),
+    ] {
+        std::fs::write(&path, table(cells)).unwrap();
+        assert_clean_error(&sacmoe(&args), needles);
+    }
+}
+
 #[test]
 fn demo_trains_on_the_racetrack_evaluates_on_unseen_contexts_and_draws_a_png() {
     let dir = tempfile::tempdir().unwrap();
@@ -399,6 +449,58 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
         assert!((s - 1.0).abs() < 1e-9, "friction {mu}: fractions sum to {s}");
     }
     assert!(std::fs::read_to_string(figs.join("traces.csv")).unwrap().lines().count() > 3);
+    // specialisation.csv: the JS divergence between the lowest and highest friction's mixes of
+    // expert_activation.csv, recomputed here.
+    let mixes: Vec<(f64, Vec<f64>)> = sums
+        .keys()
+        .map(|mu| {
+            let row = csv.lines().skip(1).filter(|l| l.split(',').next() == Some(mu.as_str()));
+            (mu.parse().unwrap(), row.map(|l| l.split(',').nth(2).unwrap().parse().unwrap()).collect())
+        })
+        .collect();
+    let (lo, hi) = (
+        mixes.iter().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap(),
+        mixes.iter().max_by(|a, b| a.0.total_cmp(&b.0)).unwrap(),
+    );
+    let kl = |p: &[f64], q: &[f64]| -> f64 {
+        p.iter().zip(q).filter(|(x, _)| **x > 0.0).map(|(x, y)| x * (2.0 * x / (x + y)).log2()).sum()
+    };
+    let js = 0.5 * (kl(&lo.1, &hi.1) + kl(&hi.1, &lo.1));
+    let spec = std::fs::read_to_string(figs.join("specialisation.csv")).unwrap();
+    let row: Vec<f64> = spec.lines().nth(1).unwrap().split(',').skip(1).map(|x| x.parse().unwrap()).collect();
+    assert_eq!((row[0], row[1]), (lo.0, hi.0), "{spec}");
+    assert!((row[2] - js).abs() < 1e-9 && row[3] >= 0.0, "{spec}: JS {js}");
+    assert_eq!(row[4] as usize, visited);
+    // Several runs (two seeds): each analysed into its own folder, and their mean.
+    let run2 = dir.path().join("moe2");
+    let small = [
+        "moe.tokens=4",
+        "moe.token_dim=8",
+        "moe.expert_hidden=16",
+        "moe.encoder_hidden=[32]",
+        "sac.critic_hidden=[32]",
+    ];
+    let mut args = vec!["train", "--env", "racetrack-track1", "--algo", "sac-moe", "--steps", "200", "--seed", "1"];
+    args.extend(["--out", run2.to_str().unwrap(), "--set", "env.racetrack.observation=\"state\""]);
+    args.extend(small.iter().flat_map(|s| ["--set", s]));
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let figs2 = dir.path().join("figs2");
+    let (r1, r2, f2) = (run.to_str().unwrap(), run2.to_str().unwrap(), figs2.to_str().unwrap());
+    let o =
+        sacmoe(&["analyze", "--run", r1, "--run", r2, "--contexts", "track1-eval:LMH", "--episodes", "3", "--out", f2]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("over 2 runs"));
+    assert_eq!(std::fs::read_to_string(figs2.join("moe/specialisation.csv")).ok(), None, "one summary, in OUT");
+    assert!(figs2.join("moe/expert_activation.png").exists() && figs2.join("moe2/tsne.png").exists());
+    let spec2 = std::fs::read_to_string(figs2.join("specialisation.csv")).unwrap();
+    let js_of = |l: &str| l.split(',').nth(3).unwrap().parse::<f64>().unwrap();
+    let lines: Vec<&str> = spec2.lines().collect();
+    assert_eq!(lines.len(), 5, "header, 2 runs, mean, ci95: {spec2}");
+    assert_eq!(js_of(lines[1]), row[2], "the same run, the same numbers");
+    assert!(
+        lines[3].starts_with("mean,") && (js_of(lines[3]) - 0.5 * (js_of(lines[1]) + js_of(lines[2]))).abs() < 1e-12
+    );
     // An MLP run has no router.
     let sac = dir.path().join("sac");
     let o = racetrack_train(&sac, "sac", "150", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);

@@ -47,9 +47,64 @@ impl std::fmt::Display for MeanCi {
     }
 }
 
+/// The Jensen-Shannon divergence between two distributions over the same outcomes, in bits
+/// (0 for equal distributions, 1 for disjoint ones). Each is normalised by its sum first.
+pub fn js_divergence_bits(p: &[f64], q: &[f64]) -> f64 {
+    assert_eq!(p.len(), q.len(), "distributions over different outcomes");
+    let (sp, sq) = (p.iter().sum::<f64>(), q.iter().sum::<f64>());
+    let kl_to_mid = |a: f64, m: f64| if a > 0.0 { a * (a / m).log2() } else { 0.0 };
+    p.iter()
+        .zip(q)
+        .map(|(&x, &y)| {
+            let (x, y) = (x / sp, y / sq);
+            let m = 0.5 * (x + y);
+            0.5 * (kl_to_mid(x, m) + kl_to_mid(y, m))
+        })
+        .sum()
+}
+
+/// The mutual information, in bits, between the row and the column of a table of counts
+/// (`counts[r][c]`): 0 when the columns' mix is the same in every row.
+pub fn mutual_information_bits(counts: &[Vec<f64>]) -> f64 {
+    let total: f64 = counts.iter().flatten().sum();
+    if total <= 0.0 {
+        return 0.0;
+    }
+    let cols = counts.first().map_or(0, Vec::len);
+    let col_p: Vec<f64> = (0..cols).map(|c| counts.iter().map(|r| r[c]).sum::<f64>() / total).collect();
+    let mut mi = 0.0;
+    for row in counts {
+        let row_p = row.iter().sum::<f64>() / total;
+        for (c, &n) in row.iter().enumerate() {
+            if n > 0.0 {
+                let p = n / total;
+                mi += p * (p / (row_p * col_p[c])).log2();
+            }
+        }
+    }
+    mi
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn divergence_and_information_by_hand() {
+        assert_eq!(js_divergence_bits(&[0.2, 0.8], &[2.0, 8.0]), 0.0);
+        assert!((js_divergence_bits(&[1.0, 0.0], &[0.0, 3.0]) - 1.0).abs() < 1e-12);
+        // P = (1, 0), Q = (1/2, 1/2), M = (3/4, 1/4): (log2(4/3) + (log2(2/3) + 1) / 2) / 2.
+        let by_hand = 0.5 * ((4.0f64 / 3.0).log2() + 0.5 * ((2.0f64 / 3.0).log2() + 1.0));
+        assert!((js_divergence_bits(&[1.0, 0.0], &[0.5, 0.5]) - by_hand).abs() < 1e-12);
+        assert!((js_divergence_bits(&[0.5, 0.5], &[1.0, 0.0]) - by_hand).abs() < 1e-12, "symmetric");
+        // Independent rows and columns: 0; a diagonal of two equal rows: 1 bit.
+        assert!(mutual_information_bits(&[vec![1.0, 3.0], vec![2.0, 6.0]]).abs() < 1e-12);
+        assert!((mutual_information_bits(&[vec![5.0, 0.0], vec![0.0, 5.0]]) - 1.0).abs() < 1e-12);
+        // [[1, 1], [0, 2]] of 4: p(row) = (1/2, 1/2), p(column) = (1/4, 3/4), the definition term by term.
+        let mi =
+            0.25 * (0.25f64 / 0.125).log2() * 1.0 + 0.25 * (0.25f64 / 0.375).log2() + 0.5 * (0.5f64 / 0.375).log2();
+        assert!((mutual_information_bits(&[vec![1.0, 1.0], vec![0.0, 2.0]]) - mi).abs() < 1e-12);
+    }
 
     #[test]
     fn mean_and_interval_by_hand() {

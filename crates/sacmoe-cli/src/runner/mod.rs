@@ -201,6 +201,11 @@ pub(crate) struct Preset {
     /// back-end sizes the array's --time from it).
     #[serde(default)]
     pub steps_per_s: Option<f64>,
+    /// A table's cells this preset runs, in groups run one after another (every seed of a
+    /// group before the next group starts), the most informative first; the table's other
+    /// cells are left out of this preset's table. Absent: every cell, seed by seed.
+    #[serde(default)]
+    pub cells: Option<Vec<Vec<String>>>,
 }
 
 /// Written into a run folder when its training is complete.
@@ -312,28 +317,33 @@ pub(crate) fn read_base(path: &Path, base: &str) -> Result<RawConfig> {
     Ok(RawConfig::from_toml(&text, &base_path.display().to_string())?)
 }
 
-/// The trainings of `configs` x seeds `0..seeds` not finished yet, as tasks for [`run_tasks`];
-/// `run(i, seed)` gives run `i`'s folder and task name. Also returns how many were already
-/// finished.
+/// The order in which an experiment's runs (unit, seed) are done: group by group, and within
+/// a group seed by seed (seed 0 of every unit of the group, then seed 1, ...), so that the
+/// first group's cells have all their seeds before the next group starts.
+pub(crate) fn run_order(groups: &[Vec<usize>], seeds: u64) -> Vec<(usize, u64)> {
+    groups.iter().flat_map(|g| (0..seeds).flat_map(move |seed| g.iter().map(move |&u| (u, seed)))).collect()
+}
+
+/// The trainings of `configs` not finished yet, in `order` (from [`run_order`]), as tasks for
+/// [`run_tasks`]; `run(i, seed)` gives run `i`'s folder and task name. Also returns how many
+/// were already finished.
 pub(crate) fn training_tasks(
     configs: &[Config],
-    seeds: u64,
+    order: &[(usize, u64)],
     steps: usize,
     on: Machine,
     run: &dyn Fn(usize, u64) -> (PathBuf, String),
 ) -> Result<(VecDeque<Task<'static>>, usize)> {
     let mut tasks = VecDeque::new();
     let mut done = 0;
-    for seed in 0..seeds {
-        for (i, cfg) in configs.iter().enumerate() {
-            let (dir, name) = run(i, seed);
-            if finished(&dir, steps)?.is_some() {
-                done += 1;
-                continue;
-            }
-            let cfg = cfg.clone();
-            tasks.push_back(Task { name, work: Box::new(move |report| run_train(cfg, &dir, seed, &on, report)) });
+    for &(i, seed) in order {
+        let (dir, name) = run(i, seed);
+        if finished(&dir, steps)?.is_some() {
+            done += 1;
+            continue;
         }
+        let cfg = configs[i].clone();
+        tasks.push_back(Task { name, work: Box::new(move |report| run_train(cfg, &dir, seed, &on, report)) });
     }
     Ok((tasks, done))
 }
