@@ -38,7 +38,7 @@ pub fn evaluate(
     seed_base: u64,
     options: &ResetOptions,
 ) -> Result<EvalResult, EnvError> {
-    let eps = run_episodes(env, &mut |obs, _| policy(obs), episodes, seed_base, &|_| options.clone())?;
+    let eps = run_episodes(env, &mut |obs, _| policy(obs), 0..episodes, seed_base, &|_| options.clone())?;
     Ok(EvalResult::from_episodes(eps.iter().map(|e| e.ret).collect(), eps.iter().map(|e| e.len).collect()))
 }
 
@@ -69,19 +69,33 @@ pub fn evaluate_episodes(
     contexts: Option<&ContextSet>,
 ) -> Result<Vec<EpisodeOutcome>, EnvError> {
     let options = |i: usize| episode_reset(contexts, seed_base, i).1;
-    run_episodes(env, policy, episodes, seed_base, &options)
+    run_episodes(env, policy, 0..episodes, seed_base, &options)
 }
 
-/// The evaluation loop: episode `i` from `reset(seed_base + i, options(i))` to its end.
+/// Evaluation episode `i` alone: the context and start it has in [`evaluate_episodes`].
+pub fn evaluate_episode(
+    env: &mut dyn Env,
+    policy: &mut dyn FnMut(&[f32], &Info) -> Vec<f32>,
+    i: usize,
+    seed_base: u64,
+    contexts: Option<&ContextSet>,
+) -> Result<EpisodeOutcome, EnvError> {
+    let options = |i: usize| episode_reset(contexts, seed_base, i).1;
+    let mut one = run_episodes(env, policy, i..i + 1, seed_base, &options)?;
+    Ok(one.remove(0))
+}
+
+/// The evaluation loop: episode `i` from `reset(seed_base + i, options(i))` to its end, for
+/// each `i` of `episodes`.
 fn run_episodes(
     env: &mut dyn Env,
     policy: &mut dyn FnMut(&[f32], &Info) -> Vec<f32>,
-    episodes: usize,
+    episodes: std::ops::Range<usize>,
     seed_base: u64,
     options: &dyn Fn(usize) -> ResetOptions,
 ) -> Result<Vec<EpisodeOutcome>, EnvError> {
-    let mut out = Vec::with_capacity(episodes);
-    for i in 0..episodes {
+    let mut out = Vec::with_capacity(episodes.len());
+    for i in episodes {
         let (mut obs, mut info) = env.reset(Some(seed_base.wrapping_add(i as u64)), &options(i))?;
         let context_id = info.context_id;
         let (mut ret, mut len) = (0.0, 0usize);
@@ -161,6 +175,24 @@ impl EvalSummary {
 /// A policy that may read the info of the observation it acts on.
 pub type InfoPolicy = dyn FnMut(&[f32], &Info) -> Vec<f32>;
 
+/// The deterministic policy of the run in `run` (a SAC, SAC-MoE, SAC-UPTrue, SAC-SM or SAC-Sw
+/// run folder), its config and its (observation, action) sizes.
+pub fn load_policy(
+    run: &std::path::Path,
+    device: tch::Device,
+) -> Result<(sacmoe_core::config::Config, Box<InfoPolicy>, (usize, usize)), crate::train::TrainError> {
+    use crate::switching::{is_sw_run, SwPolicy};
+    Ok(if is_sw_run(run) {
+        let (cfg, sw) = SwPolicy::load(run, device)?;
+        let dims = sw.dims();
+        (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)), dims)
+    } else {
+        let (cfg, sac, _) = crate::train::load_agent(run, device)?;
+        let dims = (sac.obs_dim, sac.act_dim);
+        (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)), dims)
+    })
+}
+
 /// Evaluates the run in `run` (a SAC, SAC-MoE, SAC-UPTrue, SAC-SM or SAC-Sw run folder) with
 /// deterministic actions: `episodes` episodes from evaluation seed `seed`, on the context set
 /// `contexts` when given (else the environment's own), on environment `env` when given (the
@@ -173,17 +205,7 @@ pub fn eval_run(
     seed: u64,
     device: tch::Device,
 ) -> Result<EvalSummary, crate::train::TrainError> {
-    use crate::switching::{is_sw_run, SwPolicy};
-    type Loaded = (sacmoe_core::config::Config, Box<InfoPolicy>, (usize, usize));
-    let (mut cfg, mut policy, dims): Loaded = if is_sw_run(run) {
-        let (cfg, sw) = SwPolicy::load(run, device)?;
-        let dims = sw.dims();
-        (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)), dims)
-    } else {
-        let (cfg, sac, _) = crate::train::load_agent(run, device)?;
-        let dims = (sac.obs_dim, sac.act_dim);
-        (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)), dims)
-    };
+    let (mut cfg, mut policy, dims) = load_policy(run, device)?;
     let trained_on = cfg.env.name.clone();
     if let Some(name) = env {
         cfg.raw.env.name = name.to_string();

@@ -9,6 +9,8 @@ mod race;
 mod reproduce;
 mod runner;
 mod serve;
+#[cfg(feature = "mujoco")]
+mod walker_traces;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -66,7 +68,8 @@ enum Command {
     /// assumed friction) over a context set; laps, lap time, crash rate with 95% CIs.
     Drive(race::DriveArgs),
     /// Draw a racetrack, its friction regions and one episode's trajectory (PNG, and a GIF
-    /// with --gif), driven by the reference driver or a trained policy.
+    /// with --gif), driven by the reference driver or trained policies; or, with --env
+    /// walker2d, policies' torso-angle traces over an episode.
     Render(race::RenderArgs),
     /// Environment steps per second of the racetrack in each observation mode, or of walker2d
     /// (and, with --peers, highway-env's racetrack-v0 or Gymnasium's Walker2d-v5 in the same run).
@@ -398,7 +401,7 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
     race::cmd_render(race::RenderArgs {
         env: "racetrack-track1".into(),
         context: Some(unseen.into()),
-        policy: Some(out.clone()),
+        policy: vec![out.clone()],
         assumed_mu: vec![],
         seed: 0,
         episode: 0,

@@ -207,15 +207,19 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
 
 #[derive(clap::Args)]
 pub struct RenderArgs {
-    /// racetrack-track1 or racetrack-track2.
+    /// racetrack-track1 or racetrack-track2; or walker2d: the torso angle of each --policy over
+    /// the episode, the friction under the torso and its switches marked (the paper's Figure 5;
+    /// a CSV beside the PNG).
     #[arg(long, default_value = "racetrack-track1")]
     pub(crate) env: String,
-    /// Context set to draw the episode's context from (see `drive --help`).
+    /// Context set to draw the episode's context from (see `drive --help`; walker2d:
+    /// walker-eval:MU or walker-eval:MU1,MU2).
     #[arg(long = "contexts", visible_alias = "context")]
     pub(crate) context: Option<String>,
-    /// A run folder: drive with its policy (deterministic actions).
+    /// A run folder (SAC-Sw's too): drive with its policy (deterministic actions); repeat to
+    /// draw several policies on the same episode (the same context and start).
     #[arg(long)]
-    pub(crate) policy: Option<PathBuf>,
+    pub(crate) policy: Vec<PathBuf>,
     /// Also (or, without --policy, instead: default 1.0) drive with the reference driver
     /// assuming this friction; repeat for several trajectories in one picture.
     #[arg(long)]
@@ -236,40 +240,66 @@ pub struct RenderArgs {
 type Actor = Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>;
 
 pub fn cmd_render(a: RenderArgs) -> Result<()> {
+    if a.env.starts_with("walker2d") {
+        #[cfg(feature = "mujoco")]
+        return crate::walker_traces::render_walker(&a);
+        #[cfg(not(feature = "mujoco"))]
+        return Err(sacmoe_envs::MakeError::NeedsMujoco { name: a.env.clone() }.into());
+    }
     let mut drivers = a.assumed_mu.clone();
-    if drivers.is_empty() && a.policy.is_none() {
+    if drivers.is_empty() && a.policy.is_empty() {
         drivers.push(1.0);
     }
     if let Some(m) = drivers.iter().find_map(|&mu| sacmoe_envs::contexts::check_friction(mu).err()) {
         bail!("--assumed-mu: {m}");
     }
-    // The environment: the policy's observation options when there is one.
-    let (mut env, mut actors): (Racetrack, Vec<(Actor, String)>) = match &a.policy {
-        Some(run) => {
-            set_threads(1);
-            let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
+    // Each policy drives its own copy of the environment, with its observation options; the
+    // drivers drive one with the default options. All draw the same episode's context.
+    set_threads(1);
+    let mut actors: Vec<(Racetrack, Actor, String)> = Vec::new();
+    for run in &a.policy {
+        let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
+        let name = match run.parent().and_then(|p| p.file_name()) {
+            Some(cell) if name.starts_with("seed_") => format!("{}/{name}", cell.to_string_lossy()),
+            _ => name,
+        };
+        if sacmoe_agent::switching::is_sw_run(run) {
+            let (cfg, sw) = sacmoe_agent::switching::SwPolicy::load(run, tch::Device::Cpu)?;
             let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
-            sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), &a.env, &env)?;
+            sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, sw.dims(), &a.env, &env)?;
             let space = env.action_space().clone();
-            let act = move |_: &Racetrack, obs: &[f32]| {
-                let u = space.unscale(&sac.act(obs, None));
+            // The member of the friction under the car (SAC-Sw's oracle switch).
+            let act = move |e: &Racetrack, obs: &[f32]| {
+                let mu = e.state().map(|st| sacmoe_envs::contexts::mode_at(&st.context.segments, st.s));
+                let member = mu.map_or(0, |mu| sw.choose(mu));
+                let u = space.unscale(&sw.members[member].1.act(obs, None));
                 [u[0], u[1]]
             };
-            let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
-            (env, vec![(Box::new(act) as Actor, format!("{} ({})", cfg.algo.name(), name))])
+            actors.push((env, Box::new(act), format!("sac-sw ({name})")));
+            continue;
         }
-        None => (racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?, Vec::new()),
-    };
-    for mu in drivers {
-        let mut driver = Driver::new(&env, mu);
-        actors.push((Box::new(move |e: &Racetrack, _: &[f32]| driver.act(e)), format!("driver assuming mu {mu}")));
+        let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
+        let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
+        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), &a.env, &env)?;
+        let space = env.action_space().clone();
+        let act = move |_: &Racetrack, obs: &[f32]| {
+            let u = space.unscale(&sac.act(obs, None));
+            [u[0], u[1]]
+        };
+        actors.push((env, Box::new(act), format!("{} ({name})", cfg.algo.name())));
     }
-    let set = env.contexts().clone();
+    for mu in drivers {
+        let env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
+        let mut driver = Driver::new(&env, mu);
+        let act = move |e: &Racetrack, _: &[f32]| driver.act(e);
+        actors.push((env, Box::new(act), format!("driver assuming mu {mu}")));
+    }
+    let set = actors[0].0.contexts().clone();
     let base = eval_seed_base(a.seed);
     let ctx = set.episode_context(base, a.episode);
     let mut episodes = Vec::new();
-    for (act, who) in &mut actors {
-        let ep = run_episode(&mut env, base.wrapping_add(a.episode as u64), Some(ctx.clone()), &mut **act)?;
+    for (env, act, who) in &mut actors {
+        let ep = run_episode(env, base.wrapping_add(a.episode as u64), Some(ctx.clone()), &mut **act)?;
         finite_episode(a.episode, ep.ret)?;
         let summary = format!(
             "{} lap{}{}, {}",
@@ -299,6 +329,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
         })
         .collect();
     let title = format!("{} · {} · episode {}", a.env, set.name(), a.episode);
+    let env = &actors[0].0;
     track_png(&a.out, env.track(), &ctx.segments, &title, &traces)?;
     println!("wrote {}", a.out.display());
     if let (Some(gif), Some((ep, label))) = (&a.gif, episodes.first()) {

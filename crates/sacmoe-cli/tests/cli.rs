@@ -217,6 +217,27 @@ fn sac_sw_trains_its_members_and_evaluates_on_a_context_set() {
         sacmoe(&["eval", "--run", run.to_str().unwrap(), "--contexts", "track1-eval:LM", "--episodes", "4", "--json"]);
     assert!(again.status.success(), "{}", stderr(&again));
     assert_eq!(stdout(&again), first);
+    // render draws SAC-Sw (switching by the friction under the car) beside another policy on
+    // the same episode, and its episode is the evaluation's episode 0.
+    let sac = dir.path().join("sac");
+    let o = racetrack_train(&sac, "sac", "150", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let png = dir.path().join("both.png");
+    let (r, s, p) = (run.to_str().unwrap(), sac.to_str().unwrap(), png.to_str().unwrap());
+    let o = sacmoe(&["render", "--contexts", "track1-eval:LM", "--policy", r, "--policy", s, "--out", p]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let sw_line = text.lines().find(|l| l.starts_with("sac-sw (sw): ")).unwrap_or_else(|| panic!("{text}"));
+    assert!(text.lines().any(|l| l.starts_with("sac (sac): ")), "{text}");
+    assert!(png_size(&png).0 >= 800);
+    let ep0 = &v["per_episode"][0];
+    let metric = |k: &str| {
+        let m = ep0["metrics"].as_array().unwrap().iter().find(|m| m[0] == k);
+        m.and_then(|m| m[1].as_f64()).unwrap_or_else(|| panic!("{k}: {ep0}"))
+    };
+    let (laps, crashed) = (metric("laps"), metric("crashed") > 0.5);
+    assert!(sw_line.contains(&format!(": {laps} lap")), "{sw_line} against {ep0}");
+    assert_eq!(sw_line.ends_with("no crash"), !crashed, "{sw_line} against {ep0}");
 }
 
 /// The numbers of a reproduced table's CSV: every (cell, set) row, its laps and crash rate.
@@ -605,6 +626,34 @@ fn reproduce_table_3_smoke_on_walker2d_is_complete_and_resumable() {
         let (w, h) = png_size(&figs.join(png));
         assert!(w > 100 && h > 100, "{png}");
     }
+    // Figure 5: render's torso-angle traces of three policies (SAC-Sw's switch too) on the
+    // same episode; SAC-MoE's is analyze's episode 0, read from the simulator's state there.
+    let png = dir.path().join("fig5.png");
+    let runs = ["sac-uptrue-C", "sac-sw", "sac-moe-C"].map(|c| out.join("runs").join(c).join("seed_0"));
+    let mut args = vec!["render", "--env", "walker2d", "--contexts", "walker-eval:0.05,0.5", "--out"];
+    args.push(png.to_str().unwrap());
+    args.extend(runs.iter().flat_map(|r| ["--policy", r.to_str().unwrap()]));
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("sac-sw (sac-sw/seed_0): ") && stdout(&o).contains("sac-uptrue (sac-uptrue-C/seed_0)"));
+    assert!(png_size(&png).1 > 3 * 200, "a panel per policy");
+    let csv = std::fs::read_to_string(png.with_extension("csv")).unwrap();
+    let angles = |who: &str| -> Vec<f64> {
+        csv.lines().filter(|l| l.starts_with(who)).map(|l| l.split(',').nth(3).unwrap().parse().unwrap()).collect()
+    };
+    let analyzed: Vec<f64> = traces
+        .lines()
+        .skip(1)
+        .filter(|l| l.starts_with("0,"))
+        .map(|l| l.split(',').nth(3).unwrap().parse().unwrap())
+        .collect();
+    let drawn = angles("sac-moe (sac-moe-C/seed_0)");
+    assert!(!drawn.is_empty() && drawn.len() == analyzed.len(), "{} against {}", drawn.len(), analyzed.len());
+    assert!(drawn.iter().zip(&analyzed).all(|(d, a)| (d - a).abs() < 1e-6), "{drawn:?} against {analyzed:?}");
+    for who in ["sac-uptrue", "sac-sw"] {
+        assert!(!angles(who).is_empty(), "{who}");
+    }
+    assert_clean_error(&sacmoe(&["render", "--env", "walker2d", "--out", png.to_str().unwrap()]), &["--policy RUN"]);
 }
 
 #[cfg(feature = "mujoco")]
