@@ -39,7 +39,8 @@ pub struct ReproduceArgs {
     #[arg(long)]
     example: Option<String>,
     /// Budget: smoke (minutes), quick (about 100 minutes on 2 cores for Table 1 with 3 seeds and --jobs 2),
-    /// paper.
+    /// medium (where the agents have learned: Track 1 60k steps, Walker2d 300k, the cells the
+    /// paper's claims rest on first), paper.
     #[arg(long, default_value = "quick")]
     pub preset: String,
     /// Seeds per cell (0..N).
