@@ -239,6 +239,15 @@ pub struct RenderArgs {
 
 type Actor = Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>;
 
+/// A run folder's name in figures: `cell/seed_N` for a run of `reproduce`, else the folder's.
+pub(crate) fn run_label(run: &std::path::Path) -> String {
+    let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
+    match run.parent().and_then(|p| p.file_name()) {
+        Some(cell) if name.starts_with("seed_") => format!("{}/{name}", cell.to_string_lossy()),
+        _ => name,
+    }
+}
+
 pub fn cmd_render(a: RenderArgs) -> Result<()> {
     if a.env.starts_with("walker2d") {
         #[cfg(feature = "mujoco")]
@@ -258,11 +267,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
     set_threads(1);
     let mut actors: Vec<(Racetrack, Actor, String)> = Vec::new();
     for run in &a.policy {
-        let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
-        let name = match run.parent().and_then(|p| p.file_name()) {
-            Some(cell) if name.starts_with("seed_") => format!("{}/{name}", cell.to_string_lossy()),
-            _ => name,
-        };
+        let name = run_label(run);
         if sacmoe_agent::switching::is_sw_run(run) {
             let (cfg, sw) = sacmoe_agent::switching::SwPolicy::load(run, tch::Device::Cpu)?;
             let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;

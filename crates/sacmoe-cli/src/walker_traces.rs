@@ -11,7 +11,7 @@ use sacmoe_agent::eval::{evaluate_episode, load_policy};
 use sacmoe_agent::train::{check_policy_fits, eval_seed_base, make_env};
 use sacmoe_core::env::Info;
 
-use crate::race::RenderArgs;
+use crate::race::{run_label, RenderArgs};
 use crate::render::{draw_error, friction_color, init_fonts};
 
 /// Walker2d-v5's observation: `qpos[1..]` then `qvel`, so the torso angle `qpos[2]` is entry 1
@@ -85,15 +85,6 @@ pub fn render_walker(a: &RenderArgs) -> Result<()> {
     traces_png(&a.out, &traced, &format!("walker2d · {set_name} · episode {}", a.episode))?;
     println!("wrote {} and {}", a.out.display(), csv_path.display());
     Ok(())
-}
-
-/// `cell/seed_N` for a run folder of `reproduce`, else the folder's name.
-fn run_label(run: &std::path::Path) -> String {
-    let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
-    match run.parent().and_then(|p| p.file_name()) {
-        Some(cell) if name.starts_with("seed_") => format!("{}/{name}", cell.to_string_lossy()),
-        _ => name,
-    }
 }
 
 fn traces_png(out: &std::path::Path, traced: &[Traced], title: &str) -> Result<()> {
