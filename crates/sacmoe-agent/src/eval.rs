@@ -175,12 +175,12 @@ impl EvalSummary {
 /// A policy that may read the info of the observation it acts on.
 pub type InfoPolicy = dyn FnMut(&[f32], &Info) -> Vec<f32>;
 
+/// A run's config, deterministic policy and (observation, action) sizes.
+pub type LoadedPolicy = (sacmoe_core::config::Config, Box<InfoPolicy>, (usize, usize));
+
 /// The deterministic policy of the run in `run` (a SAC, SAC-MoE, SAC-UPTrue, SAC-SM or SAC-Sw
 /// run folder), its config and its (observation, action) sizes.
-pub fn load_policy(
-    run: &std::path::Path,
-    device: tch::Device,
-) -> Result<(sacmoe_core::config::Config, Box<InfoPolicy>, (usize, usize)), crate::train::TrainError> {
+pub fn load_policy(run: &std::path::Path, device: tch::Device) -> Result<LoadedPolicy, crate::train::TrainError> {
     use crate::switching::{is_sw_run, SwPolicy};
     Ok(if is_sw_run(run) {
         let (cfg, sw) = SwPolicy::load(run, device)?;
