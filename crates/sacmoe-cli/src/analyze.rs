@@ -185,13 +185,15 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         let s = analyze_run(&a, run, &out).with_context(|| format!("--run {}", run.display()))?;
         rows.push((run.display().to_string(), s));
     }
-    let csv = specialisation_csv(&rows);
+    let (js, mi) = (
+        MeanCi::of(&rows.iter().map(|r| r.1.js_low_high_bits).collect::<Vec<_>>()),
+        MeanCi::of(&rows.iter().map(|r| r.1.mutual_information_bits).collect::<Vec<_>>()),
+    );
+    let csv = specialisation_csv(&rows, (!single).then_some((js, mi)));
     sacmoe_core::logs::write_atomic(&a.out.join("specialisation.csv"), csv.as_bytes())?;
     if single {
         return Ok(());
     }
-    let js = MeanCi::of(&rows.iter().map(|r| r.1.js_low_high_bits).collect::<Vec<_>>());
-    let mi = MeanCi::of(&rows.iter().map(|r| r.1.mutual_information_bits).collect::<Vec<_>>());
     println!(
         "router specialisation over {} runs (mean ± 95% CI): JS(lowest, highest friction) {js:.3} bits, \
          I(friction; expert) {mi:.3} bits; wrote {}",
@@ -230,8 +232,9 @@ fn run_names(runs: &[PathBuf]) -> Vec<String> {
     runs.iter().enumerate().map(|(i, r)| format!("{i}-{}", last(r, 1))).collect()
 }
 
-/// One row per run, then the mean and the 95% CI's half width over them.
-fn specialisation_csv(rows: &[(String, Specialisation)]) -> String {
+/// One row per run, then, given `over` (JS and MI over the runs), their mean and 95% CI's
+/// half width.
+fn specialisation_csv(rows: &[(String, Specialisation)], over: Option<(MeanCi, MeanCi)>) -> String {
     let mut csv = String::from("run,lowest_friction,highest_friction,js_low_high_bits,mutual_information_bits,steps\n");
     for (run, s) in rows {
         csv.push_str(&format!(
@@ -239,9 +242,7 @@ fn specialisation_csv(rows: &[(String, Specialisation)]) -> String {
             s.lowest, s.highest, s.js_low_high_bits, s.mutual_information_bits, s.steps
         ));
     }
-    if rows.len() > 1 {
-        let js = MeanCi::of(&rows.iter().map(|r| r.1.js_low_high_bits).collect::<Vec<_>>());
-        let mi = MeanCi::of(&rows.iter().map(|r| r.1.mutual_information_bits).collect::<Vec<_>>());
+    if let Some((js, mi)) = over {
         csv.push_str(&format!("mean,,,{},{},\nci95,,,{},{},\n", js.mean, mi.mean, js.ci95, mi.ci95));
     }
     csv
@@ -319,14 +320,15 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
         bars.push((*bin as f64 / 20.0, fr));
     }
     sacmoe_core::logs::write_atomic(&out.join("expert_activation.csv"), csv.as_bytes())?;
+    // Rows in friction order: the first is the lowest friction's mix, the last the highest's.
     let table: Vec<Vec<f64>> = counts.values().map(|row| row.iter().map(|&n| n as f64).collect()).collect();
-    let (low, high) = (counts.iter().next(), counts.iter().next_back());
-    let (Some((&lo, lo_row)), Some((&hi, hi_row))) = (low, high) else { bail!("no friction was visited") };
-    let as_f64 = |row: &[usize]| row.iter().map(|&n| n as f64).collect::<Vec<_>>();
+    let (Some(&lo), Some(&hi)) = (counts.keys().next(), counts.keys().next_back()) else {
+        bail!("no friction was visited")
+    };
     let spec = Specialisation {
         lowest: lo as f64 / 20.0,
         highest: hi as f64 / 20.0,
-        js_low_high_bits: js_divergence_bits(&as_f64(lo_row), &as_f64(hi_row)),
+        js_low_high_bits: js_divergence_bits(&table[0], &table[table.len() - 1]),
         mutual_information_bits: mutual_information_bits(&table),
         steps: visits.len(),
     };

@@ -13,7 +13,7 @@ use serde_json::{json, Value};
 
 use sacmoe_agent::device::set_threads;
 use sacmoe_agent::eval::{EpisodeOutcome, EvalSummary};
-use sacmoe_agent::train::{eval_seed_base, load_agent};
+use sacmoe_agent::train::eval_seed_base;
 use sacmoe_core::config::{EnvConfig, RacetrackObservation, RacetrackOptions};
 use sacmoe_core::stats::MeanCi;
 use sacmoe_core::Env;
@@ -267,31 +267,17 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
     set_threads(1);
     let mut actors: Vec<(Racetrack, Actor, String)> = Vec::new();
     for run in &a.policy {
-        let name = run_label(run);
-        if sacmoe_agent::switching::is_sw_run(run) {
-            let (cfg, sw) = sacmoe_agent::switching::SwPolicy::load(run, tch::Device::Cpu)?;
-            let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
-            sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, sw.dims(), &a.env, &env)?;
-            let space = env.action_space().clone();
-            // The member of the friction under the car (SAC-Sw's oracle switch).
-            let act = move |e: &Racetrack, obs: &[f32]| {
-                let mu = e.state().map(|st| sacmoe_envs::contexts::mode_at(&st.context.segments, st.s));
-                let member = mu.map_or(0, |mu| sw.choose(mu));
-                let u = space.unscale(&sw.members[member].1.act(obs, None));
-                [u[0], u[1]]
-            };
-            actors.push((env, Box::new(act), format!("sac-sw ({name})")));
-            continue;
-        }
-        let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
+        let (cfg, mut policy, dims) = sacmoe_agent::eval::load_policy(run, tch::Device::Cpu)?;
         let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
-        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), &a.env, &env)?;
+        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, dims, &a.env, &env)?;
         let space = env.action_space().clone();
-        let act = move |_: &Racetrack, obs: &[f32]| {
-            let u = space.unscale(&sac.act(obs, None));
+        // The info a policy may read: the friction under the car (SAC-Sw's oracle switch).
+        let act = move |e: &Racetrack, obs: &[f32]| {
+            let mode = e.state().map(|st| sacmoe_envs::contexts::mode_at(&st.context.segments, st.s));
+            let u = space.unscale(&policy(obs, &sacmoe_core::env::Info { mode, ..Default::default() }));
             [u[0], u[1]]
         };
-        actors.push((env, Box::new(act), format!("{} ({name})", cfg.algo.name())));
+        actors.push((env, Box::new(act), format!("{} ({})", cfg.algo.name(), run_label(run))));
     }
     for mu in drivers {
         let env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
