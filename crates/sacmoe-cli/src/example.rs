@@ -142,7 +142,7 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
     // Trainings not finished yet (none after --status said all are done).
     let dirs = |p: usize, seed: u64| (run_dir(p, seed), format!("train {} seed {seed}", spec.policy[p].name));
     let (tasks, _) =
-        training_tasks(&configs, &run_order(&[(0..configs.len()).collect()], a.seeds), preset.steps, on, &dirs)?;
+        training_tasks(&configs, &run_order(&[(0..configs.len()).collect()], a.seeds), preset.steps, on, &dirs, None)?;
     eprintln!(
         "reproduce {title}: {} policies x {} seeds, {} trainings to run, {} steps each",
         spec.policy.len(),

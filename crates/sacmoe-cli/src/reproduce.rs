@@ -5,7 +5,8 @@
 //! are kept (`DIR/runs/<cell>/seed_<s>/`, `DIR/evals/...`), so a killed run continues where it
 //! stopped; cells with the same name are shared between tables written to the same `DIR`.
 //! With `--slurm` the unfinished runs go to Slurm instead (`runner::slurm`), each task training
-//! and evaluating one run; `--status` writes the table once they are all done.
+//! and evaluating one run; `--status` writes the table once they are all done, and the table
+//! so far (`tableN-partial.md`) until then.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -174,10 +175,8 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
         Mode::Local => t.run_local(&a, machine),
         Mode::Submit => slurm::submit(&t.plan(&a)?, &a.runner),
         Mode::Status => {
-            if slurm::status(&t.plan(&a)?) {
-                t.write_results(&a)?;
-            }
-            Ok(())
+            let done = slurm::status(&t.plan(&a)?);
+            t.write_results(&a, !done)
         }
         Mode::Task { unit, seed } => t.run_task(&unit, seed, machine),
     }
@@ -312,24 +311,31 @@ impl Table {
         let cfg = self.configs[cell].clone();
         let work: Work<'_> = Box::new(|report| {
             run_train(cfg, &dir, seed, &on, report)?;
-            let crc = checkpoints_crc(&dir)?;
-            for set in self.missing_evals(cell, seed, &crc, true) {
-                self.evaluate(cell, seed, set, &crc, on.device)
-                    .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
-            }
-            Ok(())
+            self.evaluate_missing(cell, seed, on.device)
         });
         slurm::run_task(&self.run_dir(cell, seed), work)
+    }
+
+    /// Evaluates the trained run (cell, seed) on every set whose result is not cached yet.
+    fn evaluate_missing(&self, cell: usize, seed: u64, device: tch::Device) -> Result<()> {
+        let crc = checkpoints_crc(&self.run_dir(cell, seed))?;
+        for set in self.missing_evals(cell, seed, &crc, true) {
+            self.evaluate(cell, seed, set, &crc, device)
+                .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
+        }
+        Ok(())
     }
 
     /// Trains and evaluates what is unfinished on this machine, then writes the table.
     fn run_local(&self, a: &ReproduceArgs, on: Machine) -> Result<()> {
         let _lock = lock_out(&a.out)?;
-        // Phase 1: trainings not finished yet.
+        // Phase 1: trainings not finished yet, each evaluated as soon as it is (so that
+        // `--status` can show the finished runs' table while the rest train).
         let dirs = |cell: usize, seed: u64| {
             (self.run_dir(cell, seed), format!("train {} seed {seed}", self.spec.cell[cell].name))
         };
-        let (jobs, done) = training_tasks(&self.configs, &self.order, self.preset.steps, on, &dirs)?;
+        let then = |cell: usize, seed: u64| self.evaluate_missing(cell, seed, on.device);
+        let (jobs, done) = training_tasks(&self.configs, &self.order, self.preset.steps, on, &dirs, Some(&then))?;
         eprintln!(
             "reproduce {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
             self.title(a),
@@ -341,8 +347,9 @@ impl Table {
         );
         run_tasks(jobs, a.runner.jobs, on.threads)?;
 
-        // Phase 2: evaluations not cached yet, or whose cache does not match the run. The
-        // checkpoints' CRC of every run is read once (nothing trains from here on).
+        // Phase 2: evaluations not cached yet (runs trained before, elsewhere or by an older
+        // version), or whose cache does not match the run. The checkpoints' CRC of every run is
+        // read once (nothing trains from here on).
         let mut jobs = VecDeque::new();
         for seed in 0..a.seeds {
             for cell in 0..self.spec.cell.len() {
@@ -360,49 +367,77 @@ impl Table {
             eprintln!("reproduce {}: {} evaluations of {} episodes", self.stem, jobs.len(), self.preset.eval_episodes);
         }
         run_tasks(jobs, a.runner.jobs, on.threads)?;
-        self.write_results(a)
+        self.write_results(a, false)
     }
 
     /// Phase 3: the table from the cached evaluations (every one must be there) and the
-    /// trainings' wall times.
-    fn write_results(&self, a: &ReproduceArgs) -> Result<()> {
-        let mut results: Vec<Vec<Cell>> = Vec::new();
-        let mut walls = Vec::new();
+    /// trainings' wall times, as `OUT/<table>.md` and `.csv`. With `partial`, the table so far
+    /// instead (`OUT/<table>-partial.md` and `.csv`): each cell over the seeds that are trained
+    /// and evaluated, cells with none left out.
+    fn write_results(&self, a: &ReproduceArgs, partial: bool) -> Result<()> {
+        let mut rows = Vec::new();
         for cell in 0..self.spec.cell.len() {
-            let mut row = Vec::new();
-            let crcs: Vec<String> =
-                (0..a.seeds).map(|seed| checkpoints_crc(&self.run_dir(cell, seed))).collect::<Result<_>>()?;
-            for set in 0..self.spec.eval_sets.len() {
-                let mut per_seed = Vec::new();
-                for seed in 0..a.seeds {
-                    let file = self.eval_file(cell, seed, set);
-                    let v = read_cache(&file, &self.eval_key(&crcs[seed as usize], set))
-                        .map_err(|m| anyhow::anyhow!("{}: {}", file.display(), m.reason()))?;
-                    let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
-                    let mut values: Vec<f64> = self.spec.metrics.iter().map(|metric| m(&metric.key)).collect();
-                    values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
-                    per_seed.push(values);
+            // Per seed that counts: the values of each set (its metrics, then its mean return).
+            let mut per_seed: Vec<Vec<Vec<f64>>> = Vec::new();
+            let mut walls = Vec::new();
+            for seed in 0..a.seeds {
+                let dir = self.run_dir(cell, seed);
+                let wall = wall_s(&dir, self.preset.steps)?;
+                if partial && wall.is_none() {
+                    continue;
                 }
-                row.push(Cell::of(&per_seed));
+                let crc = checkpoints_crc(&dir)?;
+                let mut sets = Vec::new();
+                for set in 0..self.spec.eval_sets.len() {
+                    let file = self.eval_file(cell, seed, set);
+                    match read_cache(&file, &self.eval_key(&crc, set)) {
+                        Ok(v) => {
+                            let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
+                            let mut values: Vec<f64> = self.spec.metrics.iter().map(|metric| m(&metric.key)).collect();
+                            values.push(v["mean_return"].as_f64().unwrap_or(f64::NAN));
+                            sets.push(values);
+                        }
+                        Err(_) if partial => break,
+                        Err(miss) => bail!("{}: {}", file.display(), miss.reason()),
+                    }
+                }
+                if sets.len() == self.spec.eval_sets.len() {
+                    per_seed.push(sets);
+                    walls.extend(wall);
+                }
             }
-            results.push(row);
-            let w: Vec<f64> = (0..a.seeds)
-                .map(|seed| wall_s(&self.run_dir(cell, seed), self.preset.steps))
-                .collect::<Result<Vec<_>>>()?
-                .into_iter()
-                .flatten()
+            if per_seed.is_empty() && partial {
+                continue;
+            }
+            let sets = (0..self.spec.eval_sets.len())
+                .map(|set| Cell::of(&per_seed.iter().map(|s| s[set].clone()).collect::<Vec<_>>()))
                 .collect();
-            walls.push(w.iter().sum::<f64>() / w.len().max(1) as f64);
+            let wall = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
+            rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64 });
         }
-        let md = markdown(&self.spec, a, &self.preset, &results, &walls);
-        let csv = csv_table(&self.spec, a, &results, &walls);
-        let (md_path, csv_path) = (a.out.join(format!("{}.md", self.stem)), a.out.join(format!("{}.csv", self.stem)));
+        let stem = if partial { format!("{}-partial", self.stem) } else { self.stem.clone() };
+        let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
+        if rows.is_empty() {
+            eprintln!("no cell has a trained and evaluated run yet: {} not written", md_path.display());
+            return Ok(());
+        }
+        let md = markdown(&self.spec, a, &self.preset, &rows, partial);
+        let csv = csv_table(&self.spec, &rows);
         write_atomic(&md_path, md.as_bytes())?;
         write_atomic(&csv_path, csv.as_bytes())?;
         println!("{md}");
         eprintln!("wrote {} and {}", md_path.display(), csv_path.display());
         Ok(())
     }
+}
+
+/// One cell's row of a table: an entry per evaluation set over `seeds` seeds, and the mean
+/// training wall time of a run.
+struct Row {
+    cell: usize,
+    sets: Vec<Cell>,
+    wall: f64,
+    seeds: u64,
 }
 
 /// One table entry: each of the table's metrics (and the return) over seeds.
@@ -555,8 +590,8 @@ fn fmt(m: MeanCi, digits: usize) -> String {
 }
 
 /// The best value of each metric in a column (the largest or the smallest, as the metric says).
-fn best(spec: &TableSpec, results: &[Vec<Cell>], set: usize) -> Vec<f64> {
-    let col = || results.iter().map(|r| &r[set]);
+fn best(spec: &TableSpec, rows: &[Row], set: usize) -> Vec<f64> {
+    let col = || rows.iter().map(|r| &r.sets[set]);
     (0..spec.metrics.len())
         .map(|k| {
             let values = col().map(|c| c.values[k].mean).filter(|v| !v.is_nan());
@@ -580,13 +615,29 @@ fn entry(spec: &TableSpec, c: &Cell, best: &[f64]) -> String {
     format!("{} <sub>±{}</sub>", means.join(" / "), cis.join(" / "))
 }
 
-fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec<Cell>], walls: &[f64]) -> String {
+fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], partial: bool) -> String {
     let mut s = format!(
         "### {}\n\nPreset `{}`: {} training steps per run, {} evaluation episodes per set (the same contexts for every \
          policy), {} seed(s); mean over seeds, ± the 95% CI over seeds below each entry; the best per column in bold.\n\n",
         spec.title, a.preset, preset.steps, preset.eval_episodes, a.seeds
     );
-    let curriculum = |c: &CellSpec| c.curriculum.clone();
+    if partial {
+        let (done, cells) = (rows.iter().map(|r| r.seeds).sum::<u64>(), spec.cell.len() as u64);
+        s.push_str(&format!(
+            "**Partial**: {done} of {} runs trained and evaluated; each cell over the seeds it has so far, cells \
+             with none left out.\n\n",
+            cells * a.seeds
+        ));
+    }
+    // A cell's name in the table, with its seed count where the table is partial.
+    let label = |r: &Row| {
+        let c = &spec.cell[r.cell];
+        if partial {
+            format!("{} ({}, {} of {} seeds)", c.label, c.curriculum, r.seeds, a.seeds)
+        } else {
+            format!("{} ({})", c.label, c.curriculum)
+        }
+    };
     match spec.layout {
         Layout::Rows => {
             s.push_str("| model | curriculum |");
@@ -596,32 +647,34 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec
             s.push_str(" train wall time / run |\n|---|---|");
             s.push_str(&"---|".repeat(spec.eval_sets.len() + 1));
             s.push('\n');
-            for (i, cell) in spec.cell.iter().enumerate() {
-                s.push_str(&format!("| {} | {} |", cell.label, curriculum(cell)));
+            for r in rows {
+                let c = &spec.cell[r.cell];
+                let seeds = if partial { format!(" ({} of {} seeds)", r.seeds, a.seeds) } else { String::new() };
+                s.push_str(&format!("| {}{seeds} | {} |", c.label, c.curriculum));
                 for set in 0..spec.eval_sets.len() {
-                    s.push_str(&format!(" {} |", entry(spec, &results[i][set], &best(spec, results, set))));
+                    s.push_str(&format!(" {} |", entry(spec, &r.sets[set], &best(spec, rows, set))));
                 }
-                s.push_str(&format!(" {:.0} s |\n", walls[i]));
+                s.push_str(&format!(" {:.0} s |\n", r.wall));
             }
         }
         Layout::Columns => {
             s.push_str("| eval surfaces |");
-            for cell in &spec.cell {
-                s.push_str(&format!(" {} ({}) |", cell.label, curriculum(cell)));
+            for r in rows {
+                s.push_str(&format!(" {} |", label(r)));
             }
             s.push_str("\n|---|");
-            s.push_str(&"---|".repeat(spec.cell.len()));
+            s.push_str(&"---|".repeat(rows.len()));
             s.push('\n');
             for set in 0..spec.eval_sets.len() {
                 s.push_str(&format!("| {} |", set_label(&spec.eval_sets[set])));
-                for row in results {
-                    s.push_str(&format!(" {} |", entry(spec, &row[set], &best(spec, results, set))));
+                for r in rows {
+                    s.push_str(&format!(" {} |", entry(spec, &r.sets[set], &best(spec, rows, set))));
                 }
                 s.push('\n');
             }
             s.push_str("| train wall time / run |");
-            for w in walls {
-                s.push_str(&format!(" {w:.0} s |"));
+            for r in rows {
+                s.push_str(&format!(" {:.0} s |", r.wall));
             }
             s.push('\n');
         }
@@ -629,21 +682,21 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, results: &[Vec
     s
 }
 
-fn csv_table(spec: &TableSpec, a: &ReproduceArgs, results: &[Vec<Cell>], walls: &[f64]) -> String {
+fn csv_table(spec: &TableSpec, rows: &[Row]) -> String {
     let mut s = String::from("cell,model,curriculum,eval_set,seeds,");
     for m in &spec.metrics {
         s.push_str(&format!("{0},{0}_ci95,", m.column));
     }
     s.push_str("return,return_ci95,train_wall_s\n");
     let num = |v: f64| if v.is_nan() { String::new() } else { format!("{v}") };
-    for (i, cell) in spec.cell.iter().enumerate() {
-        for (j, set) in spec.eval_sets.iter().enumerate() {
-            let c = &results[i][j];
-            s.push_str(&format!("{},{},{},{},{},", cell.name, cell.label, cell.curriculum, set, a.seeds));
+    for r in rows {
+        let cell = &spec.cell[r.cell];
+        for (c, set) in r.sets.iter().zip(&spec.eval_sets) {
+            s.push_str(&format!("{},{},{},{},{},", cell.name, cell.label, cell.curriculum, set, r.seeds));
             for v in &c.values {
                 s.push_str(&format!("{},{},", num(v.mean), num(v.ci95)));
             }
-            s.push_str(&format!("{},{},{}\n", num(c.ret.mean), num(c.ret.ci95), num(walls[i])));
+            s.push_str(&format!("{},{},{}\n", num(c.ret.mean), num(c.ret.ci95), num(r.wall)));
         }
     }
     s

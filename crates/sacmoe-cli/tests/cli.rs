@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 mod common;
@@ -304,24 +304,28 @@ fn reproduce_smoke_tables_are_complete_and_resumable() {
 /// A preset that names its cells runs only those, group by group (every seed of a group
 /// first), and its table has only their rows, in the table's order; a name the table lacks, or
 /// one named twice, is a clean error.
+/// A table of three tiny SAC cells a, b, c (curricula A, B, C) on Track 1's {H}, whose smoke
+/// preset (150 steps, one evaluation episode) runs the cells `cells` names.
+fn three_cell_table(cells: &str) -> String {
+    let cell = |name: &str, curriculum: &str| {
+        format!("[[cell]]\nname = \"{name}\"\nlabel = \"SAC\"\nalgo = \"sac\"\ncurriculum = \"{curriculum}\"\n")
+    };
+    format!(
+        "title = \"t\"\nbase = \"base.toml\"\nlayout = \"rows\"\neval_env = \"racetrack-track1\"\n\
+         eval_sets = [\"track1-eval:H\"]\n{}{}{}[preset.smoke]\nsteps = 150\neval_episodes = 1\ncells = {cells}\n\
+         set = [\"sac.actor_hidden = [8]\", \"sac.critic_hidden = [8]\", \"sac.batch_size = 8\", \
+         \"train.eval_every = 0\", \"train.eval_episodes = 1\", \"train.log_every = 50\"]\n",
+        cell("a", "A"),
+        cell("b", "B"),
+        cell("c", "C")
+    )
+}
+
 #[test]
 fn a_preset_runs_the_cells_it_names_group_by_group() {
     let d = tempfile::tempdir().unwrap();
     common::write_table_base(d.path());
-    let cell = |name: &str, curriculum: &str| {
-        format!("[[cell]]\nname = \"{name}\"\nlabel = \"SAC\"\nalgo = \"sac\"\ncurriculum = \"{curriculum}\"\n")
-    };
-    let table = |cells: &str| {
-        format!(
-            "title = \"t\"\nbase = \"base.toml\"\nlayout = \"rows\"\neval_env = \"racetrack-track1\"\n\
-             eval_sets = [\"track1-eval:H\"]\n{}{}{}[preset.smoke]\nsteps = 150\neval_episodes = 1\ncells = {cells}\n\
-             set = [\"sac.actor_hidden = [8]\", \"sac.critic_hidden = [8]\", \"sac.batch_size = 8\", \
-             \"train.eval_every = 0\", \"train.eval_episodes = 1\", \"train.log_every = 50\"]\n",
-            cell("a", "A"),
-            cell("b", "B"),
-            cell("c", "C")
-        )
-    };
+    let table = three_cell_table;
     let path = d.path().join("t.toml");
     std::fs::write(&path, table(r#"[["c"], ["a"]]"#)).unwrap();
     let out = d.path().join("results");
@@ -342,6 +346,12 @@ fn a_preset_runs_the_cells_it_names_group_by_group() {
     let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| SAC")).collect();
     assert_eq!(rows.len(), 2, "{md}");
     assert!(rows[0].starts_with("| SAC | A |") && rows[1].starts_with("| SAC | C |"), "{md}");
+    // Each run is evaluated as soon as it is trained: the first group's evaluations are on disk
+    // before the second group trains.
+    let mtime =
+        |p: PathBuf| std::fs::metadata(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).modified().unwrap();
+    let eval_c1 = out.join("evals/racetrack-track1/c-ep1/seed_1/track1-eval_H.json");
+    assert!(mtime(eval_c1) < mtime(out.join("runs/a/seed_0/finished.json")));
     for (cells, needles) in [
         (r#"[["c"], ["x"]]"#, &["names cell x", "cells: a, b, c"][..]),
         (r#"[["c", "a"], ["c"]]"#, &["names cell c twice"][..]),
@@ -349,6 +359,64 @@ fn a_preset_runs_the_cells_it_names_group_by_group() {
         std::fs::write(&path, table(cells)).unwrap();
         assert_clean_error(&sacmoe(&args), needles);
     }
+}
+
+/// `--status` on a local table: each run's state from its folder (done, running here while a
+/// process holds its lock, stopped at its last logged step, not started), and the table so far
+/// (`t-partial.md` / `.csv`): each cell over its evaluated seeds, the same numbers as the table
+/// of those seeds alone.
+#[test]
+fn status_reports_local_runs_and_writes_the_table_so_far() {
+    let d = tempfile::tempdir().unwrap();
+    common::write_table_base(d.path());
+    let path = d.path().join("t.toml");
+    std::fs::write(&path, three_cell_table(r#"[["a", "c"]]"#)).unwrap();
+    let out = d.path().join("results");
+    let args = |seeds: &str| {
+        ["reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", seeds, "--out"]
+            .into_iter()
+            .map(String::from)
+            .chain([out.to_str().unwrap().to_string()])
+            .collect::<Vec<_>>()
+    };
+    let run = |a: &[String]| sacmoe(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let o = run(&args("1"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let one_seed = table_rows(&out.join("t.csv"));
+    assert_eq!(one_seed.len(), 2);
+    // Seed 1 of a: a training stopped at step 100 (its log, no finished marker); seed 1 of c
+    // not started. Then a process holds a's run folder as a training would.
+    let a1 = out.join("runs/a/seed_1");
+    let o =
+        racetrack_train(&a1, "sac", "100", &["sac.actor_hidden=[8]", "sac.critic_hidden=[8]", "train.log_every=50"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let status = [&args("2")[..], &["--status".to_string()]].concat();
+    let o = run(&status);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(text.contains("4 runs: 2 done, 1 not started, 1 stopped"), "{text}");
+    assert!(text.contains("a seed 1: stopped at step 100 of 150"), "{text}");
+    assert!(text.contains("c seed 1: not started"), "{text}");
+    assert_eq!(table_rows(&out.join("t.csv")), one_seed, "the complete table is left as it was");
+    let partial = table_rows(&out.join("t-partial.csv"));
+    assert_eq!(partial.len(), 2, "{partial:?}");
+    for (p, full) in partial.iter().zip(&one_seed) {
+        assert_eq!(p[4], "1", "{p:?}");
+        assert_eq!(p[..4], full[..4]);
+        assert_eq!(p[5..], full[5..], "the partial table's numbers are those of the evaluated seed");
+    }
+    let md = std::fs::read_to_string(out.join("t-partial.md")).unwrap();
+    assert!(md.contains("2 of 4 runs trained and evaluated") && md.contains("| SAC (1 of 2 seeds) | A |"), "{md}");
+    let lock =
+        std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(a1.join(".sacmoe.lock")).unwrap();
+    lock.try_lock().unwrap();
+    std::fs::write(a1.join(".sacmoe.lock"), "pid 4242\nstarted 2026-01-01 00:00:00 UTC\ncommand sacmoe train\n")
+        .unwrap();
+    let o = run(&status);
+    let text = stdout(&o);
+    assert!(text.contains("a seed 1: running here: step 100 of 150"), "{text}");
+    assert!(text.contains("by process 4242"), "{text}");
+    drop(lock);
 }
 
 #[test]

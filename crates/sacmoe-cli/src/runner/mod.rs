@@ -51,7 +51,9 @@ pub struct RunnerArgs {
     #[arg(long, requires = "slurm")]
     pub dry_run: bool,
     /// Report every run from its folder (done / running with step and steps/s / pending /
-    /// failed with its error / not started) and write the table when everything is done.
+    /// failed with its error / stopped / not started) and write the table when everything is
+    /// done, else the table so far (OUT/<table>-partial.md and .csv: each cell over its
+    /// evaluated seeds).
     #[arg(long)]
     pub status: bool,
     /// One Slurm array task: does the work of run UNIT/SEED (what OUT/slurm/N/array.sbatch runs).
@@ -324,16 +326,21 @@ pub(crate) fn run_order(groups: &[Vec<usize>], seeds: u64) -> Vec<(usize, u64)> 
     groups.iter().flat_map(|g| (0..seeds).flat_map(move |seed| g.iter().map(move |&u| (u, seed)))).collect()
 }
 
+/// What a run's task does once its training has finished (a table evaluates the run): given
+/// the run's index in `configs` and its seed.
+pub(crate) type Then<'a> = &'a (dyn Fn(usize, u64) -> Result<()> + Sync);
+
 /// The trainings of `configs` not finished yet, in `order` (from [`run_order`]), as tasks for
-/// [`run_tasks`]; `run(i, seed)` gives run `i`'s folder and task name. Also returns how many
-/// were already finished.
-pub(crate) fn training_tasks(
+/// [`run_tasks`], each followed by `then` if given; `run(i, seed)` gives run `i`'s folder and
+/// task name. Also returns how many were already finished.
+pub(crate) fn training_tasks<'a>(
     configs: &[Config],
     order: &[(usize, u64)],
     steps: usize,
     on: Machine,
     run: &dyn Fn(usize, u64) -> (PathBuf, String),
-) -> Result<(VecDeque<Task<'static>>, usize)> {
+    then: Option<Then<'a>>,
+) -> Result<(VecDeque<Task<'a>>, usize)> {
     let mut tasks = VecDeque::new();
     let mut done = 0;
     for &(i, seed) in order {
@@ -343,9 +350,48 @@ pub(crate) fn training_tasks(
             continue;
         }
         let cfg = configs[i].clone();
-        tasks.push_back(Task { name, work: Box::new(move |report| run_train(cfg, &dir, seed, &on, report)) });
+        tasks.push_back(Task {
+            name,
+            work: Box::new(move |report| {
+                run_train(cfg, &dir, seed, &on, report)?;
+                then.map_or(Ok(()), |f| f(i, seed))
+            }),
+        });
     }
     Ok((tasks, done))
+}
+
+/// How far the training in `dir` has got, from its progress log (`progress.csv`; SAC-Sw: its
+/// members' `mode-*/progress.csv`, summed): the environment steps logged and the latest
+/// steps/s. None before its first log row.
+pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
+    let mut logs = vec![dir.join("progress.csv")];
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        let mut members: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("mode-")))
+            .map(|p| p.join("progress.csv"))
+            .collect();
+        members.sort();
+        logs.extend(members);
+    }
+    let mut total = None;
+    let mut fps = None;
+    for log in logs {
+        let Ok(text) = std::fs::read_to_string(&log) else { continue };
+        let mut lines = text.lines();
+        let Some(header) = lines.next() else { continue };
+        let Some(last) = lines.rfind(|l| !l.trim().is_empty()) else { continue };
+        let column = |name: &str| {
+            let i = header.split(',').position(|h| h == name)?;
+            last.split(',').nth(i)?.parse::<f64>().ok()
+        };
+        if let Some(step) = column("time/total_timesteps") {
+            *total.get_or_insert(0) += step as usize;
+            fps = column("time/fps").or(fps);
+        }
+    }
+    total.map(|t| (t, fps))
 }
 
 /// The training wall time recorded in a finished run's marker (none before it is finished).

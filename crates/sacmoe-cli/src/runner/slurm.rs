@@ -25,9 +25,9 @@ use serde::{Deserialize, Serialize};
 use sacmoe_agent::train::Progress;
 use sacmoe_core::interrupt::signal_name;
 use sacmoe_core::logs::write_atomic;
-use sacmoe_core::runlock::now_utc;
+use sacmoe_core::runlock::{now_utc, RunLock};
 
-use super::{Plan, Run, Todo};
+use super::{logged_progress, Plan, Run, Todo};
 
 /// A task's state file in its run folder.
 pub(crate) const STATE_FILE: &str = "slurm.json";
@@ -412,6 +412,8 @@ pub(crate) fn run_task(dir: &Path, work: super::Work<'_>) -> Result<()> {
 /// here) is not an error: states are then shown as last recorded.
 pub(crate) fn status(plan: &Plan) -> bool {
     let queue = queued().ok();
+    // A local `reproduce` holding the output folder (its runs' own locks name the same process).
+    let here = RunLock::holder(&plan.out);
     let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
     let mut lines = Vec::new();
@@ -460,6 +462,27 @@ pub(crate) fn status(plan: &Plan) -> bool {
                 )),
             ),
             (Todo::Evaluate(n), _) => ("not started", Some(format!("trained; {n} evaluation(s) not started"))),
+            // Trained here rather than by a Slurm task: running while a process holds the run
+            // folder, else stopped at its last checkpoint.
+            (_, None) => match (RunLock::holder(&r.dir), logged_progress(&r.dir)) {
+                (Some(holder), progress) => {
+                    let at = progress.map_or(String::new(), |(step, fps)| {
+                        let rate = fps.map_or(String::new(), |f| format!(", {f:.0} steps/s"));
+                        format!(": step {step} of {}{rate}", r.train_steps)
+                    });
+                    let by = if here.as_ref() == Some(&holder) { String::new() } else { format!(" by {holder}") };
+                    ("running", Some(format!("running here{at}{by}")))
+                }
+                (None, Some((step, _))) => (
+                    "stopped",
+                    Some(format!(
+                        "stopped at step {step} of {} (its checkpoint is kept): rerun the same reproduce command \
+                         to continue",
+                        r.train_steps
+                    )),
+                ),
+                (None, None) => ("not started", Some("not started".to_string())),
+            },
             _ => ("not started", Some("not started".to_string())),
         };
         *counts.entry(kind).or_default() += 1;
@@ -469,7 +492,9 @@ pub(crate) fn status(plan: &Plan) -> bool {
     }
     let summary: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
     println!("reproduce {}: {} runs: {}", plan.title, plan.runs.len(), summary.join(", "));
-    if queue.is_none() {
+    if let Some(holder) = &here {
+        println!("  running here: {holder}");
+    } else if queue.is_none() && plan.runs.iter().any(|r| TaskState::read(&r.dir).is_some()) {
         println!("  (squeue is not reachable: states as the tasks last recorded them)");
     }
     for l in &lines {
