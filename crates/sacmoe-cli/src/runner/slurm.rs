@@ -470,7 +470,10 @@ pub(crate) fn status(plan: &Plan) -> bool {
                         let rate = fps.map_or(String::new(), |f| format!(", {f:.0} steps/s"));
                         format!(": step {step} of {}{rate}", r.train_steps)
                     });
-                    let by = if here.as_ref() == Some(&holder) { String::new() } else { format!(" by {holder}") };
+                    // "process PID (...)": the same process as the folder's reproduce, or another.
+                    let pid = |h: &str| h.split_whitespace().nth(1).map(str::to_string);
+                    let ours = here.as_deref().and_then(pid).is_some_and(|p| Some(p) == pid(&holder));
+                    let by = if ours { String::new() } else { format!(" by {holder}") };
                     ("running", Some(format!("running here{at}{by}")))
                 }
                 (None, Some((step, _))) => (
