@@ -395,7 +395,7 @@ fn status_reports_local_runs_and_writes_the_table_so_far() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     assert!(text.contains("4 runs: 2 done, 1 not started, 1 stopped"), "{text}");
-    assert!(text.contains("a seed 1: stopped at step 100 of 150"), "{text}");
+    assert!(text.contains("a seed 1: stopped after step 100 of 150"), "{text}");
     assert!(text.contains("c seed 1: not started"), "{text}");
     assert_eq!(table_rows(&out.join("t.csv")), one_seed, "the complete table is left as it was");
     let partial = table_rows(&out.join("t-partial.csv"));

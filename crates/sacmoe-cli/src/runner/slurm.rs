@@ -463,7 +463,7 @@ pub(crate) fn status(plan: &Plan) -> bool {
             ),
             (Todo::Evaluate(n), _) => ("not started", Some(format!("trained; {n} evaluation(s) not started"))),
             // Trained here rather than by a Slurm task: running while a process holds the run
-            // folder, else stopped at its last checkpoint.
+            // folder, else stopped (its log says how far it got).
             (_, None) => match (RunLock::holder(&r.dir), logged_progress(&r.dir)) {
                 (Some(holder), progress) => {
                     let at = progress.map_or(String::new(), |(step, fps)| {
@@ -479,8 +479,8 @@ pub(crate) fn status(plan: &Plan) -> bool {
                 (None, Some((step, _))) => (
                     "stopped",
                     Some(format!(
-                        "stopped at step {step} of {} (its checkpoint is kept): rerun the same reproduce command \
-                         to continue",
+                        "stopped after step {step} of {}: rerun the same reproduce command to continue from its \
+                         last checkpoint",
                         r.train_steps
                     )),
                 ),
