@@ -8,8 +8,8 @@ use sacmoe_core::config::Precision;
 pub enum DeviceError {
     #[error("unknown device {0:?}: use cpu, cuda or cuda:N")]
     Unknown(String),
-    #[error("--device {0} asked for CUDA, but libtorch sees no CUDA GPU here (use --device cpu)")]
-    NoCuda(String),
+    #[error("--device {0} asked for CUDA, but libtorch sees no CUDA GPU here{1} (use --device cpu)")]
+    NoCuda(String, String),
     #[error("--device {name}: libtorch sees {count} CUDA device(s)")]
     NoSuchGpu { name: String, count: usize },
     #[error(
@@ -44,6 +44,29 @@ pub fn check_precision(precision: Precision, device: tch::Device) -> Result<(), 
     Ok(())
 }
 
+/// libtorch's CUDA half, `libtorch_cuda.so`, loaded into this process (once; found through the
+/// binary's rpath or `LD_LIBRARY_PATH`), or why it cannot be. Nothing of ours calls into it, so
+/// the linker leaves it out of the binary (tch-rs issue 980), and without it libtorch sees no
+/// GPU; it registers itself with libtorch when loaded. Loaded only when CUDA is asked for:
+/// linking it costs every CPU run half a second and 350 MB of mapped CUDA libraries at start.
+pub fn load_cuda_library() -> Result<(), String> {
+    static LOADED: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    LOADED
+        .get_or_init(|| {
+            #[cfg(unix)]
+            {
+                use libloading::os::unix::{Library, RTLD_GLOBAL, RTLD_NOW};
+                // SAFETY: libtorch_cuda's initialisers only register its CUDA kernels and hooks
+                // with the libtorch already loaded; the library stays loaded for the process.
+                let lib = unsafe { Library::open(Some("libtorch_cuda.so"), RTLD_NOW | RTLD_GLOBAL) };
+                lib.map(std::mem::forget).map_err(|e| e.to_string())
+            }
+            #[cfg(not(unix))]
+            Err("CUDA is supported on Linux only".to_string())
+        })
+        .clone()
+}
+
 /// Parses `cpu`, `cuda` or `cuda:N`, checking that the GPU exists.
 pub fn parse_device(name: &str) -> Result<tch::Device, DeviceError> {
     match name {
@@ -53,8 +76,11 @@ pub fn parse_device(name: &str) -> Result<tch::Device, DeviceError> {
                 None => 0,
                 Some(i) => i.parse::<usize>().map_err(|_| DeviceError::Unknown(name.into()))?,
             };
+            let loaded = load_cuda_library();
             if !tch::Cuda::is_available() {
-                return Err(DeviceError::NoCuda(name.into()));
+                let why =
+                    loaded.err().map_or(String::new(), |e| format!(" (libtorch's CUDA library did not load: {e})"));
+                return Err(DeviceError::NoCuda(name.into(), why));
             }
             let count = tch::Cuda::device_count() as usize;
             if index >= count {
@@ -84,5 +110,31 @@ pub fn flush_denormals() {
     unsafe {
         use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
         _mm_setcsr(_mm_getcsr() | 0x8040);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Asking for CUDA loads libtorch's CUDA half before asking libtorch for a GPU (without it
+    /// libtorch sees none, GPU or not): wherever this libtorch has that library, it is in the
+    /// process afterwards; a machine without a GPU gets the clean error, one with a GPU its device.
+    #[test]
+    fn asking_for_cuda_loads_libtorchs_cuda_library() {
+        let has_library = option_env!("SACMOE_LIBTORCH_LIB")
+            .is_some_and(|d| std::path::Path::new(d).join("libtorch_cuda.so").exists());
+        let parsed = parse_device("cuda");
+        let maps = std::fs::read_to_string("/proc/self/maps").expect("Linux");
+        if has_library {
+            assert!(load_cuda_library().is_ok(), "{:?}", load_cuda_library());
+            assert!(maps.contains("/libtorch_cuda.so"), "libtorch_cuda.so is not mapped");
+        }
+        if tch::Cuda::is_available() {
+            assert_eq!(parsed.expect("a GPU"), tch::Device::Cuda(0));
+        } else {
+            let e = parsed.expect_err("no GPU here");
+            assert!(e.to_string().contains("sees no CUDA GPU here") && e.to_string().contains("--device cpu"), "{e}");
+        }
     }
 }
