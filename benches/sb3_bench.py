@@ -105,21 +105,31 @@ def fill_buffer(buf, obs, act, n=5_000):
 
 def updates(args):
     policy = MoePolicy if args.moe else "MlpPolicy"
-    model = SAC(policy, BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0, device="cpu")
+    model = SAC(policy, BoxEnv(args.obs, args.act), batch_size=256, buffer_size=10_000, seed=0, device=args.device)
     fill_buffer(model.replay_buffer, args.obs, args.act)
     model._setup_learn(1)
     model.train(gradient_steps=20, batch_size=256)  # warm-up
+    sync(args)
     t = time.perf_counter()
     model.train(gradient_steps=args.n, batch_size=256)
+    sync(args)
     return {"updates_per_s": args.n / (time.perf_counter() - t)}
 
 
 def train(args):
-    model = SAC("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=100, seed=0, device="cpu")
+    model = SAC("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=100, seed=0, device=args.device)
     model.learn(300)  # learning_starts + warm-up
+    sync(args)
     t = time.perf_counter()
     model.learn(args.n, reset_num_timesteps=False)
+    sync(args)
     return {"train_steps_per_s": args.n / (time.perf_counter() - t)}
+
+
+def sync(args):
+    """Waits for the GPU's queued work, so that a timing covers it."""
+    if args.device != "cpu":
+        th.cuda.synchronize()
 
 
 def peer_args(moe=True):
@@ -130,6 +140,7 @@ def peer_args(moe=True):
     p.add_argument("--act", type=int, default=6)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--n", type=int, default=200)
+    p.add_argument("--device", default="cpu", help="cpu or cuda (SB3 only)")
     if moe:
         p.add_argument("--moe", action="store_true", help="SPEC §3's MoE actor instead of SB3's MLP actor")
     return p.parse_args()

@@ -10,8 +10,9 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
+use tch::Device;
 
-use sacmoe_agent::device::set_threads;
+use sacmoe_agent::device::{parse_device, set_threads};
 use sacmoe_agent::train::{self, RunOptions};
 use sacmoe_agent::update::{DeviceBatch, Phase, PhaseTimes};
 use sacmoe_agent::Sac;
@@ -47,6 +48,10 @@ pub struct BenchArgs {
     /// Thread counts to measure.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
+    /// Where our networks (and SB3's) run: cpu, cuda or cuda:N. On a GPU, SBX is left out (its
+    /// JAX is pinned to the CPU) and the matmul peak is the GPU's.
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 const SIZES: &[(usize, usize)] = &[(17, 6), (288, 2)];
@@ -71,12 +76,20 @@ pub(crate) fn peak_rss_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// GFLOP/s of a 2048^3 f32 matmul (the best of a few).
-fn matmul_peak(threads: usize) -> f64 {
+/// Waits for the work queued on `device` (a GPU runs it asynchronously), so that a timing
+/// covers it.
+fn sync(device: Device) {
+    if let Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
+    }
+}
+
+/// GFLOP/s of a 2048^3 f32 matmul (the best of a few) on `device`.
+fn matmul_peak(threads: usize, device: Device) -> f64 {
     set_threads(threads);
     let n = 2048i64;
-    let a = tch::Tensor::randn([n, n], (tch::Kind::Float, tch::Device::Cpu));
-    let b = tch::Tensor::randn([n, n], (tch::Kind::Float, tch::Device::Cpu));
+    let a = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
+    let b = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
     let _ = a.matmul(&b);
     let mut best = 0.0f64;
     for _ in 0..3 {
@@ -97,8 +110,16 @@ struct UpdateBench {
 }
 
 impl UpdateBench {
-    /// SAC at the given sizes; with `moe`, SAC-MoE with that expert dispatch. Warmed up.
-    fn new(obs: usize, act: usize, threads: usize, moe: Option<Dispatch>, precision: Precision) -> Self {
+    /// SAC at the given sizes on `device`; with `moe`, SAC-MoE with that expert dispatch.
+    /// Warmed up.
+    fn new(
+        obs: usize,
+        act: usize,
+        threads: usize,
+        moe: Option<Dispatch>,
+        precision: Precision,
+        device: Device,
+    ) -> Self {
         set_threads(threads);
         let mut raw = RawConfig::default();
         raw.sac.precision = precision;
@@ -106,7 +127,7 @@ impl UpdateBench {
             raw.algo = Algo::SacMoe;
             raw.moe.dispatch = dispatch;
         }
-        let sac = Sac::from_config(obs, act, &raw, &mut stream(0, "init"), tch::Device::Cpu);
+        let sac = Sac::from_config(obs, act, &raw, &mut stream(0, "init"), device);
         let mut buf = ReplayBuffer::new(obs, act, 5_000);
         let mut rng = stream(0, "bench");
         use rand::Rng as _;
@@ -120,6 +141,7 @@ impl UpdateBench {
         for _ in 0..20 {
             bench.step(&mut discard);
         }
+        sync(device);
         bench
     }
 
@@ -133,22 +155,26 @@ impl UpdateBench {
     }
 }
 
-/// (updates/s, GFLOP/s) of our SAC update at the given sizes; with `moe`, SAC-MoE's with that
-/// expert dispatch.
-fn our_updates(
+/// What one measurement of ours runs: the sizes, the threads, the number format and the device.
+#[derive(Clone, Copy)]
+struct Workload {
     obs: usize,
     act: usize,
     threads: usize,
-    n: usize,
-    moe: Option<Dispatch>,
     precision: Precision,
-) -> (f64, f64) {
-    let mut bench = UpdateBench::new(obs, act, threads, moe, precision);
+    device: Device,
+}
+
+/// (updates/s, GFLOP/s) of `n` of our SAC updates; with `moe`, SAC-MoE's with that expert
+/// dispatch.
+fn our_updates(w: Workload, n: usize, moe: Option<Dispatch>) -> (f64, f64) {
+    let mut bench = UpdateBench::new(w.obs, w.act, w.threads, moe, w.precision, w.device);
     let mut times = PhaseTimes::default();
     let t = Instant::now();
     for _ in 0..n {
         bench.step(&mut times);
     }
+    sync(w.device);
     let ups = n as f64 / t.elapsed().as_secs_f64();
     (ups, 2.0 * bench.sac.update_macs(256) as f64 * ups / 1e9)
 }
@@ -163,7 +189,7 @@ fn our_breakdown(
     moe: Option<Dispatch>,
     precision: Precision,
 ) -> Vec<f64> {
-    let mut bench = UpdateBench::new(obs, act, 1, moe, precision);
+    let mut bench = UpdateBench::new(obs, act, 1, moe, precision, Device::Cpu);
     let per_round: Vec<PhaseTimes> = (0..rounds)
         .map(|_| {
             let mut times = PhaseTimes::default();
@@ -222,7 +248,7 @@ fn breakdown(args: &BenchArgs) -> Result<ExitCode> {
 }
 
 /// Training steps/s on Pendulum, after learning_starts and a warm-up, through the real loop.
-fn our_train(threads: usize, n: usize, precision: Precision) -> Result<f64> {
+fn our_train(threads: usize, n: usize, precision: Precision, device: Device) -> Result<f64> {
     let dir = tempfile_dir()?;
     let run = |steps: usize, out: PathBuf| -> Result<f64> {
         let raw = RawConfig::default().with_overrides(&[
@@ -233,7 +259,7 @@ fn our_train(threads: usize, n: usize, precision: Precision) -> Result<f64> {
             "train.save_replay=false".into(),
             format!("sac.precision={:?}", precision.name()),
         ])?;
-        let opts = RunOptions { out, seed: 0, device: tch::Device::Cpu, threads, command_line: "bench".into() };
+        let opts = RunOptions { out, seed: 0, device, threads, command_line: "bench".into() };
         let t = Instant::now();
         train::train(raw.validate()?, opts, &mut |_| {})?;
         Ok(t.elapsed().as_secs_f64())
@@ -303,42 +329,65 @@ fn peer(which: Peer, py: &PathBuf, args: &[String]) -> Result<Value> {
     Ok(serde_json::from_str(last)?)
 }
 
-/// A peer's SAC updates/s at the given sizes (SB3 with the PyTorch MoE actor when `moe`).
-fn peer_updates(which: Peer, py: &PathBuf, obs: usize, act: usize, threads: usize, n: usize, moe: bool) -> Result<f64> {
-    let mut a: Vec<String> = ["updates", "--obs", &obs.to_string(), "--act", &act.to_string()].map(String::from).into();
-    a.extend(["--threads".into(), threads.to_string(), "--n".into(), n.to_string()]);
+/// A peer's SAC updates/s at the given sizes (SB3 with the PyTorch MoE actor when `moe`), on
+/// `device` (SB3; SBX runs on the CPU).
+fn peer_updates(which: Peer, py: &PathBuf, w: Workload, n: usize, moe: bool) -> Result<f64> {
+    let mut a: Vec<String> =
+        ["updates", "--obs", &w.obs.to_string(), "--act", &w.act.to_string()].map(String::from).into();
+    a.extend(["--threads".into(), w.threads.to_string(), "--n".into(), n.to_string()]);
+    a.extend(["--device".into(), torch_device_name(w.device)]);
     if moe {
         a.push("--moe".into());
     }
     Ok(peer(which, py, &a)?["updates_per_s"].as_f64().unwrap_or(f64::NAN))
 }
 
+/// `device` as PyTorch names it (`cpu`, `cuda:0`).
+fn torch_device_name(device: Device) -> String {
+    match device {
+        Device::Cuda(i) => format!("cuda:{i}"),
+        _ => "cpu".into(),
+    }
+}
+
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
+    let device = parse_device(&args.device)?;
     for &precision in &args.precision {
-        sacmoe_agent::device::check_precision(precision, tch::Device::Cpu)?;
+        sacmoe_agent::device::check_precision(precision, device)?;
     }
     if args.breakdown {
+        if device != Device::Cpu {
+            bail!("bench --breakdown times the phases of an update on the CPU only (a GPU runs them asynchronously): leave out --device");
+        }
         return breakdown(&args);
     }
+    let gpu = device != Device::Cpu;
     let py = if args.peers {
         let py = python()?;
         ensure_sb3(&py)?;
-        ensure_python_packages(&py, "sbx, jax", SBX_PIN)?;
+        if !gpu {
+            ensure_python_packages(&py, "sbx, jax", SBX_PIN)?;
+        }
         Some(py)
     } else {
         None
     };
+    // SBX's JAX is pinned to the CPU, so on a GPU only SB3 runs beside us.
+    let sbx_runs = py.is_some() && !gpu;
     let mut report = serde_json::Map::new();
+    report.insert("device".into(), json!(torch_device_name(device)));
     let mut lines = Vec::new();
     let headline = |k: &str, v: f64, report: &mut serde_json::Map<String, Value>| {
         report.entry(k.to_string()).or_insert(json!(v));
     };
     for &threads in &args.threads {
-        let peak = matmul_peak(threads);
+        let peak = matmul_peak(threads, device);
         report.insert(format!("matmul_peak_gflops_{threads}t"), json!(peak));
         headline("matmul_peak_gflops", peak, &mut report);
-        lines.push(format!("f32 matmul peak, {threads} thread(s): {peak:.1} GFLOP/s"));
+        let on = if gpu { format!(" on {}", torch_device_name(device)) } else { String::new() };
+        lines.push(format!("f32 matmul peak{on}, {threads} thread(s): {peak:.1} GFLOP/s"));
         for &(obs, act) in SIZES {
+            let at = |precision| Workload { obs, act, threads, precision, device };
             // Each round measures SAC, SAC-MoE with both expert dispatches and the peers back to
             // back, so the MoE / SAC time ratio is taken within a round (this VM's speed drifts
             // between rounds) and its median over rounds reported.
@@ -350,22 +399,25 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 (vec![], vec![], vec![], vec![], vec![]);
             for _ in 0..args.rounds {
                 for (i, &precision) in args.precision.iter().enumerate() {
-                    let (u, g) = our_updates(obs, act, threads, args.updates, None, precision);
-                    let m = our_updates(obs, act, threads, args.updates, Some(Dispatch::Gathered), precision).0;
+                    let (u, g) = our_updates(at(precision), args.updates, None);
+                    let m = our_updates(at(precision), args.updates, Some(Dispatch::Gathered)).0;
                     ours[i].push(u);
                     gf[i].push(g);
                     moe[i].push(m);
                     moe_ratio[i].push(u / m);
                     if precision == Precision::F32 {
-                        let d = our_updates(obs, act, threads, args.updates, Some(Dispatch::Dense), precision).0;
+                        let d = our_updates(at(precision), args.updates, Some(Dispatch::Dense)).0;
                         dense.push(d);
                         dense_ratio.push(u / d);
                     }
                 }
                 if let Some(py) = &py {
-                    theirs.push(peer_updates(Peer::Sb3, py, obs, act, threads, args.updates, false)?);
-                    sb3_moe.push(peer_updates(Peer::Sb3, py, obs, act, threads, args.updates, true)?);
-                    sbx.push(peer_updates(Peer::Sbx, py, obs, act, threads, args.updates, false)?);
+                    let w = at(Precision::F32);
+                    theirs.push(peer_updates(Peer::Sb3, py, w, args.updates, false)?);
+                    sb3_moe.push(peer_updates(Peer::Sb3, py, w, args.updates, true)?);
+                    if sbx_runs {
+                        sbx.push(peer_updates(Peer::Sbx, py, w, args.updates, false)?);
+                    }
                 }
             }
             let key = format!("obs{obs}_act{act}_{threads}t");
@@ -373,7 +425,10 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             let peers_line = |u: f64| {
                 let mut s = String::new();
                 if py.is_some() {
-                    s.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x; SBX {sbx:.1}, ratio {:.2}x", u / sb3, u / sbx));
+                    s.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x", u / sb3));
+                }
+                if sbx_runs {
+                    s.push_str(&format!("; SBX {sbx:.1}, ratio {:.2}x", u / sbx));
                 }
                 s
             };
@@ -421,9 +476,11 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
             if py.is_some() {
                 report.insert(format!("sb3_updates_per_s_{key}"), json!(sb3));
                 headline("sb3_updates_per_s", sb3, &mut report);
-                // The headline keys: the first thread count measured (1 by default).
-                headline(&format!("sbx_updates_per_s_obs{obs}"), sbx, &mut report);
-                report.insert(format!("sbx_updates_per_s_{key}"), json!(sbx));
+                if sbx_runs {
+                    // The headline keys: the first thread count measured (1 by default).
+                    headline(&format!("sbx_updates_per_s_obs{obs}"), sbx, &mut report);
+                    report.insert(format!("sbx_updates_per_s_{key}"), json!(sbx));
+                }
                 report.insert(format!("sb3_moe_updates_per_s_{key}"), json!(sb3_moe));
                 headline("sb3_moe_updates_per_s", sb3_moe, &mut report);
             }
@@ -432,19 +489,24 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         let (mut ours, mut theirs, mut sbx) = (vec![vec![]; np], vec![], vec![]);
         for _ in 0..args.rounds {
             for (i, &precision) in args.precision.iter().enumerate() {
-                ours[i].push(our_train(threads, args.train_steps, precision)?);
+                ours[i].push(our_train(threads, args.train_steps, precision, device)?);
             }
             if let Some(py) = &py {
                 let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()]
                     .map(String::from);
-                theirs.push(peer(Peer::Sb3, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
-                sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+                let on = [&a[..], &["--device".to_string(), torch_device_name(device)]].concat();
+                theirs.push(peer(Peer::Sb3, py, &on)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+                if sbx_runs {
+                    sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+                }
             }
         }
         let (sb3, sbx) = (median(theirs), median(sbx));
         if py.is_some() {
             report.insert(format!("sb3_train_steps_per_s_{threads}t"), json!(sb3));
             headline("sb3_train_steps_per_s", sb3, &mut report);
+        }
+        if sbx_runs {
             report.insert(format!("sbx_train_steps_per_s_{threads}t"), json!(sbx));
             headline("sbx_train_steps_per_s", sbx, &mut report);
         }
@@ -458,7 +520,10 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
                 precision.name()
             );
             if py.is_some() {
-                line.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x; SBX {sbx:.1}, ratio {:.2}x", u / sb3, u / sbx));
+                line.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x", u / sb3));
+            }
+            if sbx_runs {
+                line.push_str(&format!("; SBX {sbx:.1}, ratio {:.2}x", u / sbx));
             }
             lines.push(line);
         }

@@ -823,3 +823,28 @@ fn reproduce_slurm_without_slurm_is_a_clean_error() {
     assert_clean_error(&sacmoe(&[&args[..], &["--slurm-arg", "partition=gpu"]].concat()), &["--name=value"]);
     assert_clean_error(&sacmoe(&[&args[..1], &["--status", "--slurm-arg=--partition=x"]].concat()), &["--slurm"]);
 }
+
+/// `bench` runs every workload (no speed is asserted: that is the benchmark's job), reports the
+/// device in its JSON, and a GPU that is not there is a clean error.
+#[test]
+fn bench_reports_every_workload_and_its_device() {
+    let o = sacmoe(&["bench", "--updates", "3", "--train-steps", "20", "--rounds", "1", "--threads", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(v["device"], "cpu");
+    for key in [
+        "sac_updates_per_s_obs17_act6_1t",
+        "sac_updates_per_s_obs288_act2_1t",
+        "sac_moe_gathered_updates_per_s_obs17_act6_1t",
+        "sac_train_steps_per_s_1t",
+        "matmul_peak_gflops_1t",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
+    }
+    assert!(v.get("sbx_updates_per_s_obs17").is_none(), "no peers without --peers: {v}");
+    // As `--device cuda` does, so that a GPU machine is told apart from one without.
+    let _ = sacmoe_agent::device::load_cuda_library();
+    if !tch::Cuda::is_available() {
+        assert_clean_error(&sacmoe(&["bench", "--device", "cuda"]), &["no CUDA GPU here"]);
+    }
+}
