@@ -467,7 +467,10 @@ pub(crate) fn status(plan: &Plan) -> bool {
             (_, None) => match (RunLock::holder(&r.dir), logged_progress(&r.dir)) {
                 (Some(holder), progress) => {
                     let at = progress.map_or(String::new(), |(step, fps)| {
-                        let rate = fps.map_or(String::new(), |f| format!(", {f:.0} steps/s"));
+                        let rate = fps.filter(|f| *f > 0.0).map_or(String::new(), |f| {
+                            let left = r.train_steps.saturating_sub(step) as f64 / f / 60.0;
+                            format!(", {f:.0} steps/s, about {left:.0} min left")
+                        });
                         format!(": step {step} of {}{rate}", r.train_steps)
                     });
                     // "process PID (...)": the same process as the folder's reproduce, or another.
