@@ -21,8 +21,9 @@ use sacmoe_core::logs::write_atomic;
 use sacmoe_core::stats::MeanCi;
 
 use crate::runner::{
-    finished, lock_out, pick_preset, read_base, run_order, run_tasks, run_train, slurm, spec_path, task_args,
-    task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task, Todo, Work,
+    finished, lock_out, pick_preset, read_base, run_files, run_order, run_tasks, run_train, slurm, spec_path,
+    task_args, task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task,
+    Todo, Work,
 };
 
 /// The evaluation seed: every policy of every cell meets the same contexts and starts.
@@ -498,18 +499,9 @@ impl EvalKey {
 /// The CRC-32 of every checkpoint of a run (its own, or a SAC-Sw run's members'), in path
 /// order; "none" before the run has one.
 fn checkpoints_crc(run: &Path) -> Result<String> {
-    let mut files = vec![run.join(train::CHECKPOINT_FILE)];
-    if let Ok(entries) = std::fs::read_dir(run) {
-        let mut members: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path().join(train::CHECKPOINT_FILE)))
-            .filter(|p| p.exists())
-            .collect();
-        members.sort();
-        files.extend(members);
-    }
     let mut hasher = crc32fast::Hasher::new();
     let mut any = false;
-    for f in files.iter().filter(|f| f.exists()) {
+    for f in &run_files(run, train::CHECKPOINT_FILE) {
         let bytes = std::fs::read(f).with_context(|| format!("reading {}", f.display()))?;
         hasher.update(&bytes);
         any = true;
@@ -629,15 +621,15 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
             cells * a.seeds
         ));
     }
-    // A cell's name in the table, with its seed count where the table is partial.
-    let label = |r: &Row| {
-        let c = &spec.cell[r.cell];
+    // Where the table is partial, each cell's seed count beside its name.
+    let seeds = |r: &Row, open: &str, close: &str| {
         if partial {
-            format!("{} ({}, {} of {} seeds)", c.label, c.curriculum, r.seeds, a.seeds)
+            format!("{open}{} of {} seeds{close}", r.seeds, a.seeds)
         } else {
-            format!("{} ({})", c.label, c.curriculum)
+            String::new()
         }
     };
+    let best: Vec<Vec<f64>> = (0..spec.eval_sets.len()).map(|set| best(spec, rows, set)).collect();
     match spec.layout {
         Layout::Rows => {
             s.push_str("| model | curriculum |");
@@ -649,10 +641,9 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
             s.push('\n');
             for r in rows {
                 let c = &spec.cell[r.cell];
-                let seeds = if partial { format!(" ({} of {} seeds)", r.seeds, a.seeds) } else { String::new() };
-                s.push_str(&format!("| {}{seeds} | {} |", c.label, c.curriculum));
-                for set in 0..spec.eval_sets.len() {
-                    s.push_str(&format!(" {} |", entry(spec, &r.sets[set], &best(spec, rows, set))));
+                s.push_str(&format!("| {}{} | {} |", c.label, seeds(r, " (", ")"), c.curriculum));
+                for (set, b) in r.sets.iter().zip(&best) {
+                    s.push_str(&format!(" {} |", entry(spec, set, b)));
                 }
                 s.push_str(&format!(" {:.0} s |\n", r.wall));
             }
@@ -660,15 +651,16 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
         Layout::Columns => {
             s.push_str("| eval surfaces |");
             for r in rows {
-                s.push_str(&format!(" {} |", label(r)));
+                let c = &spec.cell[r.cell];
+                s.push_str(&format!(" {} ({}{}) |", c.label, c.curriculum, seeds(r, ", ", "")));
             }
             s.push_str("\n|---|");
             s.push_str(&"---|".repeat(rows.len()));
             s.push('\n');
-            for set in 0..spec.eval_sets.len() {
-                s.push_str(&format!("| {} |", set_label(&spec.eval_sets[set])));
+            for (set, (name, b)) in spec.eval_sets.iter().zip(&best).enumerate() {
+                s.push_str(&format!("| {} |", set_label(name)));
                 for r in rows {
-                    s.push_str(&format!(" {} |", entry(spec, &r.sets[set], &best(spec, rows, set))));
+                    s.push_str(&format!(" {} |", entry(spec, &r.sets[set], b)));
                 }
                 s.push('\n');
             }

@@ -21,7 +21,7 @@ pub enum LockError {
     #[error(
         "run folder {dir} is in use by {holder}; wait for it to finish (or stop it) and retry, or pick another folder"
     )]
-    InUse { dir: String, holder: String },
+    InUse { dir: String, holder: Holder },
     #[error("cannot lock run folder {dir}: {err}")]
     Io { dir: String, err: std::io::Error },
 }
@@ -65,7 +65,7 @@ impl RunLock {
             Err(TryLockError::WouldBlock) => {
                 let mut text = String::new();
                 let _ = file.read_to_string(&mut text);
-                Err(LockError::InUse { dir: dir.display().to_string(), holder: holder_line(&text) })
+                Err(LockError::InUse { dir: dir.display().to_string(), holder: Holder::from_record(&text) })
             }
             Err(TryLockError::Error(e)) => Err(io(e)),
         }
@@ -73,7 +73,7 @@ impl RunLock {
 
     /// Who holds the lock on `dir` now, if anyone (for messages; the answer may be stale by
     /// the time it is read). Asking leaves the record of the last holder as it is.
-    pub fn holder(dir: &Path) -> Option<String> {
+    pub fn holder(dir: &Path) -> Option<Holder> {
         match Self::lock_file(dir) {
             Err(LockError::InUse { holder, .. }) => Some(holder),
             _ => None,
@@ -85,18 +85,34 @@ impl RunLock {
     }
 }
 
-/// "process N (started T: command)" from a lock file's record.
-fn holder_line(text: &str) -> String {
-    let field = |name: &str| {
-        text.lines().find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_string())).filter(|v| !v.is_empty())
-    };
-    match (field("pid "), field("started ")) {
-        (Some(pid), Some(t)) => {
-            let cmd = field("command ").map(|c| format!(": {c}")).unwrap_or_default();
-            format!("process {pid} (started {t}{cmd})")
-        }
-        (Some(pid), None) => format!("process {pid}"),
-        _ => "another process".into(),
+/// Who holds a lock, from its file's record: the process id, and for messages "process N
+/// (started T: command)".
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Holder {
+    pub pid: Option<String>,
+    line: String,
+}
+
+impl Holder {
+    fn from_record(text: &str) -> Self {
+        let field = |name: &str| {
+            text.lines().find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_string())).filter(|v| !v.is_empty())
+        };
+        let line = match (field("pid "), field("started ")) {
+            (Some(pid), Some(t)) => {
+                let cmd = field("command ").map(|c| format!(": {c}")).unwrap_or_default();
+                format!("process {pid} (started {t}{cmd})")
+            }
+            (Some(pid), None) => format!("process {pid}"),
+            _ => "another process".into(),
+        };
+        Self { pid: field("pid "), line }
+    }
+}
+
+impl std::fmt::Display for Holder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.line)
     }
 }
 

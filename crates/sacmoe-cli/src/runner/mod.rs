@@ -361,23 +361,24 @@ pub(crate) fn training_tasks<'a>(
     Ok((tasks, done))
 }
 
-/// How far the training in `dir` has got, from its progress log (`progress.csv`; SAC-Sw: its
-/// members' `mode-*/progress.csv`, summed): the environment steps logged and the latest
-/// steps/s. None before its first log row.
+/// A run's file `name` and its members' (a SAC-Sw run's `mode-*/name`), those that exist, the
+/// run's own first and the members' in path order.
+pub(crate) fn run_files(dir: &Path, name: &str) -> Vec<PathBuf> {
+    let mut members: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|entries| entries.filter_map(|e| e.ok().map(|e| e.path().join(name))).filter(|p| p.exists()).collect())
+        .unwrap_or_default();
+    members.sort();
+    let own = dir.join(name);
+    own.exists().then_some(own).into_iter().chain(members).collect()
+}
+
+/// How far the training in `dir` has got, from its progress logs ([`run_files`]: a SAC-Sw
+/// run's members' summed): the environment steps logged and the latest steps/s. None before
+/// its first log row.
 pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
-    let mut logs = vec![dir.join("progress.csv")];
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        let mut members: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("mode-")))
-            .map(|p| p.join("progress.csv"))
-            .collect();
-        members.sort();
-        logs.extend(members);
-    }
     let mut total = None;
     let mut fps = None;
-    for log in logs {
+    for log in run_files(dir, "progress.csv") {
         let Ok(text) = std::fs::read_to_string(&log) else { continue };
         let mut lines = text.lines();
         let Some(header) = lines.next() else { continue };

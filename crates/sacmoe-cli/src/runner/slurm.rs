@@ -417,8 +417,10 @@ pub(crate) fn status(plan: &Plan) -> bool {
     let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
     let mut lines = Vec::new();
+    let mut any_task = false;
     for r in &plan.runs {
         let state = TaskState::read(&r.dir);
+        any_task |= state.is_some();
         let alive = |s: &TaskState| queue.as_ref().is_none_or(|q| q.contains(&s.job));
         let log = |s: &TaskState| r.dir.join(format!("slurm-{}.out", s.job));
         let (kind, text) = match (r.todo, &state) {
@@ -473,9 +475,8 @@ pub(crate) fn status(plan: &Plan) -> bool {
                         });
                         format!(": step {step} of {}{rate}", r.train_steps)
                     });
-                    // "process PID (...)": the same process as the folder's reproduce, or another.
-                    let pid = |h: &str| h.split_whitespace().nth(1).map(str::to_string);
-                    let ours = here.as_deref().and_then(pid).is_some_and(|p| Some(p) == pid(&holder));
+                    // The folder's own reproduce, or another process (named).
+                    let ours = holder.pid.is_some() && here.as_ref().is_some_and(|h| h.pid == holder.pid);
                     let by = if ours { String::new() } else { format!(" by {holder}") };
                     ("running", Some(format!("running here{at}{by}")))
                 }
@@ -500,7 +501,7 @@ pub(crate) fn status(plan: &Plan) -> bool {
     println!("reproduce {}: {} runs: {}", plan.title, plan.runs.len(), summary.join(", "));
     if let Some(holder) = &here {
         println!("  running here: {holder}");
-    } else if queue.is_none() && plan.runs.iter().any(|r| TaskState::read(&r.dir).is_some()) {
+    } else if queue.is_none() && any_task {
         println!("  (squeue is not reachable: states as the tasks last recorded them)");
     }
     for l in &lines {
