@@ -395,9 +395,37 @@ pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
     total.map(|t| (t, fps))
 }
 
-/// The training wall time recorded in a finished run's marker (none before it is finished).
+/// The time the run in `dir` has trained, in seconds, summed over the processes that trained
+/// it: each resume starts its progress log's `time/time_elapsed` from 0 again (a SAC-Sw run:
+/// its members' summed). None without a progress log row.
+pub(crate) fn logged_train_s(dir: &Path) -> Option<f64> {
+    let mut total = None;
+    for log in run_files(dir, "progress.csv") {
+        let Ok(text) = std::fs::read_to_string(&log) else { continue };
+        let mut lines = text.lines();
+        let Some(i) = lines.next().and_then(|h| h.split(',').position(|c| c == "time/time_elapsed")) else {
+            continue;
+        };
+        let mut parts = 0.0;
+        let mut last = None;
+        for t in lines.filter_map(|l| l.split(',').nth(i)?.parse::<f64>().ok()) {
+            if let Some(prev) = last.filter(|&prev| t < prev) {
+                parts += prev;
+            }
+            last = Some(t);
+        }
+        if let Some(last) = last {
+            *total.get_or_insert(0.0) += parts + last;
+        }
+    }
+    total
+}
+
+/// A finished run's training wall time, over all the processes that trained it (its progress
+/// logs; the finished marker's, which counts only the last one, where there are none). None
+/// before it is finished.
 pub(crate) fn wall_s(dir: &Path, steps: usize) -> Result<Option<f64>> {
-    Ok(finished(dir, steps)?.map(|f| f.wall_s))
+    Ok(finished(dir, steps)?.map(|f| logged_train_s(dir).unwrap_or(f.wall_s)))
 }
 
 /// `--task UNIT/SEED`: the index of `unit` among `units` (an experiment's cells or policies),
@@ -457,4 +485,41 @@ pub(crate) fn stop_of(e: &anyhow::Error) -> Option<Stop<'_>> {
 pub(crate) fn lock_out(out: &Path) -> Result<sacmoe_core::runlock::RunLock> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     Ok(sacmoe_core::runlock::RunLock::acquire(out)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn progress(dir: &Path, elapsed: &[u32]) {
+        std::fs::create_dir_all(dir).unwrap();
+        let mut text = String::from("time/total_timesteps,time/fps,time/time_elapsed,rollout/ep_rew_mean\n");
+        for (i, t) in elapsed.iter().enumerate() {
+            text.push_str(&format!("{},100,{t},\n", (i + 1) * 1000));
+        }
+        std::fs::write(dir.join("progress.csv"), text).unwrap();
+    }
+
+    #[test]
+    fn the_wall_time_of_a_resumed_run_sums_its_parts() {
+        let d = tempfile::tempdir().unwrap();
+        let run = d.path().join("run");
+        // Trained by three processes (stopped at 30 s and at 25 s), 61 s in all; the marker,
+        // written by the last, knows only its 6 s.
+        progress(&run, &[10, 20, 30, 5, 15, 25, 3, 6]);
+        assert_eq!(wall_s(&run, 8000).unwrap(), None, "not finished");
+        write_atomic(&run.join(FINISHED), br#"{"steps":8000,"wall_s":6.4}"#).unwrap();
+        assert_eq!(wall_s(&run, 8000).unwrap(), Some(61.0));
+        // SAC-Sw: the members', one after another.
+        let sw = d.path().join("sw");
+        progress(&sw.join("mode-0"), &[7, 14]);
+        progress(&sw.join("mode-1"), &[9, 2, 4]);
+        write_atomic(&sw.join(FINISHED), br#"{"steps":2000,"wall_s":4.2}"#).unwrap();
+        assert_eq!(wall_s(&sw, 2000).unwrap(), Some(27.0));
+        // No progress log: the marker's.
+        let bare = d.path().join("bare");
+        std::fs::create_dir_all(&bare).unwrap();
+        write_atomic(&bare.join(FINISHED), br#"{"steps":1000,"wall_s":4.5}"#).unwrap();
+        assert_eq!(wall_s(&bare, 1000).unwrap(), Some(4.5));
+    }
 }
