@@ -372,9 +372,14 @@ pub(crate) fn run_files(dir: &Path, name: &str) -> Vec<PathBuf> {
     own.exists().then_some(own).into_iter().chain(members).collect()
 }
 
+/// How long a stretch of a progress log [`logged_progress`] measures the recent speed over.
+const RECENT_S: f64 = 60.0;
+
 /// How far the training in `dir` has got, from its progress logs ([`run_files`]: a SAC-Sw
-/// run's members' summed): the environment steps logged and the latest steps/s. None before
-/// its first log row.
+/// run's members' summed): the environment steps logged and the recent steps/s (over the last
+/// minute of the process that is logging; the log's own figure, which averages from the
+/// process's start and so counts the fast steps before learning starts, where that process
+/// has logged less than a minute). None before its first log row.
 pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
     let mut total = None;
     let mut fps = None;
@@ -382,15 +387,26 @@ pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
         let Ok(text) = std::fs::read_to_string(&log) else { continue };
         let mut lines = text.lines();
         let Some(header) = lines.next() else { continue };
-        let Some(last) = lines.rfind(|l| !l.trim().is_empty()) else { continue };
-        let column = |name: &str| {
-            let i = header.split(',').position(|h| h == name)?;
-            last.split(',').nth(i)?.parse::<f64>().ok()
+        let index = |name: &str| header.split(',').position(|h| h == name);
+        let (Some(steps), Some(rate), Some(elapsed)) =
+            (index("time/total_timesteps"), index("time/fps"), index("time/time_elapsed"))
+        else {
+            continue;
         };
-        if let Some(step) = column("time/total_timesteps") {
-            *total.get_or_insert(0) += step as usize;
-            fps = column("time/fps").or(fps);
-        }
+        // (steps, steps/s, elapsed s) per row.
+        let rows: Vec<[f64; 3]> = lines
+            .filter_map(|l| {
+                let v: Vec<&str> = l.split(',').collect();
+                let at = |i: usize| v.get(i)?.parse::<f64>().ok();
+                Some([at(steps)?, at(rate)?, at(elapsed)?])
+            })
+            .collect();
+        let Some(&[step, logged, now]) = rows.last() else { continue };
+        *total.get_or_insert(0) += step as usize;
+        // The last process's rows: those after the last restart of the elapsed time.
+        let part = rows.windows(2).rposition(|w| w[1][2] < w[0][2]).map_or(0, |i| i + 1);
+        let recent = rows[part..].iter().rev().find(|r| now - r[2] >= RECENT_S);
+        fps = Some(recent.map_or(logged, |r| (step - r[0]) / (now - r[2])));
     }
     total.map(|t| (t, fps))
 }
@@ -498,6 +514,31 @@ mod tests {
             text.push_str(&format!("{},100,{t},\n", (i + 1) * 1000));
         }
         std::fs::write(dir.join("progress.csv"), text).unwrap();
+    }
+
+    #[test]
+    fn the_speed_of_a_running_training_is_its_recent_one() {
+        let d = tempfile::tempdir().unwrap();
+        let run = d.path().join("run");
+        let log = |rows: &[(u32, u32, u32)]| {
+            let mut text = String::from("time/total_timesteps,time/episodes,time/fps,time/time_elapsed\n");
+            for (step, fps, t) in rows {
+                text.push_str(&format!("{step},1,{fps},{t}\n"));
+            }
+            std::fs::write(run.join("progress.csv"), text).unwrap();
+        };
+        std::fs::create_dir_all(&run).unwrap();
+        // 10k steps before learning starts in 2 s, then 50 steps/s: the log's own figure
+        // (steps since the start over time since the start) says 79 at 200 s.
+        let mut rows = vec![(5000, 5000, 1), (10000, 5000, 2)];
+        rows.extend((1..=10).map(|k| (10000 + 1000 * k, 0, 2 + 20 * k)));
+        rows.last_mut().unwrap().1 = 79;
+        log(&rows);
+        assert_eq!(logged_progress(&run), Some((20000, Some(50.0))));
+        // Less than a minute into a resumed process: the log's figure.
+        rows.extend([(21000, 2000, 0), (22000, 60, 30)]);
+        log(&rows);
+        assert_eq!(logged_progress(&run), Some((22000, Some(60.0))));
     }
 
     #[test]
