@@ -154,8 +154,9 @@ pub fn format_number(v: f64) -> String {
 pub type CsvTable = (Vec<String>, Vec<Vec<Option<f64>>>);
 
 /// Reads a CSV log back as column names and rows of optional numbers (for tests and tools).
+/// A row cut short (the last one, by a kill or a full disk mid-write) reads as the cells it has.
 pub fn read_csv(path: &Path) -> Result<CsvTable, csv::Error> {
-    let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).from_path(path)?;
+    let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).flexible(true).from_path(path)?;
     let columns = reader.headers()?.iter().map(str::to_string).collect();
     let mut rows = Vec::new();
     for rec in reader.records() {

@@ -85,12 +85,13 @@ impl RunLock {
     }
 }
 
-/// Who holds a lock, from its file's record: the process id, and for messages "process N
-/// (started T: command)".
+/// Who holds a lock, from its file's record: the process id, when it started and its command
+/// line; shown as "process N (started T: command)".
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Holder {
     pub pid: Option<String>,
-    line: String,
+    started: Option<String>,
+    command: Option<String>,
 }
 
 impl Holder {
@@ -98,21 +99,20 @@ impl Holder {
         let field = |name: &str| {
             text.lines().find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_string())).filter(|v| !v.is_empty())
         };
-        let line = match (field("pid "), field("started ")) {
-            (Some(pid), Some(t)) => {
-                let cmd = field("command ").map(|c| format!(": {c}")).unwrap_or_default();
-                format!("process {pid} (started {t}{cmd})")
-            }
-            (Some(pid), None) => format!("process {pid}"),
-            _ => "another process".into(),
-        };
-        Self { pid: field("pid "), line }
+        Self { pid: field("pid "), started: field("started "), command: field("command ") }
     }
 }
 
 impl std::fmt::Display for Holder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.line)
+        match (&self.pid, &self.started) {
+            (Some(pid), Some(t)) => {
+                let cmd = self.command.as_ref().map(|c| format!(": {c}")).unwrap_or_default();
+                write!(f, "process {pid} (started {t}{cmd})")
+            }
+            (Some(pid), None) => write!(f, "process {pid}"),
+            _ => f.write_str("another process"),
+        }
     }
 }
 

@@ -18,7 +18,7 @@ use sacmoe_agent::device::parse_device;
 use sacmoe_agent::switching;
 use sacmoe_agent::train::{self, Progress, RunOptions, TrainError};
 use sacmoe_core::config::{Algo, Config, RawConfig};
-use sacmoe_core::logs::write_atomic;
+use sacmoe_core::logs::{read_csv, write_atomic};
 
 pub(crate) use local::run_tasks;
 
@@ -375,66 +375,53 @@ pub(crate) fn run_files(dir: &Path, name: &str) -> Vec<PathBuf> {
 /// How long a stretch of a progress log [`logged_progress`] measures the recent speed over.
 const RECENT_S: f64 = 60.0;
 
-/// How far the training in `dir` has got, from its progress logs ([`run_files`]: a SAC-Sw
+/// One progress log row: environment steps, steps/s and seconds elapsed, as logged.
+type ProgressRow = [f64; 3];
+
+/// Each progress log of the run in `dir` ([`run_files`]: a SAC-Sw run's members', one after
+/// another), as the parts written by the processes that trained it: a resumed process starts
+/// `time/time_elapsed` from 0 again. Logs without a complete row are left out.
+fn logged_parts(dir: &Path) -> Vec<Vec<Vec<ProgressRow>>> {
+    let parts = |log: &Path| -> Option<Vec<Vec<ProgressRow>>> {
+        let (cols, rows) = read_csv(log).ok()?;
+        let at = |name: &str| cols.iter().position(|c| c == name);
+        let (steps, fps, elapsed) = (at("time/total_timesteps")?, at("time/fps")?, at("time/time_elapsed")?);
+        let mut parts: Vec<Vec<ProgressRow>> = Vec::new();
+        for r in rows {
+            let cell = |i: usize| r.get(i).copied().flatten();
+            let (Some(s), Some(f), Some(t)) = (cell(steps), cell(fps), cell(elapsed)) else { continue };
+            let row = [s, f, t];
+            match parts.last_mut() {
+                Some(part) if part.last().is_some_and(|prev| row[2] >= prev[2]) => part.push(row),
+                _ => parts.push(vec![row]),
+            }
+        }
+        (!parts.is_empty()).then_some(parts)
+    };
+    run_files(dir, "progress.csv").iter().filter_map(|log| parts(log)).collect()
+}
+
+/// How far the training in `dir` has got, from its progress logs ([`logged_parts`], a SAC-Sw
 /// run's members' summed): the environment steps logged and the recent steps/s (over the last
 /// minute of the process that is logging; the log's own figure, which averages from the
 /// process's start and so counts the fast steps before learning starts, where that process
 /// has logged less than a minute). None before its first log row.
 pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
-    let mut total = None;
-    let mut fps = None;
-    for log in run_files(dir, "progress.csv") {
-        let Ok(text) = std::fs::read_to_string(&log) else { continue };
-        let mut lines = text.lines();
-        let Some(header) = lines.next() else { continue };
-        let index = |name: &str| header.split(',').position(|h| h == name);
-        let (Some(steps), Some(rate), Some(elapsed)) =
-            (index("time/total_timesteps"), index("time/fps"), index("time/time_elapsed"))
-        else {
-            continue;
-        };
-        // (steps, steps/s, elapsed s) per row.
-        let rows: Vec<[f64; 3]> = lines
-            .filter_map(|l| {
-                let v: Vec<&str> = l.split(',').collect();
-                let at = |i: usize| v.get(i)?.parse::<f64>().ok();
-                Some([at(steps)?, at(rate)?, at(elapsed)?])
-            })
-            .collect();
-        let Some(&[step, logged, now]) = rows.last() else { continue };
-        *total.get_or_insert(0) += step as usize;
-        // The last process's rows: those after the last restart of the elapsed time.
-        let part = rows.windows(2).rposition(|w| w[1][2] < w[0][2]).map_or(0, |i| i + 1);
-        let recent = rows[part..].iter().rev().find(|r| now - r[2] >= RECENT_S);
-        fps = Some(recent.map_or(logged, |r| (step - r[0]) / (now - r[2])));
-    }
-    total.map(|t| (t, fps))
+    let logs = logged_parts(dir);
+    let total = logs.iter().filter_map(|log| Some(log.last()?.last()?[0] as usize)).reduce(|a, b| a + b)?;
+    let fps = logs.last().and_then(|log| log.last()).and_then(|part| {
+        let &[step, logged, now] = part.last()?;
+        let recent = part.iter().rev().find(|r| now - r[2] >= RECENT_S);
+        Some(recent.map_or(logged, |r| (step - r[0]) / (now - r[2])))
+    });
+    Some((total, fps))
 }
 
 /// The time the run in `dir` has trained, in seconds, summed over the processes that trained
-/// it: each resume starts its progress log's `time/time_elapsed` from 0 again (a SAC-Sw run:
-/// its members' summed). None without a progress log row.
+/// it ([`logged_parts`]; a SAC-Sw run: its members' summed). None without a progress log row.
 pub(crate) fn logged_train_s(dir: &Path) -> Option<f64> {
-    let mut total = None;
-    for log in run_files(dir, "progress.csv") {
-        let Ok(text) = std::fs::read_to_string(&log) else { continue };
-        let mut lines = text.lines();
-        let Some(i) = lines.next().and_then(|h| h.split(',').position(|c| c == "time/time_elapsed")) else {
-            continue;
-        };
-        let mut parts = 0.0;
-        let mut last = None;
-        for t in lines.filter_map(|l| l.split(',').nth(i)?.parse::<f64>().ok()) {
-            if let Some(prev) = last.filter(|&prev| t < prev) {
-                parts += prev;
-            }
-            last = Some(t);
-        }
-        if let Some(last) = last {
-            *total.get_or_insert(0.0) += parts + last;
-        }
-    }
-    total
+    let ends = logged_parts(dir).into_iter().flatten().filter_map(|part| Some(part.last()?[2]));
+    ends.reduce(|a, b| a + b)
 }
 
 /// A finished run's training wall time, over all the processes that trained it (its progress
