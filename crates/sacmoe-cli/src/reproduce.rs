@@ -118,6 +118,17 @@ struct CellSpec {
     curriculum: String,
     #[serde(default)]
     set: Vec<String>,
+    /// At most this many seeds of `--seeds` (the first ones): for a reference that one seed
+    /// shows (Figure 5's dry-floor SAC), so that the cells a claim rests on get the machine.
+    #[serde(default)]
+    seeds: Option<u64>,
+}
+
+impl CellSpec {
+    /// The seeds this cell runs when the table runs `seeds`.
+    fn seeds(&self, seeds: u64) -> u64 {
+        self.seeds.map_or(seeds, |s| s.min(seeds))
+    }
 }
 
 /// Keeps the cells `preset` runs (all when it names none), in the table's order, and returns
@@ -207,7 +218,15 @@ impl Table {
         let mut spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
         let preset = pick_preset(&spec.preset, &a.preset, &path)?;
         let groups = preset_cells(&mut spec.cell, &preset, &a.preset, &path)?;
-        let order = run_order(&groups, a.seeds);
+        if let Some(cell) = spec.cell.iter().find(|c| c.seeds == Some(0)) {
+            bail!(
+                "{}: cell {} has seeds = 0; give it at least 1, or leave the cell out of the preset",
+                path.display(),
+                cell.name
+            );
+        }
+        let mut order = run_order(&groups, a.seeds);
+        order.retain(|&(cell, seed)| seed < spec.cell[cell].seeds(a.seeds));
         let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());
         let base = read_base(&path, &spec.base)?;
         // Every cell's config, checked before anything runs.
@@ -226,6 +245,11 @@ impl Table {
 
     fn title(&self, a: &ReproduceArgs) -> String {
         format!("{} --preset {} --seeds {}", self.stem, a.preset, a.seeds)
+    }
+
+    /// The seeds cell `cell` runs (0..this).
+    fn cell_seeds(&self, cell: usize) -> u64 {
+        self.spec.cell[cell].seeds(self.seeds)
     }
 
     fn run_dir(&self, cell: usize, seed: u64) -> PathBuf {
@@ -307,6 +331,9 @@ impl Table {
     /// set not cached yet.
     fn run_task(&self, unit: &str, seed: u64, on: Machine) -> Result<()> {
         let cell = task_unit(self.spec.cell.iter().map(|c| c.name.as_str()), unit, seed, self.seeds, &self.path)?;
+        if seed >= self.cell_seeds(cell) {
+            bail!("--task {unit}/{seed}: cell {unit} runs only seeds 0..{}", self.cell_seeds(cell));
+        }
         sacmoe_agent::device::set_threads(on.threads);
         let dir = self.run_dir(cell, seed);
         let cfg = self.configs[cell].clone();
@@ -353,7 +380,7 @@ impl Table {
         // read once (nothing trains from here on).
         let mut jobs = VecDeque::new();
         for seed in 0..a.seeds {
-            for cell in 0..self.spec.cell.len() {
+            for cell in (0..self.spec.cell.len()).filter(|&cell| seed < self.cell_seeds(cell)) {
                 let crc = checkpoints_crc(&self.run_dir(cell, seed))?;
                 for set in self.missing_evals(cell, seed, &crc, true) {
                     let crc = crc.clone();
@@ -381,7 +408,7 @@ impl Table {
             // Per seed that counts: the values of each set (its metrics, then its mean return).
             let mut per_seed: Vec<Vec<Vec<f64>>> = Vec::new();
             let mut walls = Vec::new();
-            for seed in 0..a.seeds {
+            for seed in 0..self.cell_seeds(cell) {
                 let dir = self.run_dir(cell, seed);
                 let wall = wall_s(&dir, self.preset.steps)?;
                 if partial && wall.is_none() {
@@ -414,7 +441,7 @@ impl Table {
                 .map(|set| Cell::of(&per_seed.iter().map(|s| s[set].clone()).collect::<Vec<_>>()))
                 .collect();
             let wall = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
-            rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64 });
+            rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64, of: self.cell_seeds(cell) });
         }
         let stem = if partial { format!("{}-partial", self.stem) } else { self.stem.clone() };
         let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
@@ -422,7 +449,8 @@ impl Table {
             eprintln!("no cell has a trained and evaluated run yet: {} not written", md_path.display());
             return Ok(());
         }
-        let md = markdown(&self.spec, a, &self.preset, &rows, partial);
+        let runs = (0..self.spec.cell.len()).map(|cell| self.cell_seeds(cell)).sum();
+        let md = markdown(&self.spec, a, &self.preset, &rows, partial.then_some(runs));
         let csv = csv_table(&self.spec, &rows);
         write_atomic(&md_path, md.as_bytes())?;
         write_atomic(&csv_path, csv.as_bytes())?;
@@ -432,13 +460,14 @@ impl Table {
     }
 }
 
-/// One cell's row of a table: an entry per evaluation set over `seeds` seeds, and the mean
-/// training wall time of a run.
+/// One cell's row of a table: an entry per evaluation set over `seeds` seeds of the `of` it
+/// runs, and the mean training wall time of a run.
 struct Row {
     cell: usize,
     sets: Vec<Cell>,
     wall: f64,
     seeds: u64,
+    of: u64,
 }
 
 /// One table entry: each of the table's metrics (and the return) over seeds.
@@ -607,27 +636,26 @@ fn entry(spec: &TableSpec, c: &Cell, best: &[f64]) -> String {
     format!("{} <sub>±{}</sub>", means.join(" / "), cis.join(" / "))
 }
 
-fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], partial: bool) -> String {
+/// The table in Markdown; `partial`: the table so far, of that many runs in all.
+fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], partial: Option<u64>) -> String {
     let mut s = format!(
         "### {}\n\nPreset `{}`: {} training steps per run, {} evaluation episodes per set (the same contexts for every \
          policy), {} seed(s); mean over seeds, ± the 95% CI over seeds below each entry; the best per column in bold.\n\n",
         spec.title, a.preset, preset.steps, preset.eval_episodes, a.seeds
     );
-    if partial {
-        let (done, cells) = (rows.iter().map(|r| r.seeds).sum::<u64>(), spec.cell.len() as u64);
+    if let Some(runs) = partial {
+        let done = rows.iter().map(|r| r.seeds).sum::<u64>();
         s.push_str(&format!(
-            "**Partial**: {done} of {} runs trained and evaluated; each cell over the seeds it has so far, cells \
-             with none left out.\n\n",
-            cells * a.seeds
+            "**Partial**: {done} of {runs} runs trained and evaluated; each cell over the seeds it has so far, cells \
+             with none left out.\n\n"
         ));
     }
-    // Where the table is partial, each cell's seed count beside its name.
-    let seeds = |r: &Row, open: &str, close: &str| {
-        if partial {
-            format!("{open}{} of {} seeds{close}", r.seeds, a.seeds)
-        } else {
-            String::new()
-        }
+    // Beside a cell's name, its seed count where the table is partial or the cell runs fewer
+    // seeds than the table.
+    let seeds = |r: &Row, open: &str, close: &str| match (partial, r.of) {
+        (Some(_), of) => format!("{open}{} of {of} seeds{close}", r.seeds),
+        (None, of) if of < a.seeds => format!("{open}{of} seed{}{close}", if of == 1 { "" } else { "s" }),
+        (None, _) => String::new(),
     };
     let best: Vec<Vec<f64>> = (0..spec.eval_sets.len()).map(|set| best(spec, rows, set)).collect();
     match spec.layout {

@@ -361,6 +361,51 @@ fn a_preset_runs_the_cells_it_names_group_by_group() {
     }
 }
 
+/// A cell with `seeds = 1` runs seed 0 only of the table's seeds, here and in a Slurm array;
+/// its row says so, and the table so far counts the runs there are; a task for a seed it does
+/// not run, and `seeds = 0`, are clean errors.
+#[test]
+fn a_cell_may_run_fewer_seeds_than_the_table() {
+    let d = tempfile::tempdir().unwrap();
+    common::write_table_base(d.path());
+    let path = d.path().join("t.toml");
+    let table = |seeds: &str| {
+        three_cell_table(r#"[["a", "c"]]"#)
+            .replace("curriculum = \"A\"\n", &format!("curriculum = \"A\"\nseeds = {seeds}\n"))
+    };
+    std::fs::write(&path, table("1")).unwrap();
+    let out = d.path().join("results");
+    let args = |seeds: &'static str| {
+        let mut v = vec!["reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", seeds];
+        v.extend(["--out", out.to_str().unwrap()]);
+        v
+    };
+    let o = sacmoe(&[&args("2")[..], &["--slurm", "--dry-run"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let jobs = std::fs::read_to_string(out.join("slurm/1/jobs.tsv")).unwrap();
+    let order: Vec<String> =
+        jobs.lines().skip(1).map(|l| l.split('\t').skip(1).take(2).collect::<Vec<_>>().join("/")).collect();
+    assert_eq!(order, ["a/0", "c/0", "c/1"], "{jobs}");
+    let o = sacmoe(&args("2"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("3 trainings to run"), "{}", stderr(&o));
+    assert!(!out.join("runs/a/seed_1").exists());
+    let md = std::fs::read_to_string(out.join("t.md")).unwrap();
+    assert!(md.contains("| SAC (1 seed) | A |") && md.contains("| SAC | C |"), "{md}");
+    let seeds: Vec<String> = table_rows(&out.join("t.csv")).iter().map(|r| r[4].clone()).collect();
+    assert_eq!(seeds, ["1", "2"]);
+    // With a third seed asked for, the table so far: a is complete with its one seed.
+    let o = sacmoe(&[&args("3")[..], &["--status"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("4 runs: 3 done, 1 not started"), "{}", stdout(&o));
+    let md = std::fs::read_to_string(out.join("t-partial.md")).unwrap();
+    assert!(md.contains("3 of 4 runs trained") && md.contains("| SAC (1 of 1 seeds) | A |"), "{md}");
+    assert!(md.contains("| SAC (2 of 3 seeds) | C |"), "{md}");
+    assert_clean_error(&sacmoe(&[&args("2")[..], &["--task", "a/1"]].concat()), &["cell a runs only seeds 0..1"]);
+    std::fs::write(&path, table("0")).unwrap();
+    assert_clean_error(&sacmoe(&args("2")), &["cell a has seeds = 0"]);
+}
+
 /// `--status` on a local table: each run's state from its folder (done, running here while a
 /// process holds its lock, stopped at its last logged step, not started), and the table so far
 /// (`t-partial.md` / `.csv`): each cell over its evaluated seeds, the same numbers as the table

@@ -2,7 +2,8 @@
 //! (SIGINT, SIGTERM) leaves a checkpoint and the resumed run writes exactly the rows of an
 //! uninterrupted one; kill -9 before the first checkpoint leaves a run that `--resume`
 //! restarts; a full disk (an injected ENOSPC: `SACMOE_TEST_FAIL_WRITE`) says "cannot write",
-//! leaves no partial or orphan file, and the run resumes; two writers on one folder: one runs,
+//! leaves no partial or orphan file, and the run resumes; `reproduce --jobs 2` names every
+//! training a signal stopped, and a failure at once; two writers on one folder: one runs,
 //! the other exits 2 naming it; stale temporaries are cleaned; a corrupted checkpoint, replay
 //! buffer or evaluation cache is noticed; a policy on an environment of other sizes, absurd
 //! sizes, frictions outside the models' range and keys that do nothing get a clear message.
@@ -244,6 +245,72 @@ set = ["sac.actor_hidden = [16]", "sac.critic_hidden = [16]", "sac.batch_size = 
     )
     .unwrap();
     table
+}
+
+/// `reproduce --jobs 2`: a signal stops both trainings it runs, each writes its checkpoint and
+/// is named on stderr (the second one too), and the same command continues both; a training
+/// that fails while the other runs is said at once.
+#[test]
+fn reproduce_with_two_jobs_names_every_training_a_signal_stopped_or_that_failed() {
+    let d = tempfile::tempdir().unwrap();
+    write_table_base(d.path());
+    let table = d.path().join("two.toml");
+    let cell = |name: &str, curriculum: &str| {
+        format!("[[cell]]\nname = \"{name}\"\nlabel = \"SAC\"\nalgo = \"sac\"\ncurriculum = \"{curriculum}\"\n")
+    };
+    let text = format!(
+        "title = \"two\"\nbase = \"base.toml\"\nlayout = \"rows\"\neval_env = \"racetrack-track1\"\n\
+         eval_sets = [\"track1-eval:H\"]\n{}{}[preset.smoke]\nsteps = 200_000\neval_episodes = 1\n\
+         set = [\"sac.actor_hidden = [8]\", \"sac.critic_hidden = [8]\", \"sac.batch_size = 8\", \
+         \"sac.learning_starts = 100\", \"train.eval_every = 0\", \"train.log_every = 100\"]\n",
+        cell("sac-A", "A"),
+        cell("sac-C", "C")
+    );
+    std::fs::write(&table, text).unwrap();
+    let out = d.path().join("results");
+    let args: Vec<String> = ["reproduce", "--table", table.to_str().unwrap(), "--preset", "smoke", "--seeds", "1"]
+        .into_iter()
+        .chain(["--jobs", "2", "--out", out.to_str().unwrap()])
+        .map(String::from)
+        .collect();
+    let mut child = spawn(&args);
+    let runs = ["sac-A", "sac-C"].map(|c| out.join(format!("runs/{c}/seed_0")));
+    for run in &runs {
+        wait_for_rows(run, 2, &mut child);
+    }
+    signal(&child, libc::SIGINT);
+    let (status, err) = finish(child);
+    assert_eq!(status, Some(130), "{err}");
+    for (cell, run) in ["sac-A", "sac-C"].iter().zip(&runs) {
+        let said = format!("train {cell} seed 0: interrupted by SIGINT at step");
+        assert_eq!(err.matches(&said).count(), 1, "{said}: {err}");
+        assert!(run.join("checkpoint.ckpt").exists() && temporaries(run).is_empty(), "{:?}", files(run));
+    }
+    assert_eq!(err.matches("rerun the same command to continue").count(), 1, "{err}");
+    // The same command continues both (a checkpoint this early, before curriculum A has given
+    // every context an episode, could not be read back once); stopped again when both have.
+    let mut child = spawn(&args);
+    for run in &runs {
+        let logged = read_csv(&run.join("progress.csv")).unwrap().1.len();
+        wait_for_rows(run, logged + 2, &mut child);
+    }
+    signal(&child, libc::SIGINT);
+    let (status, err) = finish(child);
+    assert_eq!(status, Some(130), "{err}");
+    assert!(err.contains("2 trainings to run (0 done)") && !err.contains("error"), "{err}");
+    // A task that fails while another runs is said at once (the queue's second, so the first
+    // has started); the other runs on until stopped, and the failure is what the command exits
+    // with.
+    std::fs::write(runs[1].join("checkpoint.ckpt"), b"damaged").unwrap();
+    let mut child = spawn(&args);
+    let logged = read_csv(&runs[0].join("progress.csv")).unwrap().1.len();
+    wait_for_rows(&runs[0], logged + 2, &mut child);
+    signal(&child, libc::SIGINT);
+    let (status, err) = finish(child);
+    assert_eq!(status, Some(2), "{err}");
+    assert!(err.contains("waiting for the 1 running task(s) to finish"), "{err}");
+    assert!(err.contains("train sac-A seed 0: interrupted by SIGINT"), "{err}");
+    assert_eq!(err.matches("sacmoe: error: train sac-C seed 0: checkpoint").count(), 2, "{err}");
 }
 
 #[test]

@@ -65,9 +65,10 @@ pub struct Curriculum {
     pub steps: Vec<f64>,
     /// The last [`WINDOW`] returns per context (C's G is their mean).
     pub returns: Vec<VecDeque<f64>>,
-    /// The best mean of [`WINDOW`] returns each context has had (D's reference).
+    /// The best mean of [`WINDOW`] returns each context has had (D's reference), none before
+    /// its first episode (JSON has no -inf: a checkpoint holding one could not be read back).
     #[serde(default)]
-    pub best: Vec<f64>,
+    pub best: Vec<Option<f64>>,
     rng: Rng,
 }
 
@@ -80,7 +81,7 @@ impl Curriculum {
             visits: vec![0; n],
             steps: vec![0.0; n],
             returns: vec![VecDeque::new(); n],
-            best: vec![f64::NEG_INFINITY; n],
+            best: vec![None; n],
             rng,
         }
     }
@@ -99,7 +100,7 @@ impl Curriculum {
             CurriculumKind::Uniform => f64::NAN,
             CurriculumKind::Balance => self.steps[c],
             CurriculumKind::Performance => self.recent_mean(c),
-            CurriculumKind::Relative => self.recent_mean(c) - self.best.get(c).copied().unwrap_or(f64::NAN),
+            CurriculumKind::Relative => self.recent_mean(c) - self.best.get(c).copied().flatten().unwrap_or(f64::NAN),
         }
     }
 
@@ -154,7 +155,8 @@ impl Curriculum {
             r.pop_front();
         }
         if self.best.len() == self.visits.len() {
-            self.best[c] = self.best[c].max(self.recent_mean(c));
+            let mean = self.recent_mean(c);
+            self.best[c] = Some(self.best[c].map_or(mean, |b| b.max(mean)));
         }
     }
 }
@@ -262,5 +264,25 @@ mod tests {
         let xs: Vec<usize> = (0..50).map(|_| a.pick()).collect();
         let ys: Vec<usize> = (0..50).map(|_| b.pick()).collect();
         assert_eq!(xs, ys);
+    }
+
+    /// Every curriculum's state reads back at every point of a run, also before each context
+    /// has had an episode (D's best of an unvisited context was -inf, which JSON writes as
+    /// null: a run checkpointed then could not be resumed).
+    #[test]
+    fn state_round_trips_before_every_context_has_had_an_episode() {
+        for kind in
+            [CurriculumKind::Uniform, CurriculumKind::Balance, CurriculumKind::Performance, CurriculumKind::Relative]
+        {
+            let mut a = Curriculum::new(kind, 5, stream(3, "curriculum"));
+            for episode in 0..8 {
+                let text = serde_json::to_string(&a).unwrap();
+                let b: Curriculum =
+                    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{kind:?} after {episode} episodes: {e}"));
+                assert_eq!(a, b, "{kind:?} after {episode} episodes");
+                let c = a.pick();
+                a.update(c, -(episode as f64), 2);
+            }
+        }
     }
 }

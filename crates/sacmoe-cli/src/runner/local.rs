@@ -20,7 +20,10 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 /// Runs `tasks` on `workers` threads (each with `threads` libtorch threads), in order, with a bar for
 /// the whole queue and one per worker on a terminal, a line per finished task otherwise.
-/// Stops at the first failure and returns it, named by its task.
+/// Stops at the first failure and returns it, named by its task; the tasks running then go on
+/// to their end (a training a signal stopped writes its checkpoint) and a failure of theirs is
+/// said on stderr, so that a stop names every run it checkpointed. A failure that is not a
+/// stop is said at once when other tasks still run.
 pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usize) -> Result<()> {
     let total = tasks.len();
     if total == 0 {
@@ -40,6 +43,7 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usiz
     let queue = Mutex::new(tasks);
     let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let done = Mutex::new(0usize);
+    let started = Mutex::new(0usize);
     std::thread::scope(|scope| {
         for _ in 0..workers.min(total) {
             scope.spawn(|| {
@@ -59,6 +63,7 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usiz
                         break;
                     }
                     let Some(task) = lock(&queue).pop_front() else { break };
+                    *lock(&started) += 1;
                     bar.set_message(task.name.clone());
                     bar.set_length(1);
                     bar.set_position(0);
@@ -81,7 +86,28 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usiz
                             }
                         }
                         Err(e) => {
-                            lock(&failure).get_or_insert(e.context(task.name));
+                            // The first failure is returned, and said at once where tasks it did
+                            // not stop still run (as make -j does); one that comes after it
+                            // (another training the same signal stopped) is said here.
+                            let e = e.context(task.name);
+                            let stop = super::stop_of(&e).is_some();
+                            let mut first = lock(&failure);
+                            if first.is_some() {
+                                let kind = if stop { "" } else { "error: " };
+                                multi.suspend(|| eprintln!("sacmoe: {kind}{}", crate::error_message(&e)));
+                                continue;
+                            }
+                            let running = *lock(&started) - n;
+                            if running > 0 && !stop {
+                                multi.suspend(|| {
+                                    eprintln!(
+                                        "sacmoe: error: {}\nsacmoe: waiting for the {running} running task(s) to \
+                                         finish (Ctrl-C stops them, each with a checkpoint)",
+                                        crate::error_message(&e)
+                                    )
+                                });
+                            }
+                            *first = Some(e);
                         }
                     }
                 }
