@@ -228,6 +228,18 @@ fn curriculum_runs_are_deterministic_resumable_and_logged() {
     train::resume(opts(&split, 0), Some(600), &mut |_| {}).unwrap();
     assert_eq!(progress(&a), progress(&split));
     assert_eq!(monitor_rl(&a), monitor_rl(&split));
+    // Also from a checkpoint written before every context has had an episode (one such could
+    // not be read back), with each curriculum.
+    for curriculum in ["A", "B", "C", "D"] {
+        let (whole, early) =
+            (d.path().join(format!("whole-{curriculum}")), d.path().join(format!("early-{curriculum}")));
+        train::train(racetrack(200, "sac", curriculum), opts(&whole, 3), &mut |_| {}).unwrap();
+        train::train(racetrack(20, "sac", curriculum), opts(&early, 3), &mut |_| {}).unwrap();
+        let (_, monitor) = read_csv(&early.join("monitor.csv")).unwrap();
+        assert!(monitor.len() < 9, "{curriculum}: {} episodes in 20 steps", monitor.len());
+        train::resume(opts(&early, 0), Some(200), &mut |_| {}).unwrap_or_else(|e| panic!("{curriculum}: {e}"));
+        assert_eq!(progress(&whole), progress(&early), "{curriculum}");
+    }
 }
 
 #[test]
