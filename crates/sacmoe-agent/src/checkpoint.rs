@@ -86,6 +86,11 @@ impl Checkpoint {
         }
     }
 
+    /// The first array holding a NaN or an infinity (the networks of a diverged run), if any.
+    pub fn non_finite(&self) -> Option<&str> {
+        self.arrays.iter().find(|(_, v)| v.iter().any(|x| !x.is_finite())).map(|(name, _)| name.as_str())
+    }
+
     /// Loads every array into `sac` (built from the same config), checking sizes.
     pub fn restore_agent(&self, sac: &mut Sac, path: &Path) -> Result<(), CheckpointError> {
         let mismatch = |reason: String| CheckpointError::Mismatch { path: path.display().to_string(), reason };

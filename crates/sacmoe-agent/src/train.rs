@@ -216,6 +216,10 @@ pub enum TrainError {
     /// A stop was asked for (SIGINT, SIGTERM, SIGUSR1); the checkpoint is written.
     #[error("interrupted by {} at step {step} of {total}; checkpoint written in {dir}", sacmoe_core::interrupt::signal_name(*.signal))]
     Interrupted { signal: i32, step: usize, total: usize, dir: String },
+    /// The networks stopped being finite: a NaN or infinite loss or action. No checkpoint is
+    /// written from then on, so the folder keeps the last good one.
+    #[error("training diverged at step {step}: {what}; {kept}; try a lower sac.learning_rate or another seed")]
+    Diverged { step: usize, what: String, kept: String },
     #[error("{0}")]
     Memory(String),
     #[error(transparent)]
@@ -338,6 +342,8 @@ struct Trainer {
     contexts: Option<TrainContexts>,
     /// When the last checkpoint was written and how long it took (s).
     last_checkpoint: (Instant, f64),
+    /// The step of the folder's checkpoint (none before a fresh run's first).
+    checkpoint_step: Option<usize>,
     /// Held for the run's life: no second writer in the folder.
     _lock: RunLock,
 }
@@ -637,6 +643,7 @@ impl Trainer {
         let steps_at_start = st.steps;
         Self {
             last_checkpoint: (Instant::now(), 0.0),
+            checkpoint_step: (steps_at_start > 0).then_some(steps_at_start),
             _lock: lock,
             contexts,
             cfg,
@@ -668,7 +675,12 @@ impl Trainer {
                 self.sac.act(&self.st.obs, Some(&mut self.st.policy))
             };
             let env_action = self.env.action_space().unscale(&action);
-            let step = self.env.step(&env_action)?;
+            let step = match self.env.step(&env_action) {
+                Err(EnvError::NonFinite { what: "action", index, value, .. }) => {
+                    return Err(self.diverged(format!("the policy's action is {value} (component {index})")))
+                }
+                step => step?,
+            };
             // The stored successor is the step's own observation, also on truncation.
             self.buffer.push(&self.st.obs, &action, step.reward as f32, &step.obs, step.terminated, step.truncated)?;
             self.st.steps += 1;
@@ -761,10 +773,33 @@ impl Trainer {
         ))
     }
 
-    fn log_progress(&mut self) -> Result<(), TrainError> {
-        if let Some(stats) = self.last.take() {
-            self.st.last_losses = Some(stats.values());
+    /// The losses of the last update (fetched from the device), an error where one is not finite.
+    fn fetch_losses(&mut self) -> Result<(), TrainError> {
+        let Some(stats) = self.last.take() else { return Ok(()) };
+        let l = stats.values();
+        let named = [
+            ("the actor loss", l.actor_loss),
+            ("the critic loss", l.critic_loss),
+            ("the entropy coefficient", l.ent_coef),
+            ("the entropy coefficient's loss", l.ent_coef_loss),
+        ];
+        if let Some((name, v)) = named.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(self.diverged(format!("{name} is {v}")));
         }
+        self.st.last_losses = Some(l);
+        Ok(())
+    }
+
+    fn diverged(&self, what: String) -> TrainError {
+        let kept = match self.checkpoint_step {
+            Some(at) => format!("the checkpoint of step {at} in {} is kept", self.opts.out.display()),
+            None => "no checkpoint had been written".into(),
+        };
+        TrainError::Diverged { step: self.st.steps, what, kept }
+    }
+
+    fn log_progress(&mut self) -> Result<(), TrainError> {
+        self.fetch_losses()?;
         let elapsed = self.started.elapsed().as_secs_f64();
         let fps = (self.st.steps - self.steps_at_start) as f64 / elapsed.max(1e-9);
         let recent = self.recent_mean();
@@ -826,6 +861,9 @@ impl Trainer {
     }
 
     fn save_checkpoint(&mut self) -> Result<(), TrainError> {
+        // A diverged run keeps its last good checkpoint: its losses are checked before anything
+        // is written, its weights and optimiser state before the checkpoint replaces the old one.
+        self.fetch_losses()?;
         let t = Instant::now();
         let out = self.opts.out.clone();
         let old = self.st.replay_file.clone();
@@ -840,16 +878,15 @@ impl Trainer {
             }
             self.st.replay_file = Some(name);
         }
-        if let Some(stats) = self.last.take() {
-            self.st.last_losses = Some(stats.values());
-        }
         self.st.env = self.env.save_state();
         let trainer = serde_json::to_value(&self.st).map_err(|e| TrainError::Resume(e.to_string()));
         self.st.env = serde_json::Value::Null;
         let saved = trainer.and_then(|trainer| {
-            Checkpoint::from_agent(&self.sac, self.cfg.raw.to_toml(), trainer)
-                .save(&out.join(CHECKPOINT_FILE))
-                .map_err(TrainError::from)
+            let ckpt = Checkpoint::from_agent(&self.sac, self.cfg.raw.to_toml(), trainer);
+            if let Some(name) = ckpt.non_finite() {
+                return Err(self.diverged(format!("the {name} values are no longer finite")));
+            }
+            ckpt.save(&out.join(CHECKPOINT_FILE)).map_err(TrainError::from)
         });
         if let Err(e) = saved {
             // The old checkpoint still names the old replay file: drop the new one, so that a
@@ -864,6 +901,7 @@ impl Trainer {
             let _ = std::fs::remove_file(out.join(old));
         }
         self.last_checkpoint = (Instant::now(), t.elapsed().as_secs_f64());
+        self.checkpoint_step = Some(self.st.steps);
         Ok(())
     }
 }

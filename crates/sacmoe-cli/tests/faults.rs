@@ -6,7 +6,8 @@
 //! training a signal stopped, and a failure at once; two writers on one folder: one runs,
 //! the other exits 2 naming it; stale temporaries are cleaned; a corrupted checkpoint, replay
 //! buffer or evaluation cache is noticed; a policy on an environment of other sizes, absurd
-//! sizes, frictions outside the models' range and keys that do nothing get a clear message.
+//! sizes, frictions outside the models' range and keys that do nothing get a clear message; a
+//! diverged training stops and keeps its last good checkpoint.
 //! Every error exits with code 2 and one message, never a backtrace.
 
 #![allow(clippy::unwrap_used)]
@@ -204,6 +205,27 @@ fn a_full_disk_says_cannot_write_leaves_no_partial_file_and_the_run_resumes() {
         assert_eq!(replays(&out), vec!["replay-3000.bin"]);
         assert_eq!(logs(&out), logs(&whole), "{hook}");
     }
+}
+
+/// A training whose networks stop being finite (here a learning rate of 1e12) stops at once
+/// with "diverged", exit 2, and writes no checkpoint from then on: the folder keeps the last
+/// good one (a checkpoint every step here, so the diverged weights meet one), which evaluates.
+#[test]
+fn a_diverged_training_stops_and_keeps_its_last_good_checkpoint() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    let sets = ["sac.learning_rate=1e12", "sac.learning_starts=100", "train.checkpoint_every=1"];
+    let extra: Vec<&str> = sets.iter().flat_map(|s| ["--set", s]).collect();
+    let o = sacmoe(&pendulum_args(&out, 3000, &extra).iter().map(String::as_str).collect::<Vec<_>>());
+    assert_clean_error(&o, &["training diverged at step", "lower sac.learning_rate"]);
+    let err = stderr(&o);
+    let kept: usize = err.split("the checkpoint of step ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!((100..110).contains(&kept), "{err}");
+    assert_eq!(replays(&out), [format!("replay-{kept}.bin")], "{:?}", files(&out));
+    let ckpt = sacmoe_agent::checkpoint::Checkpoint::load(&out.join("checkpoint.ckpt")).unwrap();
+    assert_eq!(ckpt.non_finite(), None, "the kept checkpoint holds diverged values");
+    let o = sacmoe(&["eval", "--run", out.to_str().unwrap(), "--episodes", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 #[test]
