@@ -364,8 +364,14 @@ impl Table {
         };
         let then = |cell: usize, seed: u64| self.evaluate_missing(cell, seed, on.device);
         let (jobs, done) = training_tasks(&self.configs, &self.order, self.preset.steps, on, &dirs, Some(&then))?;
+        // The cells that run fewer seeds than the table, beside the count.
+        let fewer: Vec<String> = (0..self.spec.cell.len())
+            .filter(|&cell| self.cell_seeds(cell) < a.seeds)
+            .map(|cell| format!("{}: {}", self.spec.cell[cell].name, self.cell_seeds(cell)))
+            .collect();
+        let fewer = if fewer.is_empty() { String::new() } else { format!(" ({})", fewer.join(", ")) };
         eprintln!(
-            "reproduce {}: {} cells x {} seeds, {} trainings to run ({} done), {} steps each",
+            "reproduce {}: {} cells x {} seeds{fewer}, {} trainings to run ({} done), {} steps each",
             self.title(a),
             self.spec.cell.len(),
             a.seeds,

@@ -388,7 +388,7 @@ fn a_cell_may_run_fewer_seeds_than_the_table() {
     assert_eq!(order, ["a/0", "c/0", "c/1"], "{jobs}");
     let o = sacmoe(&args("2"));
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("3 trainings to run"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("2 cells x 2 seeds (a: 1), 3 trainings to run"), "{}", stderr(&o));
     assert!(!out.join("runs/a/seed_1").exists());
     let md = std::fs::read_to_string(out.join("t.md")).unwrap();
     assert!(md.contains("| SAC (1 seed) | A |") && md.contains("| SAC | C |"), "{md}");
