@@ -790,6 +790,7 @@ impl Trainer {
         Ok(())
     }
 
+    /// The error of a run whose `what` is no longer finite, saying which checkpoint is kept.
     fn diverged(&self, what: String) -> TrainError {
         let kept = match self.checkpoint_step {
             Some(at) => format!("the checkpoint of step {at} in {} is kept", self.opts.out.display()),
