@@ -431,6 +431,32 @@ pub(crate) fn wall_s(dir: &Path, steps: usize) -> Result<Option<f64>> {
     Ok(finished(dir, steps)?.map(|f| logged_train_s(dir).unwrap_or(f.wall_s)))
 }
 
+/// The training time `plan`'s unfinished runs still need, in seconds summed over them (runs
+/// side by side take a fraction of it), and how many they are: each run's steps left at its
+/// cell's speed, that of the cell's finished runs (their steps over their training time), else
+/// the recent speed of its runs in progress, else the preset's. None when nothing is left, or a
+/// cell has no speed to go by.
+pub(crate) fn training_left(plan: &Plan) -> Option<(f64, usize)> {
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let speed = |unit: &str| -> Option<f64> {
+        let of = |train: bool| plan.runs.iter().filter(move |r| r.unit == unit && (r.todo == Todo::Train) == train);
+        let finished: Vec<f64> = of(false)
+            .filter_map(|r| Some(r.train_steps as f64 / logged_train_s(&r.dir).filter(|t| *t > 0.0)?))
+            .collect();
+        let running: Vec<f64> = of(true).filter_map(|r| logged_progress(&r.dir)?.1).filter(|f| *f > 0.0).collect();
+        mean(&finished).or_else(|| mean(&running)).or(plan.steps_per_s.filter(|s| *s > 0.0))
+    };
+    let todo: Vec<&Run> = plan.runs.iter().filter(|r| r.todo == Todo::Train).collect();
+    let speeds: BTreeMap<&str, Option<f64>> = todo.iter().map(|r| (r.unit.as_str(), speed(&r.unit))).collect();
+    let (mut left, mut n) = (0.0, 0);
+    for r in todo {
+        let done = logged_progress(&r.dir).map_or(0, |(step, _)| step);
+        left += r.train_steps.saturating_sub(done) as f64 / speeds[r.unit.as_str()]?;
+        n += 1;
+    }
+    (n > 0).then_some((left, n))
+}
+
 /// `--task UNIT/SEED`: the index of `unit` among `units` (an experiment's cells or policies),
 /// or an error naming what the experiment file at `path` has; the seed must be one of its runs.
 pub(crate) fn task_unit<'a>(
@@ -526,6 +552,41 @@ mod tests {
         rows.extend([(21000, 2000, 0), (22000, 60, 30)]);
         log(&rows);
         assert_eq!(logged_progress(&run), Some((22000, Some(60.0))));
+    }
+
+    /// Each unfinished run's steps left at its cell's speed: its finished runs' (a: 3000 steps
+    /// in 30 s, 100 steps/s), else its running runs' recent one (b: 100 steps/s, its log's
+    /// figure within its first minute), else the preset's (c: 50 steps/s).
+    #[test]
+    fn the_training_left_goes_by_each_cells_measured_speed() {
+        let d = tempfile::tempdir().unwrap();
+        let run = |unit: &str, seed: u64, todo: Todo, elapsed: &[u32]| {
+            let dir = d.path().join(format!("{unit}-{seed}"));
+            if elapsed.is_empty() {
+                std::fs::create_dir_all(&dir).unwrap();
+            } else {
+                progress(&dir, elapsed);
+            }
+            Run { unit: unit.into(), seed, dir, train_steps: 3000, todo }
+        };
+        let mut plan = Plan {
+            title: "t".into(),
+            args: Vec::new(),
+            out: d.path().into(),
+            runs: vec![
+                run("a", 0, Todo::Nothing, &[10, 20, 30]),
+                run("a", 1, Todo::Train, &[40]),         // 2000 steps left at 100 steps/s
+                run("b", 0, Todo::Train, &[10, 20, 30]), // 0 left
+                run("b", 1, Todo::Train, &[]),           // 3000 at 100 steps/s
+                run("c", 0, Todo::Train, &[]),           // 3000 at 50
+            ],
+            steps_per_s: Some(50.0),
+        };
+        assert_eq!(training_left(&plan), Some((20.0 + 30.0 + 60.0, 4)));
+        plan.steps_per_s = None;
+        assert_eq!(training_left(&plan), None, "c has no speed to go by");
+        plan.runs.retain(|r| r.todo != Todo::Train);
+        assert_eq!(training_left(&plan), None, "nothing left");
     }
 
     #[test]

@@ -408,6 +408,17 @@ pub(crate) fn run_task(dir: &Path, work: super::Work<'_>) -> Result<()> {
     result
 }
 
+/// `95 s`, `12 min`, `3.4 h`.
+fn duration(s: f64) -> String {
+    if s < 120.0 {
+        format!("{s:.0} s")
+    } else if s < 7200.0 {
+        format!("{:.0} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
+}
+
 /// Prints the state of every run; returns whether all are done. `queue` failing (no Slurm
 /// here) is not an error: states are then shown as last recorded.
 pub(crate) fn status(plan: &Plan) -> bool {
@@ -506,6 +517,13 @@ pub(crate) fn status(plan: &Plan) -> bool {
     }
     for l in &lines {
         println!("{l}");
+    }
+    if let Some((left, n)) = super::training_left(plan) {
+        println!(
+            "  training left: about {} summed over the {n} unfinished run(s), each at its cell's speed so far (N \
+             side by side: about 1/N of it)",
+            duration(left)
+        );
     }
     counts.get("done").copied().unwrap_or(0) == plan.runs.len()
 }
