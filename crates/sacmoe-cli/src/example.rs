@@ -111,7 +111,8 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
             for (p, cfg) in configs.iter().enumerate() {
                 let dir = run_dir(p, seed);
                 let todo = if finished(&dir, preset.steps)?.is_some() { Todo::Nothing } else { Todo::Train };
-                runs.push(Run { unit: spec.policy[p].name.clone(), seed, dir, train_steps: train_steps(cfg), todo });
+                let (unit, train_steps, algo) = (spec.policy[p].name.clone(), train_steps(cfg), cfg.algo.name());
+                runs.push(Run { unit, seed, dir, train_steps, todo, algo });
             }
         }
         Ok(Plan {

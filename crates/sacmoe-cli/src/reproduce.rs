@@ -316,6 +316,7 @@ impl Table {
                 dir: self.run_dir(cell, seed),
                 train_steps: train_steps(&self.configs[cell]),
                 todo: self.todo(cell, seed)?,
+                algo: self.configs[cell].algo.name(),
             });
         }
         Ok(Plan {

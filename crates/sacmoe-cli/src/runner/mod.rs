@@ -131,6 +131,9 @@ pub(crate) struct Run {
     /// Environment steps its training takes in all (SAC-Sw trains one SAC per mode).
     pub train_steps: usize,
     pub todo: Todo,
+    /// Its algorithm (`sac-moe`, ...): a cell with no run started goes by the speed of another
+    /// cell's runs of the same one.
+    pub algo: &'static str,
 }
 
 impl Run {
@@ -434,20 +437,33 @@ pub(crate) fn wall_s(dir: &Path, steps: usize) -> Result<Option<f64>> {
 /// The training time `plan`'s unfinished runs still need, in seconds summed over them (runs
 /// side by side take a fraction of it), and how many they are: each run's steps left at its
 /// cell's speed, that of the cell's finished runs (their steps over their training time), else
-/// the recent speed of its runs in progress, else the preset's. None when nothing is left, or a
-/// cell has no speed to go by.
+/// the recent speed of its runs in progress, else that of the finished runs of the same
+/// algorithm's other cells, else the preset's. None when nothing is left, or a cell has no
+/// speed to go by.
 pub(crate) fn training_left(plan: &Plan) -> Option<(f64, usize)> {
     let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-    let speed = |unit: &str| -> Option<f64> {
-        let of = |train: bool| plan.runs.iter().filter(move |r| r.unit == unit && (r.todo == Todo::Train) == train);
-        let finished: Vec<f64> = of(false)
+    // The mean speed of the finished runs among `runs`.
+    let finished = |runs: &mut dyn Iterator<Item = &Run>| -> Option<f64> {
+        let v: Vec<f64> = runs
+            .filter(|r| r.todo != Todo::Train)
             .filter_map(|r| Some(r.train_steps as f64 / logged_train_s(&r.dir).filter(|t| *t > 0.0)?))
             .collect();
-        let running: Vec<f64> = of(true).filter_map(|r| logged_progress(&r.dir)?.1).filter(|f| *f > 0.0).collect();
-        mean(&finished).or_else(|| mean(&running)).or(plan.steps_per_s.filter(|s| *s > 0.0))
+        mean(&v)
+    };
+    let speed = |of: &Run| -> Option<f64> {
+        let cell = || plan.runs.iter().filter(|r| r.unit == of.unit);
+        let running: Vec<f64> = cell()
+            .filter(|r| r.todo == Todo::Train)
+            .filter_map(|r| logged_progress(&r.dir)?.1)
+            .filter(|f| *f > 0.0)
+            .collect();
+        finished(&mut cell())
+            .or_else(|| mean(&running))
+            .or_else(|| finished(&mut plan.runs.iter().filter(|r| r.algo == of.algo)))
+            .or(plan.steps_per_s.filter(|s| *s > 0.0))
     };
     let todo: Vec<&Run> = plan.runs.iter().filter(|r| r.todo == Todo::Train).collect();
-    let speeds: BTreeMap<&str, Option<f64>> = todo.iter().map(|r| (r.unit.as_str(), speed(&r.unit))).collect();
+    let speeds: BTreeMap<&str, Option<f64>> = todo.iter().map(|r| (r.unit.as_str(), speed(r))).collect();
     let (mut left, mut n) = (0.0, 0);
     for r in todo {
         let done = logged_progress(&r.dir).map_or(0, |(step, _)| step);
@@ -556,18 +572,20 @@ mod tests {
 
     /// Each unfinished run's steps left at its cell's speed: its finished runs' (a: 3000 steps
     /// in 30 s, 100 steps/s), else its running runs' recent one (b: 100 steps/s, its log's
-    /// figure within its first minute), else the preset's (c: 50 steps/s).
+    /// figure within its first minute), else the finished runs' of its algorithm's other cells
+    /// (d, sac-moe as a), else the preset's (c: 50 steps/s).
     #[test]
     fn the_training_left_goes_by_each_cells_measured_speed() {
         let d = tempfile::tempdir().unwrap();
         let run = |unit: &str, seed: u64, todo: Todo, elapsed: &[u32]| {
+            let algo = if unit == "a" || unit == "d" { "sac-moe" } else { "sac" };
             let dir = d.path().join(format!("{unit}-{seed}"));
             if elapsed.is_empty() {
                 std::fs::create_dir_all(&dir).unwrap();
             } else {
                 progress(&dir, elapsed);
             }
-            Run { unit: unit.into(), seed, dir, train_steps: 3000, todo }
+            Run { unit: unit.into(), seed, dir, train_steps: 3000, todo, algo }
         };
         let mut plan = Plan {
             title: "t".into(),
@@ -579,10 +597,11 @@ mod tests {
                 run("b", 0, Todo::Train, &[10, 20, 30]), // 0 left
                 run("b", 1, Todo::Train, &[]),           // 3000 at 100 steps/s
                 run("c", 0, Todo::Train, &[]),           // 3000 at 50
+                run("d", 0, Todo::Train, &[]),           // 3000 at a's 100
             ],
             steps_per_s: Some(50.0),
         };
-        assert_eq!(training_left(&plan), Some((20.0 + 30.0 + 60.0, 4)));
+        assert_eq!(training_left(&plan), Some((20.0 + 30.0 + 60.0 + 30.0, 5)));
         plan.steps_per_s = None;
         assert_eq!(training_left(&plan), None, "c has no speed to go by");
         plan.runs.retain(|r| r.todo != Todo::Train);
