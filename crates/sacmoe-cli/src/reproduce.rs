@@ -448,7 +448,7 @@ impl Table {
                 .map(|set| Cell::of(&per_seed.iter().map(|s| s[set].clone()).collect::<Vec<_>>()))
                 .collect();
             let wall = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
-            rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64, of: self.cell_seeds(cell) });
+            rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64 });
         }
         let stem = if partial { format!("{}-partial", self.stem) } else { self.stem.clone() };
         let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
@@ -456,8 +456,7 @@ impl Table {
             eprintln!("no cell has a trained and evaluated run yet: {} not written", md_path.display());
             return Ok(());
         }
-        let runs = (0..self.spec.cell.len()).map(|cell| self.cell_seeds(cell)).sum();
-        let md = markdown(&self.spec, a, &self.preset, &rows, partial.then_some(runs));
+        let md = markdown(&self.spec, a, &self.preset, &rows, partial);
         let csv = csv_table(&self.spec, &rows);
         write_atomic(&md_path, md.as_bytes())?;
         write_atomic(&csv_path, csv.as_bytes())?;
@@ -467,14 +466,13 @@ impl Table {
     }
 }
 
-/// One cell's row of a table: an entry per evaluation set over `seeds` seeds of the `of` it
-/// runs, and the mean training wall time of a run.
+/// One cell's row of a table: an entry per evaluation set over `seeds` seeds, and the mean
+/// training wall time of a run.
 struct Row {
     cell: usize,
     sets: Vec<Cell>,
     wall: f64,
     seeds: u64,
-    of: u64,
 }
 
 /// One table entry: each of the table's metrics (and the return) over seeds.
@@ -643,15 +641,16 @@ fn entry(spec: &TableSpec, c: &Cell, best: &[f64]) -> String {
     format!("{} <sub>±{}</sub>", means.join(" / "), cis.join(" / "))
 }
 
-/// The table in Markdown; `partial`: the table so far, of that many runs in all.
-fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], partial: Option<u64>) -> String {
+/// The table in Markdown; `partial`: the table so far.
+fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], partial: bool) -> String {
     let mut s = format!(
         "### {}\n\nPreset `{}`: {} training steps per run, {} evaluation episodes per set (the same contexts for every \
          policy), {} seed(s); mean over seeds, ± the 95% CI over seeds below each entry; the best per column in bold.\n\n",
         spec.title, a.preset, preset.steps, preset.eval_episodes, a.seeds
     );
-    if let Some(runs) = partial {
+    if partial {
         let done = rows.iter().map(|r| r.seeds).sum::<u64>();
+        let runs = spec.cell.iter().map(|c| c.seeds(a.seeds)).sum::<u64>();
         s.push_str(&format!(
             "**Partial**: {done} of {runs} runs trained and evaluated; each cell over the seeds it has so far, cells \
              with none left out.\n\n"
@@ -659,10 +658,10 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
     }
     // Beside a cell's name, its seed count where the table is partial or the cell runs fewer
     // seeds than the table.
-    let seeds = |r: &Row, open: &str, close: &str| match (partial, r.of) {
-        (Some(_), of) => format!("{open}{} of {of} seeds{close}", r.seeds),
-        (None, of) if of < a.seeds => format!("{open}{of} seed{}{close}", if of == 1 { "" } else { "s" }),
-        (None, _) => String::new(),
+    let seeds = |r: &Row, open: &str, close: &str| match (partial, spec.cell[r.cell].seeds(a.seeds)) {
+        (true, of) => format!("{open}{} of {of} seeds{close}", r.seeds),
+        (false, of) if of < a.seeds => format!("{open}{of} seed{}{close}", if of == 1 { "" } else { "s" }),
+        (false, _) => String::new(),
     };
     let best: Vec<Vec<f64>> = (0..spec.eval_sets.len()).map(|set| best(spec, rows, set)).collect();
     match spec.layout {

@@ -404,27 +404,40 @@ fn logged_parts(dir: &Path) -> Vec<Vec<Vec<ProgressRow>>> {
     run_files(dir, "progress.csv").iter().filter_map(|log| parts(log)).collect()
 }
 
-/// How far the training in `dir` has got, from its progress logs ([`logged_parts`], a SAC-Sw
-/// run's members' summed): the environment steps logged and the recent steps/s (over the last
-/// minute of the process that is logging; the log's own figure, which averages from the
-/// process's start and so counts the fast steps before learning starts, where that process
-/// has logged less than a minute). None before its first log row.
-pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
+/// What a run's progress logs ([`logged_parts`], a SAC-Sw run's members' summed) say: the
+/// environment steps logged, the recent steps/s (over the last minute of the process that is
+/// logging; the log's own figure, which averages from the process's start and so counts the
+/// fast steps before learning starts, where that process has logged less than a minute), and
+/// the time it has trained, summed over the processes that trained it.
+struct Logged {
+    steps: usize,
+    fps: Option<f64>,
+    train_s: f64,
+}
+
+/// The run in `dir`'s progress logs, read once; None before its first log row.
+fn logged(dir: &Path) -> Option<Logged> {
     let logs = logged_parts(dir);
-    let total = logs.iter().filter_map(|log| Some(log.last()?.last()?[0] as usize)).reduce(|a, b| a + b)?;
+    let steps = logs.iter().filter_map(|log| Some(log.last()?.last()?[0] as usize)).reduce(|a, b| a + b)?;
     let fps = logs.last().and_then(|log| log.last()).and_then(|part| {
         let &[step, logged, now] = part.last()?;
         let recent = part.iter().rev().find(|r| now - r[2] >= RECENT_S);
         Some(recent.map_or(logged, |r| (step - r[0]) / (now - r[2])))
     });
-    Some((total, fps))
+    let train_s = logs.iter().flatten().filter_map(|part| Some(part.last()?[2])).sum();
+    Some(Logged { steps, fps, train_s })
+}
+
+/// How far the training in `dir` has got ([`Logged`]): the environment steps logged and the
+/// recent steps/s. None before its first log row.
+pub(crate) fn logged_progress(dir: &Path) -> Option<(usize, Option<f64>)> {
+    logged(dir).map(|l| (l.steps, l.fps))
 }
 
 /// The time the run in `dir` has trained, in seconds, summed over the processes that trained
-/// it ([`logged_parts`]; a SAC-Sw run: its members' summed). None without a progress log row.
+/// it ([`Logged`]). None without a progress log row.
 pub(crate) fn logged_train_s(dir: &Path) -> Option<f64> {
-    let ends = logged_parts(dir).into_iter().flatten().filter_map(|part| Some(part.last()?[2]));
-    ends.reduce(|a, b| a + b)
+    logged(dir).map(|l| l.train_s)
 }
 
 /// A finished run's training wall time, over all the processes that trained it (its progress
@@ -441,36 +454,42 @@ pub(crate) fn wall_s(dir: &Path, steps: usize) -> Result<Option<f64>> {
 /// algorithm's other cells, else the preset's. None when nothing is left, or a cell has no
 /// speed to go by.
 pub(crate) fn training_left(plan: &Plan) -> Option<(f64, usize)> {
-    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-    // The mean speed of the finished runs among `runs`.
-    let finished = |runs: &mut dyn Iterator<Item = &Run>| -> Option<f64> {
-        let v: Vec<f64> = runs
-            .filter(|r| r.todo != Todo::Train)
-            .filter_map(|r| Some(r.train_steps as f64 / logged_train_s(&r.dir).filter(|t| *t > 0.0)?))
-            .collect();
-        mean(&v)
+    // Every run's logs, read once.
+    let logs: Vec<Option<Logged>> = plan.runs.iter().map(|r| logged(&r.dir)).collect();
+    let runs = || plan.runs.iter().zip(&logs);
+    let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    // The mean speed of the finished runs that `pick` keeps.
+    let finished = |pick: &dyn Fn(&Run) -> bool| {
+        mean(
+            runs()
+                .filter(|(r, _)| r.todo != Todo::Train && pick(r))
+                .filter_map(|(r, l)| Some(r.train_steps as f64 / l.as_ref().map(|l| l.train_s).filter(|t| *t > 0.0)?))
+                .collect(),
+        )
     };
-    let speed = |of: &Run| -> Option<f64> {
-        let cell = || plan.runs.iter().filter(|r| r.unit == of.unit);
-        let running: Vec<f64> = cell()
-            .filter(|r| r.todo == Todo::Train)
-            .filter_map(|r| logged_progress(&r.dir)?.1)
-            .filter(|f| *f > 0.0)
-            .collect();
-        finished(&mut cell())
-            .or_else(|| mean(&running))
-            .or_else(|| finished(&mut plan.runs.iter().filter(|r| r.algo == of.algo)))
+    let speed = |of: &Run| {
+        let running = runs()
+            .filter(|(r, _)| r.unit == of.unit && r.todo == Todo::Train)
+            .filter_map(|(_, l)| l.as_ref()?.fps)
+            .filter(|f| *f > 0.0);
+        finished(&|r| r.unit == of.unit)
+            .or_else(|| mean(running.collect()))
+            .or_else(|| finished(&|r| r.algo == of.algo))
             .or(plan.steps_per_s.filter(|s| *s > 0.0))
     };
-    let todo: Vec<&Run> = plan.runs.iter().filter(|r| r.todo == Todo::Train).collect();
-    let speeds: BTreeMap<&str, Option<f64>> = todo.iter().map(|r| (r.unit.as_str(), speed(r))).collect();
-    let (mut left, mut n) = (0.0, 0);
-    for r in todo {
-        let done = logged_progress(&r.dir).map_or(0, |(step, _)| step);
-        left += r.train_steps.saturating_sub(done) as f64 / speeds[r.unit.as_str()]?;
-        n += 1;
+    let todo: Vec<(&Run, &Option<Logged>)> = runs().filter(|(r, _)| r.todo == Todo::Train).collect();
+    if todo.is_empty() {
+        return None;
     }
-    (n > 0).then_some((left, n))
+    let mut speeds: BTreeMap<&str, Option<f64>> = BTreeMap::new();
+    for (r, _) in &todo {
+        speeds.entry(r.unit.as_str()).or_insert_with(|| speed(r));
+    }
+    let left = todo.iter().map(|(r, l)| {
+        let done = l.as_ref().map_or(0, |l| l.steps);
+        Some(r.train_steps.saturating_sub(done) as f64 / speeds[r.unit.as_str()]?)
+    });
+    Some((left.sum::<Option<f64>>()?, todo.len()))
 }
 
 /// `--task UNIT/SEED`: the index of `unit` among `units` (an experiment's cells or policies),
