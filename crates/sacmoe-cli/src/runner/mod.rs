@@ -406,9 +406,10 @@ fn logged_parts(dir: &Path) -> Vec<Vec<Vec<ProgressRow>>> {
 
 /// What a run's progress logs ([`logged_parts`], a SAC-Sw run's members' summed) say: the
 /// environment steps logged, the recent steps/s (over the last minute of the process that is
-/// logging; the log's own figure, which averages from the process's start and so counts the
-/// fast steps before learning starts, where that process has logged less than a minute), and
-/// the time it has trained, summed over the processes that trained it.
+/// logging; where that process has logged less than a minute, over its last log interval, as
+/// the log's own figure averages from the process's start and so counts the fast random steps
+/// before learning starts; with one row, that figure), and the time it has trained, summed
+/// over the processes that trained it.
 struct Logged {
     steps: usize,
     fps: Option<f64>,
@@ -421,8 +422,10 @@ fn logged(dir: &Path) -> Option<Logged> {
     let steps = logs.iter().filter_map(|log| Some(log.last()?.last()?[0] as usize)).reduce(|a, b| a + b)?;
     let fps = logs.last().and_then(|log| log.last()).and_then(|part| {
         let &[step, logged, now] = part.last()?;
+        let since = |r: &ProgressRow| (step - r[0]) / (now - r[2]);
         let recent = part.iter().rev().find(|r| now - r[2] >= RECENT_S);
-        Some(recent.map_or(logged, |r| (step - r[0]) / (now - r[2])))
+        let last = part.iter().rev().nth(1).filter(|r| now > r[2]);
+        Some(recent.or(last).map_or(logged, since))
     });
     let train_s = logs.iter().flatten().filter_map(|part| Some(part.last()?[2])).sum();
     Some(Logged { steps, fps, train_s })
@@ -583,16 +586,23 @@ mod tests {
         rows.last_mut().unwrap().1 = 79;
         log(&rows);
         assert_eq!(logged_progress(&run), Some((20000, Some(50.0))));
-        // Less than a minute into a resumed process: the log's figure.
-        rows.extend([(21000, 2000, 0), (22000, 60, 30)]);
+        // Less than a minute in, the last log interval: 1000 steps in 20 s, where the log says
+        // 11000 steps in 22 s, 500 steps/s.
+        log(&rows[..3]);
+        assert_eq!(logged_progress(&run), Some((11000, Some(50.0))));
+        // A resumed process: one row, its figure; then its last interval.
+        rows.push((21000, 40, 25));
         log(&rows);
-        assert_eq!(logged_progress(&run), Some((22000, Some(60.0))));
+        assert_eq!(logged_progress(&run), Some((21000, Some(40.0))));
+        rows.push((22000, 36, 50));
+        log(&rows);
+        assert_eq!(logged_progress(&run), Some((22000, Some(40.0))));
     }
 
     /// Each unfinished run's steps left at its cell's speed: its finished runs' (a: 3000 steps
-    /// in 30 s, 100 steps/s), else its running runs' recent one (b: 100 steps/s, its log's
-    /// figure within its first minute), else the finished runs' of its algorithm's other cells
-    /// (d, sac-moe as a), else the preset's (c: 50 steps/s).
+    /// in 30 s, 100 steps/s), else its running runs' recent one (b: 100 steps/s, its last
+    /// log interval within its first minute), else the finished runs' of its algorithm's other
+    /// cells (d, sac-moe as a), else the preset's (c: 50 steps/s).
     #[test]
     fn the_training_left_goes_by_each_cells_measured_speed() {
         let d = tempfile::tempdir().unwrap();
