@@ -332,7 +332,7 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
         mutual_information_bits: mutual_information_bits(&table),
         steps: visits.len(),
     };
-    activation_png(&out.join("expert_activation.png"), &bars, experts, set.name())?;
+    activation_png(&out.join("expert_activation.png"), &bars, experts, set.name(), signals.axes[0])?;
 
     // (c) traces.
     let mut tr = format!("episode,step,friction,{},{},dominant_expert\n", signals.columns[0], signals.columns[1]);
@@ -405,7 +405,14 @@ fn expert_color(e: usize) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
-fn activation_png(out: &std::path::Path, bars: &[(f64, Vec<f64>)], experts: usize, set: &str) -> Result<()> {
+/// The expert fractions per friction value; `friction` names the axis (where it is measured).
+fn activation_png(
+    out: &std::path::Path,
+    bars: &[(f64, Vec<f64>)],
+    experts: usize,
+    set: &str,
+    friction: &str,
+) -> Result<()> {
     init_fonts();
     let root = BitMapBackend::new(out, (900, 520)).into_drawing_area();
     let err = draw_error(out);
@@ -424,7 +431,7 @@ fn activation_png(out: &std::path::Path, bars: &[(f64, Vec<f64>)], experts: usiz
         .disable_x_mesh()
         .x_labels(bars.len().max(1))
         .x_label_formatter(&|x| crate::render::index_label(&labels, *x))
-        .x_desc("friction under the car")
+        .x_desc(friction)
         .y_desc("fraction of token activations")
         .label_style(("sans-serif", 14))
         .draw()
