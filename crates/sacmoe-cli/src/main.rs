@@ -75,7 +75,8 @@ enum Command {
     /// (and, with --peers, highway-env's racetrack-v0 or Gymnasium's Walker2d-v5 in the same run).
     BenchEnv(race::BenchEnvArgs),
     /// Train and evaluate every cell of one of the paper's tables (configs/tables/) and write
-    /// it as Markdown and CSV, or run one of its examples (--example switching: Figure 3),
+    /// it as Markdown and CSV (and every run's numbers, tableN-seeds.csv), or run one of its
+    /// examples (--example switching: Figure 3),
     /// here or as a Slurm job array (--slurm, then --status); rerun the same command to
     /// continue after an interruption.
     Reproduce(reproduce::ReproduceArgs),

@@ -88,13 +88,21 @@ pub fn cmd_plot(a: PlotArgs) -> Result<()> {
     let curves: Vec<Curve> = a.runs.iter().map(|r| read_curve(r, file, &metric)).collect::<Result<_>>()?;
     draw(&a.out, &curves, &metric)?;
     let csv_path = a.out.with_extension("csv");
-    let mut csv = String::from("curve,seeds,step,mean,ci95,n\n");
+    let mut records = Vec::new();
     for c in &curves {
         for (x, m) in &c.points {
             let ci = if m.ci95.is_nan() { String::new() } else { m.ci95.to_string() };
-            csv.push_str(&format!("{},{},{x},{},{ci},{}\n", c.label, c.seeds, m.mean, m.n));
+            records.push(vec![
+                c.label.clone(),
+                c.seeds.to_string(),
+                x.to_string(),
+                m.mean.to_string(),
+                ci,
+                m.n.to_string(),
+            ]);
         }
     }
+    let csv = sacmoe_core::logs::csv_text(&["curve", "seeds", "step", "mean", "ci95", "n"], &records);
     sacmoe_core::logs::write_atomic(&csv_path, csv.as_bytes())?;
     println!("wrote {} and {}", a.out.display(), csv_path.display());
     Ok(())

@@ -1,7 +1,8 @@
 //! `sacmoe reproduce --table N --preset P --seeds S --out DIR [--jobs J]`: trains every cell
 //! of a results table (the matrix lives in `configs/tables/tableN.toml`), evaluates each run
 //! on the table's context sets, and writes `tableN.md` (the paper's layout, mean over seeds ±
-//! 95% CI, the best per column in bold) and `tableN.csv`. Finished trainings and evaluations
+//! 95% CI, the best per column in bold), `tableN.csv` and `tableN-seeds.csv` (every run's
+//! numbers, one row per seed and set). Finished trainings and evaluations
 //! are kept (`DIR/runs/<cell>/seed_<s>/`, `DIR/evals/...`), so a killed run continues where it
 //! stopped; cells with the same name are shared between tables written to the same `DIR`.
 //! With `--slurm` the unfinished runs go to Slurm instead (`runner::slurm`), each task training
@@ -17,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use sacmoe_agent::eval::{eval_run, EvalSummary};
 use sacmoe_agent::train;
 use sacmoe_core::config::{Config, RawConfig};
-use sacmoe_core::logs::write_atomic;
+use sacmoe_core::logs::{csv_text, write_atomic};
 use sacmoe_core::stats::MeanCi;
 
 use crate::runner::{
@@ -406,15 +407,16 @@ impl Table {
     }
 
     /// Phase 3: the table from the cached evaluations (every one must be there) and the
-    /// trainings' wall times, as `OUT/<table>.md` and `.csv`. With `partial`, the table so far
-    /// instead (`OUT/<table>-partial.md` and `.csv`): each cell over the seeds that are trained
-    /// and evaluated, cells with none left out.
+    /// trainings' wall times, as `OUT/<table>.md`, `.csv` and `-seeds.csv` (per run). With
+    /// `partial`, the table so far instead (`OUT/<table>-partial.md`, ...): each cell over the
+    /// seeds that are trained and evaluated, cells with none left out.
     fn write_results(&self, a: &ReproduceArgs, partial: bool) -> Result<()> {
-        let mut rows = Vec::new();
+        let (mut rows, mut runs) = (Vec::new(), Vec::new());
         for cell in 0..self.spec.cell.len() {
             // Per seed that counts: the values of each set (its metrics, then its mean return).
             let mut per_seed: Vec<Vec<Vec<f64>>> = Vec::new();
             let mut walls = Vec::new();
+            let mut seeds = Vec::new();
             for seed in 0..self.cell_seeds(cell) {
                 let dir = self.run_dir(cell, seed);
                 let wall = wall_s(&dir, self.preset.steps)?;
@@ -439,6 +441,7 @@ impl Table {
                 if sets.len() == self.spec.eval_sets.len() {
                     per_seed.push(sets);
                     walls.extend(wall);
+                    seeds.push((seed, wall));
                 }
             }
             if per_seed.is_empty() && partial {
@@ -448,10 +451,14 @@ impl Table {
                 .map(|set| Cell::of(&per_seed.iter().map(|s| s[set].clone()).collect::<Vec<_>>()))
                 .collect();
             let wall = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
+            for ((seed, wall), sets) in seeds.into_iter().zip(&per_seed) {
+                runs.push(SeedRow { cell, seed, sets: sets.clone(), wall });
+            }
             rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64 });
         }
         let stem = if partial { format!("{}-partial", self.stem) } else { self.stem.clone() };
         let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
+        let seeds_path = a.out.join(format!("{stem}-seeds.csv"));
         if rows.is_empty() {
             eprintln!("no cell has a trained and evaluated run yet: {} not written", md_path.display());
             return Ok(());
@@ -460,8 +467,9 @@ impl Table {
         let csv = csv_table(&self.spec, &rows);
         write_atomic(&md_path, md.as_bytes())?;
         write_atomic(&csv_path, csv.as_bytes())?;
+        write_atomic(&seeds_path, seeds_csv(&self.spec, &runs).as_bytes())?;
         println!("{md}");
-        eprintln!("wrote {} and {}", md_path.display(), csv_path.display());
+        eprintln!("wrote {}, {} and {}", md_path.display(), csv_path.display(), seeds_path.display());
         Ok(())
     }
 }
@@ -473,6 +481,15 @@ struct Row {
     sets: Vec<Cell>,
     wall: f64,
     seeds: u64,
+}
+
+/// One run of a table: its cell and seed, per evaluation set its metrics (then its mean
+/// return), and its training wall time (None where its finished marker is missing).
+struct SeedRow {
+    cell: usize,
+    seed: u64,
+    sets: Vec<Vec<f64>>,
+    wall: Option<f64>,
 }
 
 /// One table entry: each of the table's metrics (and the return) over seeds.
@@ -659,7 +676,7 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
     // Beside a cell's name, its seed count where the table is partial or the cell runs fewer
     // seeds than the table.
     let seeds = |r: &Row, open: &str, close: &str| match (partial, spec.cell[r.cell].seeds(a.seeds)) {
-        (true, of) => format!("{open}{} of {of} seeds{close}", r.seeds),
+        (true, of) => format!("{open}{} of {of} seed{}{close}", r.seeds, if of == 1 { "" } else { "s" }),
         (false, of) if of < a.seeds => format!("{open}{of} seed{}{close}", if of == 1 { "" } else { "s" }),
         (false, _) => String::new(),
     };
@@ -708,22 +725,54 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
     s
 }
 
-fn csv_table(spec: &TableSpec, rows: &[Row]) -> String {
-    let mut s = String::from("cell,model,curriculum,eval_set,seeds,");
-    for m in &spec.metrics {
-        s.push_str(&format!("{0},{0}_ci95,", m.column));
+/// `tableN-seeds.csv`: the numbers the table's means are taken over, one row per run and
+/// evaluation set. The cells' runs share their seed's streams (warm-up, resets, training
+/// contexts), so two cells compare seed by seed (`benches/paired.py`).
+fn seeds_csv(spec: &TableSpec, runs: &[SeedRow]) -> String {
+    let mut head: Vec<String> = ["cell", "model", "curriculum", "seed", "eval_set"].map(String::from).into();
+    head.extend(spec.metrics.iter().map(|m| m.column.clone()));
+    head.extend(["return", "train_wall_s"].map(String::from));
+    let mut records = Vec::new();
+    for r in runs {
+        let cell = &spec.cell[r.cell];
+        for (values, set) in r.sets.iter().zip(&spec.eval_sets) {
+            let mut rec = vec![cell.name.clone(), cell.label.clone(), cell.curriculum.clone(), r.seed.to_string()];
+            rec.push(set.clone());
+            rec.extend(values.iter().map(|v| num(*v)));
+            rec.push(r.wall.map_or(String::new(), num));
+            records.push(rec);
+        }
     }
-    s.push_str("return,return_ci95,train_wall_s\n");
-    let num = |v: f64| if v.is_nan() { String::new() } else { format!("{v}") };
+    csv_text(&head, &records)
+}
+
+fn csv_table(spec: &TableSpec, rows: &[Row]) -> String {
+    let mut head: Vec<String> = ["cell", "model", "curriculum", "eval_set", "seeds"].map(String::from).into();
+    for m in &spec.metrics {
+        head.extend([m.column.clone(), format!("{}_ci95", m.column)]);
+    }
+    head.extend(["return", "return_ci95", "train_wall_s"].map(String::from));
+    let mut records = Vec::new();
     for r in rows {
         let cell = &spec.cell[r.cell];
         for (c, set) in r.sets.iter().zip(&spec.eval_sets) {
-            s.push_str(&format!("{},{},{},{},{},", cell.name, cell.label, cell.curriculum, set, r.seeds));
-            for v in &c.values {
-                s.push_str(&format!("{},{},", num(v.mean), num(v.ci95)));
+            let mut rec = vec![cell.name.clone(), cell.label.clone(), cell.curriculum.clone(), set.clone()];
+            rec.push(r.seeds.to_string());
+            for v in c.values.iter().chain([&c.ret]) {
+                rec.extend([num(v.mean), num(v.ci95)]);
             }
-            s.push_str(&format!("{},{},{}\n", num(c.ret.mean), num(c.ret.ci95), num(r.wall)));
+            rec.push(num(r.wall));
+            records.push(rec);
         }
     }
-    s
+    csv_text(&head, &records)
+}
+
+/// A number for a CSV cell: empty for NaN (no value).
+fn num(v: f64) -> String {
+    if v.is_nan() {
+        String::new()
+    } else {
+        v.to_string()
+    }
 }

@@ -242,8 +242,8 @@ fn sac_sw_trains_its_members_and_evaluates_on_a_context_set() {
 
 /// The numbers of a reproduced table's CSV: every (cell, set) row, its laps and crash rate.
 fn table_rows(csv: &Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(csv).unwrap();
-    text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+    let mut reader = csv::Reader::from_path(csv).unwrap();
+    reader.records().map(|r| r.unwrap().iter().map(String::from).collect()).collect()
 }
 
 #[test]
@@ -272,6 +272,24 @@ fn reproduce_smoke_tables_are_complete_and_resumable() {
             let v: f64 = r[k].parse().unwrap_or_else(|_| panic!("column {k} not a number: {r:?}"));
             assert!(v.is_finite());
         }
+    }
+    // Every run's numbers: the table's means are their means over the seeds.
+    let runs = table_rows(&out.join("table1-seeds.csv"));
+    assert_eq!(runs.len(), 11 * 2 * 5, "11 cells x 2 seeds x 5 evaluation sets");
+    for r in &rows {
+        let of: Vec<&Vec<String>> = runs.iter().filter(|s| s[0] == r[0] && s[4] == r[3]).collect();
+        assert_eq!(of.iter().map(|s| s[3].as_str()).collect::<Vec<_>>(), ["0", "1"], "{r:?}");
+        for (k, seed_k) in [(5, 5), (7, 6), (9, 7), (11, 8)] {
+            // Empty where no seed has a value (a lap time without laps); means over those that do.
+            let values: Vec<f64> = of.iter().filter_map(|s| s[seed_k].parse().ok()).collect();
+            let Ok(table) = r[k].parse::<f64>() else {
+                assert!(values.is_empty(), "column {k}: {values:?} against {r:?}");
+                continue;
+            };
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            assert!((mean - table).abs() <= 1e-9 * table.abs().max(1.0), "column {k}: {mean} against {r:?}");
+        }
+        assert_eq!(of[0][1..3], r[1..3], "model and curriculum");
     }
     let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
     for needle in ["SAC-Sw", "SAC-SM", "SAC-UPTrue", "SAC-MoE", "{L, M, H}", "{H}", "train wall time"] {
@@ -399,7 +417,7 @@ fn a_cell_may_run_fewer_seeds_than_the_table() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("4 runs: 3 done, 1 not started"), "{}", stdout(&o));
     let md = std::fs::read_to_string(out.join("t-partial.md")).unwrap();
-    assert!(md.contains("3 of 4 runs trained") && md.contains("| SAC (1 of 1 seeds) | A |"), "{md}");
+    assert!(md.contains("3 of 4 runs trained") && md.contains("| SAC (1 of 1 seed) | A |"), "{md}");
     assert!(md.contains("| SAC (2 of 3 seeds) | C |"), "{md}");
     assert_clean_error(&sacmoe(&[&args("2")[..], &["--task", "a/1"]].concat()), &["cell a runs only seeds 0..1"]);
     std::fs::write(&path, table("0")).unwrap();
@@ -450,6 +468,8 @@ fn status_reports_local_runs_and_writes_the_table_so_far() {
         assert_eq!(p[..4], full[..4]);
         assert_eq!(p[5..], full[5..], "the partial table's numbers are those of the evaluated seed");
     }
+    let runs = table_rows(&out.join("t-partial-seeds.csv"));
+    assert_eq!(runs.iter().map(|r| (r[0].as_str(), r[3].as_str())).collect::<Vec<_>>(), [("a", "0"), ("c", "0")]);
     let md = std::fs::read_to_string(out.join("t-partial.md")).unwrap();
     assert!(md.contains("2 of 4 runs trained and evaluated") && md.contains("| SAC (1 of 2 seeds) | A |"), "{md}");
     let lock =
@@ -692,7 +712,14 @@ fn reproduce_table_3_smoke_on_walker2d_is_complete_and_resumable() {
     );
     let rows = table_rows(&out.join("table3.csv"));
     assert_eq!(rows.len(), 4 * 8, "4 cells x 8 evaluation sets");
+    // A mixed set's name holds a comma: quoted, so every row keeps its columns.
+    assert_eq!(rows[4][3], "walker-eval:1.0,0.5", "{:?}", rows[4]);
+    let runs = table_rows(&out.join("table3-seeds.csv"));
+    assert_eq!(runs.len(), 4 * 2 * 8, "4 cells x 2 seeds x 8 evaluation sets");
+    assert!(rows.iter().all(|r| r.len() == 12) && runs.iter().all(|r| r.len() == 9), "{rows:?}\n{runs:?}");
+    assert!(runs.iter().any(|r| r[4] == "walker-eval:0.05,0.5"), "{runs:?}");
     for r in &rows {
+        assert_eq!(r[4], "2", "seeds: {r:?}");
         for k in [5, 7, 9] {
             let v: f64 = r[k].parse().unwrap_or_else(|_| panic!("column {k} not a number: {r:?}"));
             assert!(v.is_finite(), "{r:?}");

@@ -150,6 +150,18 @@ pub fn format_number(v: f64) -> String {
     }
 }
 
+/// `head` and `records` as CSV text, fields quoted where they need it (a name with a comma:
+/// a mixed Walker2d set, `walker-eval:1.0,0.5`).
+pub fn csv_text<S: AsRef<str>>(head: &[S], records: &[Vec<String>]) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let head: Vec<&str> = head.iter().map(AsRef::as_ref).collect();
+    w.write_record(&head).expect("writing CSV to memory cannot fail");
+    for rec in records {
+        w.write_record(rec).expect("writing CSV to memory cannot fail");
+    }
+    String::from_utf8(w.into_inner().expect("flushing CSV to memory cannot fail")).expect("the fields are UTF-8")
+}
+
 /// Column names and rows of optional numbers.
 pub type CsvTable = (Vec<String>, Vec<Vec<Option<f64>>>);
 
