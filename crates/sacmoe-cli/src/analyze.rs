@@ -235,17 +235,20 @@ fn run_names(runs: &[PathBuf]) -> Vec<String> {
 /// One row per run, then, given `over` (JS and MI over the runs), their mean and 95% CI's
 /// half width.
 fn specialisation_csv(rows: &[(String, Specialisation)], over: Option<(MeanCi, MeanCi)>) -> String {
-    let mut csv = String::from("run,lowest_friction,highest_friction,js_low_high_bits,mutual_information_bits,steps\n");
-    for (run, s) in rows {
-        csv.push_str(&format!(
-            "{run},{},{},{},{},{}\n",
-            s.lowest, s.highest, s.js_low_high_bits, s.mutual_information_bits, s.steps
-        ));
-    }
+    let head = ["run", "lowest_friction", "highest_friction", "js_low_high_bits", "mutual_information_bits", "steps"];
+    let mut records: Vec<Vec<String>> = rows
+        .iter()
+        .map(|(run, s)| {
+            let v = [s.lowest, s.highest, s.js_low_high_bits, s.mutual_information_bits];
+            [run.clone()].into_iter().chain(v.map(|x| x.to_string())).chain([s.steps.to_string()]).collect()
+        })
+        .collect();
     if let Some((js, mi)) = over {
-        csv.push_str(&format!("mean,,,{},{},\nci95,,,{},{},\n", js.mean, mi.mean, js.ci95, mi.ci95));
+        for (name, a, b) in [("mean", js.mean, mi.mean), ("ci95", js.ci95, mi.ci95)] {
+            records.push(vec![name.into(), String::new(), String::new(), a.to_string(), b.to_string(), String::new()]);
+        }
     }
-    csv
+    sacmoe_core::logs::csv_text(&head, &records)
 }
 
 /// The router analysis of one run, its figures and CSV files into `out`.

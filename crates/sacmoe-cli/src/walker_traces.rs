@@ -74,12 +74,17 @@ pub fn render_walker(a: &RenderArgs) -> Result<()> {
         let end = if t.fell { format!("fell after {} steps", t.steps.len()) } else { "did not fall".into() };
         println!("{}: {:.1} m, {end}", t.label, t.distance);
     }
-    let mut csv = String::from("policy,step,friction,torso_angle_rad,forward_velocity_mps\n");
-    for t in &traced {
-        for (k, [mu, angle, v]) in t.steps.iter().enumerate() {
-            csv.push_str(&format!("{},{k},{mu},{angle},{v}\n", t.label));
-        }
-    }
+    let records: Vec<Vec<String>> = traced
+        .iter()
+        .flat_map(|t| {
+            let row = |(k, [mu, angle, v]): (usize, &[f64; 3])| {
+                vec![t.label.clone(), k.to_string(), mu.to_string(), angle.to_string(), v.to_string()]
+            };
+            t.steps.iter().enumerate().map(row)
+        })
+        .collect();
+    let head = ["policy", "step", "friction", "torso_angle_rad", "forward_velocity_mps"];
+    let csv = sacmoe_core::logs::csv_text(&head, &records);
     let csv_path = a.out.with_extension("csv");
     sacmoe_core::logs::write_atomic(&csv_path, csv.as_bytes())?;
     traces_png(&a.out, &traced, &format!("walker2d · {set_name} · episode {}", a.episode))?;
