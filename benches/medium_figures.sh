@@ -4,7 +4,8 @@
 #   curves-track1.png / curves-walker2d.png   learning curves of the P2 cells (plot: mean and
 #                                             95% CI over seeds)
 #   fig1-track1-LMH.png                       Figure 1: SAC-Sw against SAC-MoE (C), same episode
-#   fig6-track1/, fig6-walker2d/              Figure 6: analyze on every SAC-MoE seed
+#   curves-walker2d-p1.png                    P1 on Walker2d: SAC and SAC-MoE with C and A
+#   fig6-track1/, fig6-walker2d/(-C/)         Figure 6: analyze on every SAC-MoE seed
 #                                             (specialisation.csv: JS divergence, mutual
 #                                             information, mean ± 95% CI)
 #   fig5-walker2d-*.png                       Figure 5: torso-angle traces of SAC-UPTrue,
@@ -60,6 +61,16 @@ if finished "$OUT_T3" "${walkers[@]}"; then
     "$SACMOE" analyze "${args[@]}" --contexts walker-eval:0.1,1.0 --episodes 10 --out "$DEST/fig6-walker2d"
 else
     skip "the Walker2d curves and Figure 6" "${walkers[*]}"
+fi
+# P1 on Walker2d: curriculum C against A for SAC and SAC-MoE, and Figure 6 of SAC-MoE (C).
+if finished "$OUT_T3" sac-A sac-C sac-moe-A sac-moe-C; then
+    "$SACMOE" plot "$OUT_T3/runs/sac-A" "$OUT_T3/runs/sac-C" "$OUT_T3/runs/sac-moe-A" "$OUT_T3/runs/sac-moe-C" \
+        --out "$DEST/curves-walker2d-p1.png"
+    args=()
+    for s in $(seeds "$OUT_T3" sac-moe-C); do args+=(--run "$s"); done
+    "$SACMOE" analyze "${args[@]}" --contexts walker-eval:0.1,1.0 --episodes 10 --out "$DEST/fig6-walker2d-C"
+else
+    skip "the Walker2d P1 curves and Figure 6 of SAC-MoE (C)" "sac-A sac-C sac-moe-A sac-moe-C"
 fi
 if finished "$OUT_T3" sac-uptrue-A sac-moe-A sac-dry; then
     for set in 1.0 0.1 0.1,1.0; do
