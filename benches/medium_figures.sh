@@ -31,15 +31,19 @@ finished() {
     done
 }
 seeds() { ls -d "$1/runs/$2"/seed_* | sort; }
+# Figure 6 over every seed of cell $2 (under $1): analyze --run each, on contexts $3, $4 episodes, into $5.
+analyze_seeds() {
+    local args=() s
+    for s in $(seeds "$1" "$2"); do args+=(--run "$s"); done
+    "$SACMOE" analyze "${args[@]}" --contexts "$3" --episodes "$4" --out "$5"
+}
 skip() { echo "medium_figures: skipped $1 (runs not finished: $2)" >&2; }
 
 # Track 1 (Tables 1 and 2).
 trio=(sac-C sac-uptrue-C sac-moe-C)
 if finished "$OUT" "${trio[@]}"; then
     "$SACMOE" plot "${trio[@]/#/$OUT/runs/}" --out "$DEST/curves-track1.png"
-    args=()
-    for s in $(seeds "$OUT" sac-moe-C); do args+=(--run "$s"); done
-    "$SACMOE" analyze "${args[@]}" --contexts track1-eval:LMH --episodes 20 --out "$DEST/fig6-track1"
+    analyze_seeds "$OUT" sac-moe-C track1-eval:LMH 20 "$DEST/fig6-track1"
 else
     skip "the Track 1 curves and Figure 6" "${trio[*]}"
 fi
@@ -56,9 +60,7 @@ fi
 walkers=(sac-A sac-uptrue-A sac-moe-A)
 if finished "$OUT_T3" "${walkers[@]}"; then
     "$SACMOE" plot "${walkers[@]/#/$OUT_T3/runs/}" --out "$DEST/curves-walker2d.png"
-    args=()
-    for s in $(seeds "$OUT_T3" sac-moe-A); do args+=(--run "$s"); done
-    "$SACMOE" analyze "${args[@]}" --contexts walker-eval:0.1,1.0 --episodes 10 --out "$DEST/fig6-walker2d"
+    analyze_seeds "$OUT_T3" sac-moe-A walker-eval:0.1,1.0 10 "$DEST/fig6-walker2d"
 else
     skip "the Walker2d curves and Figure 6" "${walkers[*]}"
 fi
@@ -66,9 +68,7 @@ fi
 if finished "$OUT_T3" sac-A sac-C sac-moe-A sac-moe-C; then
     "$SACMOE" plot "$OUT_T3/runs/sac-A" "$OUT_T3/runs/sac-C" "$OUT_T3/runs/sac-moe-A" "$OUT_T3/runs/sac-moe-C" \
         --out "$DEST/curves-walker2d-p1.png"
-    args=()
-    for s in $(seeds "$OUT_T3" sac-moe-C); do args+=(--run "$s"); done
-    "$SACMOE" analyze "${args[@]}" --contexts walker-eval:0.1,1.0 --episodes 10 --out "$DEST/fig6-walker2d-C"
+    analyze_seeds "$OUT_T3" sac-moe-C walker-eval:0.1,1.0 10 "$DEST/fig6-walker2d-C"
 else
     skip "the Walker2d P1 curves and Figure 6 of SAC-MoE (C)" "sac-A sac-C sac-moe-A sac-moe-C"
 fi

@@ -91,13 +91,12 @@ pub fn cmd_plot(a: PlotArgs) -> Result<()> {
     let mut records = Vec::new();
     for c in &curves {
         for (x, m) in &c.points {
-            let ci = if m.ci95.is_nan() { String::new() } else { m.ci95.to_string() };
             records.push(vec![
                 c.label.clone(),
                 c.seeds.to_string(),
                 x.to_string(),
                 m.mean.to_string(),
-                ci,
+                sacmoe_core::logs::csv_number(m.ci95),
                 m.n.to_string(),
             ]);
         }

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use sacmoe_agent::eval::{eval_run, EvalSummary};
 use sacmoe_agent::train;
 use sacmoe_core::config::{Config, RawConfig};
-use sacmoe_core::logs::{csv_text, write_atomic};
+use sacmoe_core::logs::{csv_number as num, csv_text, write_atomic};
 use sacmoe_core::stats::MeanCi;
 
 use crate::runner::{
@@ -413,10 +413,8 @@ impl Table {
     fn write_results(&self, a: &ReproduceArgs, partial: bool) -> Result<()> {
         let (mut rows, mut runs) = (Vec::new(), Vec::new());
         for cell in 0..self.spec.cell.len() {
-            // Per seed that counts: the values of each set (its metrics, then its mean return).
-            let mut per_seed: Vec<Vec<Vec<f64>>> = Vec::new();
-            let mut walls = Vec::new();
-            let mut seeds = Vec::new();
+            // The cell's runs that count, each with the values of each set.
+            let first = runs.len();
             for seed in 0..self.cell_seeds(cell) {
                 let dir = self.run_dir(cell, seed);
                 let wall = wall_s(&dir, self.preset.steps)?;
@@ -439,22 +437,19 @@ impl Table {
                     }
                 }
                 if sets.len() == self.spec.eval_sets.len() {
-                    per_seed.push(sets);
-                    walls.extend(wall);
-                    seeds.push((seed, wall));
+                    runs.push(SeedRow { cell, seed, sets, wall });
                 }
             }
-            if per_seed.is_empty() && partial {
+            let of_cell: &[SeedRow] = &runs[first..];
+            if of_cell.is_empty() && partial {
                 continue;
             }
             let sets = (0..self.spec.eval_sets.len())
-                .map(|set| Cell::of(&per_seed.iter().map(|s| s[set].clone()).collect::<Vec<_>>()))
+                .map(|set| Cell::of(&of_cell.iter().map(|r| r.sets[set].clone()).collect::<Vec<_>>()))
                 .collect();
+            let walls: Vec<f64> = of_cell.iter().filter_map(|r| r.wall).collect();
             let wall = walls.iter().sum::<f64>() / walls.len().max(1) as f64;
-            for ((seed, wall), sets) in seeds.into_iter().zip(&per_seed) {
-                runs.push(SeedRow { cell, seed, sets: sets.clone(), wall });
-            }
-            rows.push(Row { cell, sets, wall, seeds: per_seed.len() as u64 });
+            rows.push(Row { cell, sets, wall, seeds: of_cell.len() as u64 });
         }
         let stem = if partial { format!("{}-partial", self.stem) } else { self.stem.clone() };
         let (md_path, csv_path) = (a.out.join(format!("{stem}.md")), a.out.join(format!("{stem}.csv")));
@@ -675,10 +670,16 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
     }
     // Beside a cell's name, its seed count where the table is partial or the cell runs fewer
     // seeds than the table.
-    let seeds = |r: &Row, open: &str, close: &str| match (partial, spec.cell[r.cell].seeds(a.seeds)) {
-        (true, of) => format!("{open}{} of {of} seed{}{close}", r.seeds, if of == 1 { "" } else { "s" }),
-        (false, of) if of < a.seeds => format!("{open}{of} seed{}{close}", if of == 1 { "" } else { "s" }),
-        (false, _) => String::new(),
+    let seeds = |r: &Row, open: &str, close: &str| {
+        let of = spec.cell[r.cell].seeds(a.seeds);
+        let plural = if of == 1 { "" } else { "s" };
+        if partial {
+            format!("{open}{} of {of} seed{plural}{close}", r.seeds)
+        } else if of < a.seeds {
+            format!("{open}{of} seed{plural}{close}")
+        } else {
+            String::new()
+        }
     };
     let best: Vec<Vec<f64>> = (0..spec.eval_sets.len()).map(|set| best(spec, rows, set)).collect();
     match spec.layout {
@@ -766,13 +767,4 @@ fn csv_table(spec: &TableSpec, rows: &[Row]) -> String {
         }
     }
     csv_text(&head, &records)
-}
-
-/// A number for a CSV cell: empty for NaN (no value).
-fn num(v: f64) -> String {
-    if v.is_nan() {
-        String::new()
-    } else {
-        v.to_string()
-    }
 }

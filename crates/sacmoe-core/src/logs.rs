@@ -150,6 +150,15 @@ pub fn format_number(v: f64) -> String {
     }
 }
 
+/// A number for a CSV field: empty for NaN (no value).
+pub fn csv_number(v: f64) -> String {
+    if v.is_nan() {
+        String::new()
+    } else {
+        v.to_string()
+    }
+}
+
 /// `head` and `records` as CSV text, fields quoted where they need it (a name with a comma:
 /// a mixed Walker2d set, `walker-eval:1.0,0.5`).
 pub fn csv_text<S: AsRef<str>>(head: &[S], records: &[Vec<String>]) -> String {
