@@ -7,30 +7,18 @@ algorithm, precision and evaluation set, every metric's mean over seeds with its
 """
 import collections
 import csv
-import json
 import math
 import os
-import sys
 
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
-out = sys.argv[1]
+from benchlib import mean_ci, out_folder, read_jsonl
+
+out = out_folder(__doc__)
 latest = {}
-with open(os.path.join(out, "parity.jsonl")) as f:
-    for line in f:
-        r = json.loads(line)
-        latest[(r["env"], r["algo"], r["precision"], r["set"], r["seed"])] = r
+for r in read_jsonl(os.path.join(out, "parity.jsonl"), "benches/bf16_parity.sh"):
+    latest[(r["env"], r["algo"], r["precision"], r["set"], r["seed"])] = r
 groups = collections.defaultdict(list)
 for (env, algo, precision, s, _), r in sorted(latest.items()):
     groups[(env, algo, s, precision)].append(r)
-
-
-def mean_ci(xs):
-    m = sum(xs) / len(xs)
-    if len(xs) < 2:
-        return m, float("nan")
-    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
-    return m, T975.get(len(xs) - 1, 1.96) * sd / math.sqrt(len(xs))
-
 
 keys = {"walker": ["distance", "forward_velocity", "return"], "racetrack": ["laps", "crash_rate", "return"]}
 rows = []

@@ -13,14 +13,9 @@ import csv
 import json
 import pathlib
 import struct
-import sys
+from benchlib import fail
 
 MAGIC = b"SACMOECK"
-
-
-def fail(message):
-    print(f"curriculum_share.py: {message}", file=sys.stderr)
-    sys.exit(2)
 
 
 def checkpoint_header(path):

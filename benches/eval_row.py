@@ -8,6 +8,8 @@ the given KEY=VALUE labels (integers as numbers), each metric's mean under its o
 import json
 import sys
 
+from benchlib import fail
+
 
 def label(value):
     try:
@@ -17,11 +19,17 @@ def label(value):
 
 
 def main():
+    bad = [a for a in sys.argv[1:] if "=" not in a]
+    if bad:
+        fail(f"labels are KEY=VALUE, not {bad[0]!r}")
     row = {k: label(v) for k, v in (a.split("=", 1) for a in sys.argv[1:])}
-    v = json.load(sys.stdin)
-    row.update({("crash_rate" if k == "crashed" else k): m["mean"] for k, m in v["metrics"].items()})
-    row["return"] = v["mean_return"]
-    print(json.dumps(row))
+    try:
+        v = json.load(sys.stdin)
+        means = {("crash_rate" if k == "crashed" else k): m["mean"] for k, m in v["metrics"].items()}
+        mean_return = v["mean_return"]
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
+        fail("stdin is not the JSON of `sacmoe eval --json` (did the eval fail?)")
+    print(json.dumps({**row, **means, "return": mean_return}))
 
 
 if __name__ == "__main__":

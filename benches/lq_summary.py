@@ -13,16 +13,14 @@ import glob
 import json
 import math
 import os
-import sys
 
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
-out = sys.argv[1]
+import benchlib
+
+out = benchlib.out_folder(__doc__)
 rows = collections.defaultdict(list)  # (tag, set) -> [per-seed dict]
 latest = {}  # (tag, set, seed) -> the last evaluation (lq_runs.sh re-evaluates finished runs)
-with open(os.path.join(out, "results.jsonl")) as f:
-    for line in f:
-        r = json.loads(line)
-        latest[(r["tag"], r["set"], r["seed"])] = r
+for r in benchlib.read_jsonl(os.path.join(out, "results.jsonl"), "benches/lq_runs.sh"):
+    latest[(r["tag"], r["set"], r["seed"])] = r
 for (tag, s, _), r in latest.items():
     rows[(tag, s)].append(r)
 for path in sorted(glob.glob(os.path.join(out, "sb3-*-seed_*.json"))):
@@ -34,14 +32,12 @@ for path in sorted(glob.glob(os.path.join(out, "sb3-*-seed_*.json"))):
 
 
 def mean_ci(xs):
+    """benchlib.mean_ci over the values present (None for a missing mean or interval)."""
     xs = [x for x in xs if x is not None and not (isinstance(x, float) and math.isnan(x))]
     if not xs:
         return None, None
-    m = sum(xs) / len(xs)
-    if len(xs) < 2:
-        return m, None
-    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
-    return m, T975.get(len(xs) - 1, 1.96) * sd / math.sqrt(len(xs))
+    m, ci = benchlib.mean_ci(xs)
+    return m, None if math.isnan(ci) else ci
 
 
 def fmt(m, ci, d):

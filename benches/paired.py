@@ -15,26 +15,8 @@ cell, metric or set.
 import argparse
 import csv
 import math
-import sys
 
-# Two-sided 97.5% quantiles of Student's t, 1..30 degrees of freedom (as crates/sacmoe-core/src/stats.rs).
-T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
-
-
-def mean_ci(values):
-    n = len(values)
-    mean = sum(values) / n
-    if n < 2:
-        return mean, math.nan
-    var = sum((v - mean) ** 2 for v in values) / (n - 1)
-    t = T975[n - 2] if n - 2 < len(T975) else 1.96
-    return mean, t * math.sqrt(var / n)
-
-
-def fail(message):
-    print(f"paired.py: {message}", file=sys.stderr)
-    sys.exit(2)
+from benchlib import fail, mean_ci
 
 
 def main():
