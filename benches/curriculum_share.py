@@ -13,6 +13,7 @@ import csv
 import json
 import pathlib
 import struct
+
 from benchlib import fail
 
 MAGIC = b"SACMOECK"

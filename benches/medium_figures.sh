@@ -65,12 +65,12 @@ else
     skip "the Walker2d curves and Figure 6" "${walkers[*]}"
 fi
 # P1 on Walker2d: curriculum C against A for SAC and SAC-MoE, and Figure 6 of SAC-MoE (C).
-if finished "$OUT_T3" sac-A sac-C sac-moe-A sac-moe-C; then
-    "$SACMOE" plot "$OUT_T3/runs/sac-A" "$OUT_T3/runs/sac-C" "$OUT_T3/runs/sac-moe-A" "$OUT_T3/runs/sac-moe-C" \
-        --out "$DEST/curves-walker2d-p1.png"
+p1=(sac-A sac-C sac-moe-A sac-moe-C)
+if finished "$OUT_T3" "${p1[@]}"; then
+    "$SACMOE" plot "${p1[@]/#/$OUT_T3/runs/}" --out "$DEST/curves-walker2d-p1.png"
     analyze_seeds "$OUT_T3" sac-moe-C walker-eval:0.1,1.0 10 "$DEST/fig6-walker2d-C"
 else
-    skip "the Walker2d P1 curves and Figure 6 of SAC-MoE (C)" "sac-A sac-C sac-moe-A sac-moe-C"
+    skip "the Walker2d P1 curves and Figure 6 of SAC-MoE (C)" "${p1[*]}"
 fi
 if finished "$OUT_T3" sac-uptrue-A sac-moe-A sac-dry; then
     for set in 1.0 0.1 0.1,1.0; do

@@ -2,18 +2,12 @@
 
 import json
 import math
-import pathlib
-import subprocess
 import sys
 
-BENCHES = pathlib.Path(__file__).resolve().parents[2] / "benches"
+from bench_scripts import BENCHES, run_bench
+
 sys.path.insert(0, str(BENCHES))
 import benchlib  # noqa: E402
-
-
-def script(name, *args, stdin=None):
-    return subprocess.run([sys.executable, str(BENCHES / name), *map(str, args)], input=stdin,
-                          capture_output=True, text=True)
 
 
 def test_mean_ci_by_hand():
@@ -30,24 +24,24 @@ def test_mean_ci_by_hand():
 
 def test_summaries_name_a_missing_folder_and_a_broken_line(tmp_path):
     for name, rows in [("lq_summary.py", "results.jsonl"), ("bf16_parity_summary.py", "parity.jsonl")]:
-        out = script(name, tmp_path / "nope")
+        out = run_bench(name, tmp_path / "nope")
         assert out.returncode == 2 and f"cannot read {tmp_path / 'nope' / rows}" in out.stderr, out.stderr
-        out = script(name)
+        out = run_bench(name)
         assert out.returncode == 2 and "pass one argument, the OUT folder" in out.stderr, out.stderr
         folder = tmp_path / name
         folder.mkdir()
         (folder / rows).write_text('{"tag": "a"}\n{"tag": \n')
-        out = script(name, folder)
+        out = run_bench(name, folder)
         assert out.returncode == 2 and f"{folder / rows} line 2 is not JSON" in out.stderr, out.stderr
         assert "Traceback" not in out.stderr
 
 
 def test_eval_row_labels_and_metrics():
     evaluation = json.dumps({"metrics": {"crashed": {"mean": 0.25}, "laps": {"mean": 0.5}}, "mean_return": 3.5})
-    out = script("eval_row.py", "tag=sac-A", "seed=2", stdin=evaluation)
+    out = run_bench("eval_row.py", "tag=sac-A", "seed=2", stdin=evaluation)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout) == {"tag": "sac-A", "seed": 2, "crash_rate": 0.25, "laps": 0.5, "return": 3.5}
-    out = script("eval_row.py", "seed", stdin=evaluation)
+    out = run_bench("eval_row.py", "seed", stdin=evaluation)
     assert out.returncode == 2 and "labels are KEY=VALUE, not 'seed'" in out.stderr, out.stderr
-    out = script("eval_row.py", "seed=0", stdin="sacmoe: no run folder\n")
+    out = run_bench("eval_row.py", "seed=0", stdin="sacmoe: no run folder\n")
     assert out.returncode == 2 and "stdin is not the JSON of `sacmoe eval --json`" in out.stderr, out.stderr

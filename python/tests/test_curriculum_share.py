@@ -1,12 +1,9 @@
 """benches/curriculum_share.py: the curriculum's shares from a run's checkpoint and progress.csv."""
 
 import json
-import pathlib
 import struct
-import subprocess
-import sys
 
-SCRIPT = pathlib.Path(__file__).resolve().parents[2] / "benches" / "curriculum_share.py"
+from bench_scripts import run_bench
 
 
 def make_run(folder, visits, contexts, header=None):
@@ -23,7 +20,7 @@ def make_run(folder, visits, contexts, header=None):
 
 
 def run(*args):
-    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True)
+    return run_bench("curriculum_share.py", *args)
 
 
 def test_shares_and_quarters_by_hand(tmp_path):

@@ -1,11 +1,8 @@
 """benches/paired.py: two cells of a reproduced table compared seed by seed."""
 
 import math
-import pathlib
-import subprocess
-import sys
 
-SCRIPT = pathlib.Path(__file__).resolve().parents[2] / "benches" / "paired.py"
+from bench_scripts import run_bench
 
 SEEDS_CSV = """cell,model,curriculum,seed,eval_set,distance,forward_velocity,return,train_wall_s
 a,SAC-MoE,A,0,walker-eval:1.0,9.0,1.0,100,10
@@ -25,7 +22,7 @@ b,SAC,A,1,"walker-eval:0.1,1.0",2.0,1.0,100,10
 def run(tmp_path, *args):
     csv = tmp_path / "table3-seeds.csv"
     csv.write_text(SEEDS_CSV)
-    return subprocess.run([sys.executable, str(SCRIPT), str(csv), *args], capture_output=True, text=True)
+    return run_bench("paired.py", csv, *args)
 
 
 def test_paired_differences_and_interval_by_hand(tmp_path):
