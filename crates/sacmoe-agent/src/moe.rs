@@ -321,6 +321,35 @@ impl MoeActor {
         var / (mean.square() + 1e-10)
     }
 
+    /// The router's parameters, `weight [E, d]` and `bias [E]` (for its gradient alone).
+    pub fn router_params(&self) -> [Tensor; 2] {
+        [self.params.get(self.router.0).shallow_clone(), self.params.get(self.router.1).shallow_clone()]
+    }
+
+    /// How different the experts are on the same tokens `h [N, d]`: every expert's output
+    /// `y_e(h_n)` computed (all of them, not the chosen ones), then
+    /// `sqrt(mean_{n,e} |y_e - ybar|^2 / mean_{n,e} |y_e|^2)` with `ybar` the experts' mean on
+    /// token n: 0 when the experts compute the same function, 1 when their outputs cancel.
+    pub fn expert_spread(&self, h: &Tensor) -> f64 {
+        tch::no_grad(|| {
+            let p = &self.params;
+            let (n, e, hid) = (h.size()[0], self.cfg.experts as i64, self.cfg.expert_hidden as i64);
+            let d = self.cfg.token_dim as i64;
+            let u = h.linear(p.get(self.expert_in.0), Some(p.get(self.expert_in.1))).relu().view([n, e, hid]);
+            // Expert x's second layer: columns x h .. (x + 1) h of weight [d, E h].
+            let w_out = p.get(self.expert_out.0).view([d, e, hid]).permute([1, 2, 0]); // [E, h, d]
+            let y = u.transpose(0, 1).bmm(&w_out) + p.get(self.expert_out.1).unsqueeze(1); // [E, N, d]
+            let mean = y.mean_dim(0, true, y.kind());
+            let spread = (&y - mean).square().mean(y.kind()).double_value(&[]);
+            let size = y.square().mean(y.kind()).double_value(&[]);
+            if size > 0.0 {
+                (spread / size).sqrt()
+            } else {
+                0.0
+            }
+        })
+    }
+
     /// Multiply-adds per sample of a forward pass (dense: every expert on every token).
     pub fn macs(&self, dense: bool) -> usize {
         let (t, d, e, h, k) =
@@ -342,4 +371,19 @@ pub fn routing_stats(mask: &Tensor, noisy: &Tensor) -> (Vec<f64>, f64) {
     let probs = noisy.detach().tr().softmax(0, noisy.kind()).tr();
     let entropy = -(&probs * (&probs + 1e-12).log()).sum_dim_intlist(-1, false, probs.kind()).mean(probs.kind());
     (fracs, entropy.double_value(&[]))
+}
+
+/// The clean-logit margin of each token's routing decision, `z_(k) - z_(k+1)` (its k-th and
+/// (k+1)-th largest clean logits) in units of the routing noise's std `1/E`, for logits
+/// `[N, E]`; empty when `k = E` (nothing to decide). A margin under 1 is a choice the noise
+/// flips often; a router that never leaves its initialisation keeps margins near 0.
+pub fn logit_margins(logits: &Tensor, k: usize) -> Vec<f64> {
+    let e = logits.size()[1] as usize;
+    if k >= e {
+        return Vec::new();
+    }
+    let (sorted, _) = logits.detach().to_kind(Kind::Double).sort(1, true);
+    let gap = sorted.narrow(1, k as i64 - 1, 1) - sorted.narrow(1, k as i64, 1);
+    let gap: Vec<f64> = Vec::try_from(gap.reshape([-1]).to_device(Device::Cpu)).unwrap_or_default();
+    gap.into_iter().map(|g| g * e as f64).collect()
 }

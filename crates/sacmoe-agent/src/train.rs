@@ -42,12 +42,24 @@ pub const PROGRESS_COLUMNS: &[&str] = &[
     "train/n_updates",
 ];
 /// The MoE actor's columns: the load loss, the fraction of token slots per expert, the mean
-/// entropy of the router's softmax.
+/// entropy of the router's softmax, and the router's health on the row's last minibatch
+/// ([`crate::update::RouterHealth`], in its field order).
 pub fn moe_columns(experts: usize) -> Vec<String> {
     let mut c = vec!["train/load_loss".to_string()];
     c.extend((0..experts).map(|e| format!("moe/expert_frac_{e}")));
     c.push("moe/gate_entropy".into());
+    c.extend(HEALTH_COLUMNS.iter().map(|s| s.to_string()));
     c
+}
+
+/// [`crate::update::RouterHealth`]'s columns in progress.csv.
+pub const HEALTH_COLUMNS: &[&str] =
+    &["moe/logit_margin", "moe/within_noise", "moe/router_grad_actor", "moe/router_grad_load", "moe/expert_spread"];
+
+/// The stream of the router-health measurement at step `step`: its own per step, so the
+/// measurement draws nothing from the run's streams and a resumed run logs the same values.
+fn health_stream(seed: u64, step: usize) -> Rng {
+    seed::stream(seed, &format!("router-health/{step}"))
 }
 
 /// All columns of progress.csv for a config: with a curriculum, `curriculum/context` (the
@@ -714,6 +726,12 @@ impl Trainer {
                     self.buffer.sample_into(sac_cfg.batch_size, &mut self.st.buffer, &mut self.batch)?;
                     let batch = DeviceBatch::new(&self.batch, &self.sac);
                     self.last = Some(self.sac.update(&batch, &mut self.st.update));
+                    if self.st.steps.is_multiple_of(tcfg.log_every) || self.st.steps == total {
+                        let mut rng = health_stream(self.st.seed, self.st.steps);
+                        if let Some(stats) = self.last.as_mut() {
+                            stats.health = self.sac.router_health(&batch, &mut rng);
+                        }
+                    }
                 }
             }
 
@@ -825,6 +843,14 @@ impl Trainer {
             row.push(moe.map(|m| m.0));
             row.extend((0..experts).map(|e| moe.map(|m| m.1[e])));
             row.push(moe.map(|m| m.2));
+            let h = l.and_then(|l| l.health.as_ref());
+            row.extend([
+                h.map(|h| h.margin),
+                h.map(|h| h.within_noise),
+                h.map(|h| h.grad_actor),
+                h.map(|h| h.grad_load),
+                h.map(|h| h.expert_spread),
+            ]);
         }
         if let (Some(tc), Some(schedule)) = (&self.contexts, &self.st.schedule) {
             let cur = &schedule.curriculum;

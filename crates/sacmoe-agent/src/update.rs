@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 use crate::gaussian;
 use crate::moe::{routing_stats, Routing};
@@ -22,6 +22,8 @@ pub struct UpdateStats {
     pub ent_coef_loss: Tensor,
     /// MoE only: the load loss (unweighted) and the routing of the actor-loss forward pass.
     pub moe: Option<(Tensor, RoutingSnapshot)>,
+    /// Set by the trainer at log rows ([`Sac::router_health`]).
+    pub health: Option<RouterHealth>,
 }
 
 /// The detached parts of a routing that the logs need.
@@ -39,6 +41,31 @@ pub struct UpdateValues {
     pub ent_coef_loss: f64,
     /// MoE only: (load loss, fraction of token slots per expert, mean gate entropy).
     pub moe: Option<(f64, Vec<f64>, f64)>,
+    /// MoE only, at log rows: the router's health ([`Sac::router_health`]).
+    #[serde(default)]
+    pub health: Option<RouterHealth>,
+}
+
+/// How a router is doing, measured on one minibatch ([`Sac::router_health`]): whether its
+/// decisions are firm against the routing noise, what drives its gradient, and whether the
+/// experts differ at all. A router that never leaves its initialisation has margins near 0 and
+/// experts that stay alike; one that learns and is flattened by the load loss has a load
+/// gradient as large as the actor's.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RouterHealth {
+    /// Mean over tokens of the k-th minus the (k+1)-th clean logit, in units of the routing
+    /// noise's std 1/E (NaN with k = E).
+    pub margin: f64,
+    /// The fraction of tokens whose margin is under one noise std.
+    pub within_noise: f64,
+    /// The norm of the router's gradient (weight and bias) from the actor loss alone (the
+    /// entropy and Q terms), and from `lambda_load * L_load` alone.
+    pub grad_actor: f64,
+    pub grad_load: f64,
+    /// [`MoeActor::expert_spread`] on the minibatch's tokens.
+    ///
+    /// [`MoeActor::expert_spread`]: crate::moe::MoeActor::expert_spread
+    pub expert_spread: f64,
 }
 
 impl UpdateStats {
@@ -52,6 +79,7 @@ impl UpdateStats {
                 let (fracs, entropy) = routing_stats(&r.mask, &r.noisy);
                 (l.double_value(&[]), fracs, entropy)
             }),
+            health: self.health.clone(),
         }
     }
 }
@@ -348,7 +376,47 @@ impl Sac {
             moe: load_loss
                 .zip(sample.routing)
                 .map(|(l, r)| (l.detach(), RoutingSnapshot { mask: r.mask.detach(), noisy: r.noisy.detach() })),
+            health: None,
         }
+    }
+
+    /// The router's health on `batch` ([`RouterHealth`]; None for an MLP actor): one more
+    /// forward pass of the actor as the update makes it (routing noise from `rng` when the
+    /// config routes with noise), its actor loss and load loss differentiated separately, in
+    /// the router's parameters only. Changes nothing: no parameter, no optimiser state, no
+    /// stream of the run (the trainer passes a stream of its own).
+    pub fn router_health(&self, batch: &DeviceBatch, rng: &mut Rng) -> Option<RouterHealth> {
+        let Policy::Moe(m) = &self.actor else { return None };
+        let bsz = batch.obs.size()[0];
+        let noise = self.draw_noise(bsz as usize, rng);
+        let h = m.tokens(&batch.obs);
+        let spread = m.expert_spread(&h.detach());
+        let out = m.forward(&batch.obs, noise.route_pi.as_ref());
+        let (a, log_pi) = gaussian::sample(&out.mean, &out.log_std, &noise.pi);
+        let alpha = self.log_alpha.params()[0].detach().exp();
+        let (_, dq_da) = self.critic.min_q_and_action_grad(&batch.obs, &a.detach());
+        let surrogate = (&alpha * &log_pi).mean(self.kind) - (&a * dq_da).sum(self.kind) / bsz as f64;
+        let load = m.load_loss(&out.routing) * m.cfg.lambda_load;
+        let router = m.router_params();
+        let norm = |loss: &Tensor, keep: bool| -> f64 {
+            let grads = Tensor::run_backward(&[loss], &router, keep, false);
+            grads
+                .iter()
+                .filter(|g| g.defined())
+                .map(|g| g.square().sum(Kind::Double).double_value(&[]))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let grad_actor = norm(&surrogate, true);
+        let grad_load = if m.cfg.lambda_load == 0.0 { 0.0 } else { norm(&load, false) };
+        let margins = crate::moe::logit_margins(&out.routing.logits, m.cfg.top_k);
+        let n = margins.len() as f64;
+        let (margin, within_noise) = if margins.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            (margins.iter().sum::<f64>() / n, margins.iter().filter(|&&g| g < 1.0).count() as f64 / n)
+        };
+        Some(RouterHealth { margin, within_noise, grad_actor, grad_load, expert_spread: spread })
     }
 
     pub fn polyak(&self, tau: f64) {
