@@ -14,6 +14,7 @@ pub mod nets;
 pub mod params;
 pub mod policy;
 pub mod sac;
+pub mod specialisation;
 pub mod switching;
 pub mod train;
 pub mod update;

@@ -32,14 +32,17 @@ pub struct Sac {
 }
 
 /// Per-token routing of a batch: `experts[(b * tokens + t) * top_k + j]` is the j-th choice of
-/// token t of observation b, `weights[...]` its weight (the k weights of a token sum to 1).
+/// token t of observation b, `weights[...]` its weight (the k weights of a token sum to 1);
+/// `logits[(b * tokens + t) * n_experts + e]` is the clean router logit of expert e for it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TokenRouting {
     pub batch: usize,
     pub tokens: usize,
     pub top_k: usize,
+    pub n_experts: usize,
     pub experts: Vec<usize>,
     pub weights: Vec<f32>,
+    pub logits: Vec<f32>,
 }
 
 /// Standard-normal noise `[rows, cols]` from a named host stream, uploaded to `device`. All
@@ -170,9 +173,21 @@ impl Sac {
                 batch: b,
                 tokens: t,
                 top_k: k,
+                n_experts: m.cfg.experts,
                 experts: idx.into_iter().map(|e| e as usize).collect(),
                 weights: w,
+                logits: tensor_to_vec(&r.logits),
             })
+        })
+    }
+
+    /// The MoE actor's encoder output for a batch `[B, obs_dim]` (row-major): `[B, tokens *
+    /// token_dim]`, the tokens the router reads; None for an MLP actor.
+    pub fn tokens(&self, obs: &[f32]) -> Option<Vec<f32>> {
+        let Policy::Moe(m) = &self.actor else { return None };
+        tch::no_grad(|| {
+            let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
+            Some(tensor_to_vec(&m.tokens(&x)))
         })
     }
 

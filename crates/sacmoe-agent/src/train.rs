@@ -939,6 +939,12 @@ fn round6(x: f64) -> f64 {
 }
 
 /// Loads the agent of a finished (or checkpointed) run for evaluation.
+/// The agent of a run's config as its seed initialises it, before any training (the
+/// baseline of `sacmoe analyze`).
+pub fn initial_agent(cfg: &Config, seed: u64, dims: (usize, usize), device: tch::Device) -> Sac {
+    Sac::from_config(dims.0, dims.1, cfg, &mut seed::stream(seed, streams::INIT), device)
+}
+
 pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64), TrainError> {
     let path = run.join(CHECKPOINT_FILE);
     if !path.exists() {

@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context as _, Result};
 use plotters::prelude::*;
 
+use crate::probe::ProbeScore;
 use sacmoe_agent::device::set_threads;
+use sacmoe_agent::specialisation::{mode_dependence, state_mixes, token_mixes, within_groups, Count, ModeTable};
 use sacmoe_agent::train::{eval_seed_base, load_agent};
 use sacmoe_core::stats::{js_divergence_bits, mutual_information_bits, MeanCi};
 use sacmoe_core::Env;
@@ -30,9 +32,11 @@ pub struct AnalyzeArgs {
     /// OUT/<run>/, and OUT/specialisation.csv has every run's numbers and their mean ± 95% CI.
     #[arg(long, required = true)]
     run: Vec<PathBuf>,
-    /// Context set to roll out over (see `drive --help`); default: the run's own.
+    /// Context set to roll out over (see `drive --help`); default: the run's own. Repeat to
+    /// pool several (--episodes each): Walker2d's single surfaces, `walker-eval:0.01`,
+    /// `walker-eval:1.0`, ... are compared as the paper's figure compares them.
     #[arg(long)]
-    contexts: Option<String>,
+    contexts: Vec<String>,
     /// Environment (default: the run's).
     #[arg(long)]
     env: Option<String>,
@@ -53,13 +57,16 @@ pub struct AnalyzeArgs {
     trace_episodes: usize,
 }
 
-/// One step of a rollout: the observation acted on, the friction under the car (the torso),
-/// the two traced signals, the car's position.
-struct Visit {
-    episode: usize,
+/// One step of a rollout: the observation acted on and the action taken, the friction under
+/// the car (the torso), the stretch of the lap it is on (the context's region; 0 on
+/// Walker2d), the two traced signals, the car's position.
+pub(crate) struct Visit {
+    pub(crate) episode: usize,
     step: usize,
-    obs: Vec<f32>,
-    mu: f64,
+    pub(crate) obs: Vec<f32>,
+    pub(crate) act: Vec<f32>,
+    pub(crate) mu: f64,
+    stretch: i64,
     signals: [f64; 2],
     pos: [f64; 2],
 }
@@ -87,51 +94,86 @@ fn walker_rollouts(
     run: &std::path::Path,
     cfg: &sacmoe_core::config::Config,
     sac: &sacmoe_agent::sac::Sac,
-    contexts: Option<&str>,
+    contexts: &[String],
     episodes: usize,
     base: u64,
-) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet)> {
+) -> Result<(Vec<Visit>, String)> {
     use sacmoe_core::ResetOptions;
-    let mut opts = cfg.env.walker2d.clone();
-    if let Some(c) = contexts {
-        opts.contexts = c.to_string();
-    }
-    let mut env = sacmoe_envs::walker2d::Walker2d::new(&opts)?;
-    sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
-    let set = env.contexts().clone();
-    let space = env.action_space().clone();
-    let limit = env.max_episode_steps().unwrap_or(usize::MAX);
     let mut visits = Vec::new();
-    for ep in 0..episodes {
-        let ctx = set.episode_context(base, ep);
-        let (mut obs, _) = env.reset(Some(base.wrapping_add(ep as u64)), &ResetOptions { context: Some(ctx) })?;
-        for step in 0..limit {
-            let (q, v) = (env.qpos(), env.qvel());
-            visits.push(Visit {
-                episode: ep,
-                step,
-                obs: obs.clone(),
-                mu: env.friction_at(q[0]),
-                signals: [q[2], v[0]],
-                pos: [q[0], q[1]],
-            });
-            let s = env.step(&space.unscale(&sac.act(&obs, None)))?;
-            if s.terminated {
-                break;
+    let mut names = Vec::new();
+    let own = [cfg.env.walker2d.contexts.clone()];
+    let sets = if contexts.is_empty() { &own[..] } else { contexts };
+    for (k, name) in sets.iter().enumerate() {
+        let mut opts = cfg.env.walker2d.clone();
+        opts.contexts = name.clone();
+        let mut env = sacmoe_envs::walker2d::Walker2d::new(&opts)?;
+        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
+        let set = env.contexts().clone();
+        names.push(set.name().to_string());
+        let space = env.action_space().clone();
+        let limit = env.max_episode_steps().unwrap_or(usize::MAX);
+        for ep in 0..episodes {
+            let ctx = set.episode_context(base, ep);
+            let (mut obs, _) = env.reset(Some(base.wrapping_add(ep as u64)), &ResetOptions { context: Some(ctx) })?;
+            for step in 0..limit {
+                let (q, v) = (env.qpos(), env.qvel());
+                let act = sac.act(&obs, None);
+                visits.push(Visit {
+                    episode: k * episodes + ep,
+                    step,
+                    obs: obs.clone(),
+                    act: act.clone(),
+                    mu: env.friction_at(q[0]),
+                    stretch: 0,
+                    signals: [q[2], v[0]],
+                    pos: [q[0], q[1]],
+                });
+                let s = env.step(&space.unscale(&act))?;
+                if s.terminated {
+                    break;
+                }
+                obs = s.obs;
             }
-            obs = s.obs;
         }
     }
-    Ok((visits, set))
+    Ok((visits, names.join(" + ")))
 }
 
-/// Friction rounded to a 0.05 grid (the evaluation sets draw continuous values).
-fn friction_bin(mu: f64) -> i64 {
-    (mu * 20.0).round() as i64
+/// The friction a visit is counted under, in hundredths: on the racetrack the surface type's
+/// range it falls in (the evaluation sets draw each region's value from L 0.25-0.35, M
+/// 0.45-0.60, H 0.80-1.00; the key is the range's lower end), elsewhere the value on a 0.01
+/// grid (Walker2d's surfaces 0.01 and 0.05 stay apart).
+fn friction_key(mu: f64, racetrack: bool) -> i64 {
+    use sacmoe_envs::contexts::Surface;
+    if racetrack {
+        for s in [Surface::Low, Surface::Medium, Surface::High] {
+            let (lo, hi) = s.range();
+            if mu >= lo - 1e-9 && mu <= hi + 1e-9 {
+                return (lo * 100.0).round() as i64;
+            }
+        }
+    }
+    (mu * 100.0).round() as i64
 }
 
-/// The racetrack rollouts (deterministic actions on the evaluation contexts), the set, and the
-/// environment with the first episode's context (for the trajectory figure).
+/// A friction key's label: the surface type's range on the racetrack, else the value.
+fn friction_label(key: i64, racetrack: bool) -> String {
+    use sacmoe_envs::contexts::Surface;
+    let mu = key as f64 / 100.0;
+    if racetrack {
+        for s in [Surface::Low, Surface::Medium, Surface::High] {
+            let (lo, hi) = s.range();
+            if (lo - mu).abs() < 1e-9 {
+                return format!("{}-{}", lo, hi);
+            }
+        }
+    }
+    format!("{mu}")
+}
+
+/// The racetrack rollouts (deterministic actions on the evaluation contexts of each set, pooled),
+/// the sets' names, and the environment with the first episode's context (for the trajectory
+/// figure).
 fn racetrack_rollouts(
     a: &AnalyzeArgs,
     run: &Path,
@@ -139,37 +181,52 @@ fn racetrack_rollouts(
     sac: &sacmoe_agent::sac::Sac,
     env_name: &str,
     base: u64,
-) -> Result<(Vec<Visit>, sacmoe_envs::contexts::ContextSet, (Racetrack, sacmoe_core::env::Context))> {
-    let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, a.contexts.as_deref())?;
-    sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
-    let set = env.contexts().clone();
-    let space = env.action_space().clone();
+) -> Result<(Vec<Visit>, String, (Racetrack, sacmoe_core::env::Context))> {
     let mut visits: Vec<Visit> = Vec::new();
-    let mut first_ctx = None;
-    for ep in 0..a.episodes {
-        let ctx = set.episode_context(base, ep);
-        first_ctx.get_or_insert_with(|| ctx.clone());
-        let mut step = 0;
-        let mut act = |e: &Racetrack, obs: &[f32]| {
-            if let Some(st) = e.state() {
-                let (_, l) = e.track().lanes[0].local([st.car.x, st.car.y]);
-                visits.push(Visit {
-                    episode: ep,
-                    step,
-                    obs: obs.to_vec(),
-                    mu: sacmoe_envs::contexts::mode_at(&st.context.segments, st.s),
-                    signals: [l, st.car.speed()],
-                    pos: [st.car.x, st.car.y],
-                });
-            }
-            step += 1;
-            let u = space.unscale(&sac.act(obs, None));
-            [u[0], u[1]]
-        };
-        run_episode(&mut env, base.wrapping_add(ep as u64), Some(ctx), &mut act)?;
+    let mut first = None;
+    let mut names = Vec::new();
+    let own = [None];
+    let sets: Vec<Option<&str>> =
+        if a.contexts.is_empty() { own.to_vec() } else { a.contexts.iter().map(|c| Some(c.as_str())).collect() };
+    for (k, contexts) in sets.into_iter().enumerate() {
+        let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, contexts)?;
+        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
+        let set = env.contexts().clone();
+        names.push(set.name().to_string());
+        let space = env.action_space().clone();
+        let mut first_ctx = None;
+        for ep in 0..a.episodes {
+            let ctx = set.episode_context(base, ep);
+            first_ctx.get_or_insert_with(|| ctx.clone());
+            let mut step = 0;
+            let mut act = |e: &Racetrack, obs: &[f32]| {
+                let act = sac.act(obs, None);
+                if let Some(st) = e.state() {
+                    let (_, l) = e.track().lanes[0].local([st.car.x, st.car.y]);
+                    let segments = &st.context.segments;
+                    let stretch = segments.iter().position(|g| sacmoe_envs::contexts::segment_contains(g, st.s));
+                    visits.push(Visit {
+                        episode: k * a.episodes + ep,
+                        step,
+                        obs: obs.to_vec(),
+                        act: act.clone(),
+                        mu: sacmoe_envs::contexts::mode_at(segments, st.s),
+                        stretch: stretch.map_or(-1, |i| i as i64),
+                        signals: [l, st.car.speed()],
+                        pos: [st.car.x, st.car.y],
+                    });
+                }
+                step += 1;
+                let u = space.unscale(&act);
+                [u[0], u[1]]
+            };
+            run_episode(&mut env, base.wrapping_add(ep as u64), Some(ctx), &mut act)?;
+        }
+        if first.is_none() {
+            first = Some((env, first_ctx.context("no episode ran")?));
+        }
     }
-    let ctx = first_ctx.context("no episode ran")?;
-    Ok((visits, set, (env, ctx)))
+    Ok((visits, names.join(" + "), first.context("no context set")?))
 }
 
 pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
@@ -179,41 +236,59 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
     set_threads(1);
     // One run: its figures in OUT; several: each in OUT/<run>/.
     let single = a.run.len() == 1;
-    let mut rows = Vec::new();
+    let (mut rows, mut probe_rows) = (Vec::new(), Vec::new());
     for (run, name) in a.run.iter().zip(run_names(&a.run)) {
         let out = if single { a.out.clone() } else { a.out.join(name) };
-        let s = analyze_run(&a, run, &out).with_context(|| format!("--run {}", run.display()))?;
+        let (s, p) = analyze_run(&a, run, &out).with_context(|| format!("--run {}", run.display()))?;
         rows.push((run.display().to_string(), s));
+        probe_rows.push((run.display().to_string(), p));
     }
-    let (js, mi) = (
-        MeanCi::of(&rows.iter().map(|r| r.1.js_low_high_bits).collect::<Vec<_>>()),
-        MeanCi::of(&rows.iter().map(|r| r.1.mutual_information_bits).collect::<Vec<_>>()),
-    );
-    let csv = specialisation_csv(&rows, (!single).then_some((js, mi)));
+    let csv = specialisation_csv(&rows, !single);
     sacmoe_core::logs::write_atomic(&a.out.join("specialisation.csv"), csv.as_bytes())?;
+    sacmoe_core::logs::write_atomic(&a.out.join("probes.csv"), probes_csv(&probe_rows, !single).as_bytes())?;
     if single {
         return Ok(());
     }
-    println!(
-        "router specialisation over {} runs (mean ± 95% CI): JS(lowest, highest friction) {js:.3} bits, \
-         I(friction; expert) {mi:.3} bits; wrote {}",
-        rows.len(),
-        a.out.join("specialisation.csv").display()
-    );
+    println!("router specialisation over {} runs (mean ± 95% CI):", rows.len());
+    for (router, count) in [Router::Trained, Router::Initial].into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
+        let of = |f: fn(&Specialisation) -> f64| {
+            let pick = |s: &&Specialisation| s.count == count && s.router == router;
+            MeanCi::of(&rows.iter().flat_map(|r| r.1.iter().filter(pick).map(f)).collect::<Vec<_>>())
+        };
+        println!(
+            "  {:<7} {:<10} JS(lowest, highest friction) {:.3} bits, I(expert; friction) {:.3}, I(expert; token) {:.3}, \
+             I(expert; friction | stretch) {:.3}",
+            router.name(),
+            count.name(),
+            of(|s| s.js_low_high_bits),
+            of(|s| s.mi_friction_bits),
+            of(|s| s.mi_token_bits),
+            of(|s| s.mi_given_stretch_bits),
+        );
+    }
+    println!("wrote {}", a.out.join("specialisation.csv").display());
     Ok(())
 }
 
-/// How far a run's expert use is from the same mix at every friction: the Jensen-Shannon
-/// divergence between the expert mixes at the lowest and the highest friction visited, and
-/// the mutual information between the friction (its 0.05 bin) and the chosen expert, both in
-/// bits (0: no specialisation; JS 1 and I = log2(experts) at most).
+/// How far a run's expert use under one [`Count`] is from the same mix at every friction: the
+/// Jensen-Shannon divergence between the mixes at the lowest and the highest friction visited,
+/// the mutual information between the friction (its key, [`friction_key`]) and the expert, and
+/// beside them the mutual information between the token's index and the expert (NaN for a
+/// per-state count) and, on the racetrack, the friction's within the stretches of the lap
+/// ([`within_groups`]: what place and speed explain cannot show there). Bits; 0 is no
+/// specialisation.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Specialisation {
+    count: Count,
+    router: Router,
     lowest: f64,
     highest: f64,
     js_low_high_bits: f64,
-    mutual_information_bits: f64,
-    steps: usize,
+    mi_friction_bits: f64,
+    mi_token_bits: f64,
+    mi_given_stretch_bits: f64,
+    js_within_stretch_bits: f64,
+    states: usize,
 }
 
 /// The folder names of several runs under OUT: the run folder's name, with its parent's when
@@ -232,28 +307,57 @@ fn run_names(runs: &[PathBuf]) -> Vec<String> {
     runs.iter().enumerate().map(|(i, r)| format!("{i}-{}", last(r, 1))).collect()
 }
 
-/// One row per run, then, given `over` (JS and MI over the runs), their mean and 95% CI's
-/// half width.
-fn specialisation_csv(rows: &[(String, Specialisation)], over: Option<(MeanCi, MeanCi)>) -> String {
-    let head = ["run", "lowest_friction", "highest_friction", "js_low_high_bits", "mutual_information_bits", "steps"];
-    let mut records: Vec<Vec<String>> = rows
-        .iter()
-        .map(|(run, s)| {
-            let v = [s.lowest, s.highest, s.js_low_high_bits, s.mutual_information_bits];
-            [run.clone()].into_iter().chain(v.map(|x| x.to_string())).chain([s.steps.to_string()]).collect()
-        })
-        .collect();
-    if let Some((js, mi)) = over {
-        for (name, a, b) in [("mean", js.mean, mi.mean), ("ci95", js.ci95, mi.ci95)] {
-            records.push(vec![name.into(), String::new(), String::new(), a.to_string(), b.to_string(), String::new()]);
+/// One row per run and count, then, with `over`, each count's mean and 95% CI's half width
+/// over the runs.
+fn specialisation_csv(rows: &[(String, Vec<Specialisation>)], over: bool) -> String {
+    let head = [
+        "run",
+        "router",
+        "count",
+        "lowest_friction",
+        "highest_friction",
+        "js_low_high_bits",
+        "mi_friction_bits",
+        "mi_token_bits",
+        "mi_friction_given_stretch_bits",
+        "js_within_stretch_bits",
+        "states",
+    ];
+    let values = |s: &Specialisation| {
+        [s.js_low_high_bits, s.mi_friction_bits, s.mi_token_bits, s.mi_given_stretch_bits, s.js_within_stretch_bits]
+    };
+    let mut records: Vec<Vec<String>> = Vec::new();
+    for (run, specs) in rows {
+        for s in specs {
+            let mut r = vec![run.clone(), s.router.name().into(), s.count.name().into()];
+            r.extend([s.lowest.to_string(), s.highest.to_string()]);
+            r.extend(values(s).map(|x| x.to_string()));
+            r.push(s.states.to_string());
+            records.push(r);
+        }
+    }
+    if over {
+        for (router, count) in [Router::Trained, Router::Initial].into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
+            let pick = |s: &&Specialisation| s.count == count && s.router == router;
+            let all: Vec<[f64; 5]> = rows.iter().flat_map(|r| r.1.iter().filter(pick).map(values)).collect();
+            let stats: Vec<MeanCi> =
+                (0..5).map(|c| MeanCi::of(&all.iter().map(|v| v[c]).collect::<Vec<_>>())).collect();
+            for (name, pick) in [("mean", 0), ("ci95", 1)] {
+                let mut r =
+                    vec![name.to_string(), router.name().into(), count.name().into(), String::new(), String::new()];
+                r.extend(stats.iter().map(|m| if pick == 0 { m.mean } else { m.ci95 }.to_string()));
+                r.push(String::new());
+                records.push(r);
+            }
         }
     }
     sacmoe_core::logs::csv_text(&head, &records)
 }
 
-/// The router analysis of one run, its figures and CSV files into `out`.
-fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation> {
-    let (cfg, sac, _) = load_agent(run, tch::Device::Cpu)?;
+/// The router analysis of one run, its figures and CSV files into `out`: one
+/// [`Specialisation`] per [`Count`].
+fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialisation>, RunProbes)> {
+    let (cfg, sac, seed) = load_agent(run, tch::Device::Cpu)?;
     if !cfg.algo.is_moe() {
         bail!("{} is a {} run; analyze needs a SAC-MoE run (its router)", run.display(), cfg.algo.name());
     }
@@ -262,7 +366,7 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
     let walker = env_name.starts_with("walker2d");
     #[cfg(feature = "mujoco")]
     let (visits, set, signals, racetrack) = if walker {
-        let (visits, set) = walker_rollouts(run, &cfg, &sac, a.contexts.as_deref(), a.episodes, base)?;
+        let (visits, set) = walker_rollouts(run, &cfg, &sac, &a.contexts, a.episodes, base)?;
         (visits, set, WALKER_SIGNALS, None)
     } else {
         let (visits, set, rt) = racetrack_rollouts(a, run, &cfg, &sac, &env_name, base)?;
@@ -280,62 +384,59 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
         bail!("no steps were rolled out");
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let on_track = racetrack.is_some();
 
-    // Routing of every visited observation, in chunks.
-    let dim = visits[0].obs.len();
-    let mut chosen: Vec<Vec<usize>> = Vec::with_capacity(visits.len());
-    let mut dominant: Vec<usize> = Vec::with_capacity(visits.len());
-    let mut experts = 0;
-    for chunk in visits.chunks(512) {
-        let flat: Vec<f32> = chunk.iter().flat_map(|v| v.obs.iter().copied()).collect();
-        let r = sac.routing(&flat).context("the run's actor has no router")?;
-        experts = sac.actor.experts();
-        let per = r.tokens * r.top_k;
-        for b in 0..r.batch {
-            let e = &r.experts[b * per..(b + 1) * per];
-            let w = &r.weights[b * per..(b + 1) * per];
-            let mut mass = vec![0.0f32; experts];
-            for (&x, &m) in e.iter().zip(w) {
-                mass[x] += m;
-            }
-            dominant.push(mass.iter().enumerate().max_by(|p, q| p.1.total_cmp(q.1)).map_or(0, |p| p.0));
-            chosen.push(e.to_vec());
-        }
-        debug_assert_eq!(flat.len(), chunk.len() * dim);
-    }
-
-    // (a) activation fractions per friction bin.
-    let mut counts: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
-    for (v, c) in visits.iter().zip(&chosen) {
-        let row = counts.entry(friction_bin(v.mu)).or_insert_with(|| vec![0; experts]);
-        for &e in c {
-            row[e] += 1;
-        }
-    }
-    let mut csv = String::from("friction,expert,fraction,activations\n");
-    let mut bars: Vec<(f64, Vec<f64>)> = Vec::new();
-    for (bin, row) in &counts {
-        let total: usize = row.iter().sum();
-        let fr: Vec<f64> = row.iter().map(|&n| n as f64 / total.max(1) as f64).collect();
-        for (e, f) in fr.iter().enumerate() {
-            csv.push_str(&format!("{:.2},{e},{f},{}\n", *bin as f64 / 20.0, row[e]));
-        }
-        bars.push((*bin as f64 / 20.0, fr));
-    }
+    // The routing of every visited state, counted every way, by the trained router and by the
+    // same network at its initialisation (what the states alone make of any count).
+    let experts = sac.actor.experts();
+    let trained = route_visits(&sac, &visits)?;
+    let fresh = sacmoe_agent::train::initial_agent(&cfg, seed, (sac.obs_dim, sac.act_dim), tch::Device::Cpu);
+    let initial = route_visits(&fresh, &visits)?;
+    let dominant: Vec<usize> =
+        trained.mixes[&Count::StateTop1].iter().map(|m| m.iter().position(|&x| x == 1.0).unwrap_or(0)).collect();
+    let (mut specs, panels, csv) = specialisations(&visits, &trained, on_track, experts, Router::Trained)?;
+    specs.extend(specialisations(&visits, &initial, on_track, experts, Router::Initial)?.0);
     sacmoe_core::logs::write_atomic(&out.join("expert_activation.csv"), csv.as_bytes())?;
-    // Rows in friction order: the first is the lowest friction's mix, the last the highest's.
-    let table: Vec<Vec<f64>> = counts.values().map(|row| row.iter().map(|&n| n as f64).collect()).collect();
-    let (Some(&lo), Some(&hi)) = (counts.keys().next(), counts.keys().next_back()) else {
-        bail!("no friction was visited")
-    };
-    let spec = Specialisation {
-        lowest: lo as f64 / 20.0,
-        highest: hi as f64 / 20.0,
-        js_low_high_bits: js_divergence_bits(&table[0], &table[table.len() - 1]),
-        mutual_information_bits: mutual_information_bits(&table),
-        steps: visits.len(),
-    };
-    activation_png(&out.join("expert_activation.png"), &bars, experts, set.name(), signals.axes[0])?;
+    let mut tokens = String::from("count,token,expert,fraction\n");
+    for (count, rows) in &trained.by_token {
+        for (t, row) in rows.iter().enumerate() {
+            let total: f64 = row.iter().sum();
+            for (e, n) in row.iter().enumerate() {
+                tokens.push_str(&format!("{},{t},{e},{}\n", count.name(), n / total));
+            }
+        }
+    }
+    sacmoe_core::logs::write_atomic(&out.join("expert_by_token.csv"), tokens.as_bytes())?;
+    let tokens_of = trained.tokens;
+    activation_png(&out.join("expert_activation.png"), &panels, experts, &set, signals.axes[0])?;
+
+    // Probes: the friction class from the observation, the tokens, a short history.
+    let class: Vec<i64> = visits.iter().map(|v| friction_key(v.mu, on_track)).collect();
+    let episode: Vec<usize> = visits.iter().map(|v| v.episode).collect();
+    let history: Vec<Vec<f32>> = (0..visits.len())
+        .map(|i| {
+            let mut row = visits[i].obs.clone();
+            for back in 1..=PROBE_HISTORY {
+                let past = i.checked_sub(back).map(|j| &visits[j]).filter(|p| p.episode == visits[i].episode);
+                let (dim_o, dim_a) = (visits[i].obs.len(), visits[i].act.len());
+                match past {
+                    Some(p) => row.extend(p.obs.iter().chain(&p.act).copied().chain([1.0])),
+                    None => row.extend(std::iter::repeat_n(0.0, dim_o + dim_a + 1)),
+                }
+            }
+            row
+        })
+        .collect();
+    let features = [
+        ("observation", visits.iter().map(|v| v.obs.clone()).collect::<Vec<_>>()),
+        ("tokens", tokens_of),
+        ("history", history),
+    ];
+    let mut probes = Vec::new();
+    for (name, rows) in features {
+        let data = crate::probe::ProbeData { rows, class: class.clone(), episode: episode.clone() };
+        probes.push((name, crate::probe::probe(&data, PROBE_MAX_TRAIN)?));
+    }
 
     // (c) traces.
     let mut tr = format!("episode,step,friction,{},{},dominant_expert\n", signals.columns[0], signals.columns[1]);
@@ -343,7 +444,7 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
         tr.push_str(&format!("{},{},{},{},{},{d}\n", v.episode, v.step, v.mu, v.signals[0], v.signals[1]));
     }
     sacmoe_core::logs::write_atomic(&out.join("traces.csv"), tr.as_bytes())?;
-    traces_png(&out.join("traces.png"), &visits, &signals, a.trace_episodes, set.name())?;
+    traces_png(&out.join("traces.png"), &visits, &signals, a.trace_episodes, &set)?;
 
     // (b) t-SNE of the visited observations.
     let picked: Vec<usize> = spread(visits.len(), a.tsne_points);
@@ -357,7 +458,7 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
         points.push((x, y, v.mu, dominant[i]));
     }
     sacmoe_core::logs::write_atomic(&out.join("tsne.csv"), ts.as_bytes())?;
-    tsne_png(&out.join("tsne.png"), &points, experts, set.name())?;
+    tsne_png(&out.join("tsne.png"), &points, experts, &set)?;
 
     // (d) on the racetrack, the first episode coloured by the dominant expert: one trace per expert.
     if let Some((env, ctx)) = racetrack {
@@ -382,25 +483,190 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<Specialisation
             &out.join("trajectory_experts.png"),
             env.track(),
             &ctx.segments,
-            &format!("{} · {} · episode 0 by dominant expert", env_name, set.name()),
+            &format!("{} · {} · episode 0 by dominant expert", env_name, set),
             &traces,
         )?;
     }
+    let top = specs.iter().find(|s| s.count == Count::StateTop1 && s.router == Router::Trained).expect("every count");
     println!(
-        "analyzed {} steps of {} episodes on {}: {} friction values, JS(mu {}, mu {}) {:.3} bits, I(friction; expert) \
-         {:.3} bits; wrote expert_activation.png/.csv, tsne.png/.csv, traces.png/.csv{} in {}",
+        "analyzed {} steps of {} episodes per set on {}: by each state's top-1 expert JS(mu {}, mu {}) {:.3} bits, \
+         I(expert; friction) {:.3} bits (every count in specialisation.csv); wrote expert_activation.png/.csv, \
+         expert_by_token.csv, tsne.png/.csv, traces.png/.csv{} in {}",
         visits.len(),
         a.episodes,
-        set.name(),
-        counts.len(),
-        spec.lowest,
-        spec.highest,
-        spec.js_low_high_bits,
-        spec.mutual_information_bits,
+        set,
+        top.lowest,
+        top.highest,
+        top.js_low_high_bits,
+        top.mi_friction_bits,
         if walker { "" } else { ", trajectory_experts.png" },
         out.display()
     );
-    Ok(spec)
+    for (name, p) in &probes {
+        println!(
+            "probe of the friction class from the {name} ({} features): held-out accuracy {:.3} (commonest class \
+             {:.3}), balanced {:.3} (chance {:.3})",
+            p.dim, p.accuracy, p.majority, p.balanced_accuracy, p.chance
+        );
+    }
+    Ok((specs, probes))
+}
+
+/// A run's probe scores, by feature set.
+type RunProbes = Vec<(&'static str, ProbeScore)>;
+
+/// Steps of observations and actions before the current observation in the history probe.
+const PROBE_HISTORY: usize = 4;
+/// Training states of a probe at most (evenly spaced over the training episodes).
+const PROBE_MAX_TRAIN: usize = 20_000;
+
+/// The probes' scores, one row per run and feature set, with each feature set's mean and 95%
+/// CI over runs when `over`.
+fn probes_csv(rows: &[(String, Vec<(&'static str, ProbeScore)>)], over: bool) -> String {
+    let head = [
+        "run",
+        "features",
+        "dim",
+        "train_states",
+        "test_states",
+        "classes",
+        "accuracy",
+        "majority_share",
+        "balanced_accuracy",
+        "chance",
+    ];
+    let mut records: Vec<Vec<String>> = Vec::new();
+    for (run, probes) in rows {
+        for (name, p) in probes {
+            let mut r = vec![run.clone(), name.to_string()];
+            r.extend([p.dim, p.train, p.test, p.classes].map(|n| n.to_string()));
+            r.extend([p.accuracy, p.majority, p.balanced_accuracy, p.chance].map(|x| x.to_string()));
+            records.push(r);
+        }
+    }
+    if over {
+        let names: Vec<&str> = rows.first().map(|r| r.1.iter().map(|p| p.0).collect()).unwrap_or_default();
+        for name in names {
+            let pick = |f: fn(&ProbeScore) -> f64| {
+                MeanCi::of(
+                    &rows.iter().flat_map(|r| r.1.iter().filter(|p| p.0 == name).map(|p| f(&p.1))).collect::<Vec<_>>(),
+                )
+            };
+            let stats = [pick(|p| p.accuracy), pick(|p| p.majority), pick(|p| p.balanced_accuracy), pick(|p| p.chance)];
+            for (label, ci) in [("mean", false), ("ci95", true)] {
+                let mut r = vec![
+                    label.to_string(),
+                    name.to_string(),
+                    String::new(),
+                    String::new(),
+                    String::new(),
+                    String::new(),
+                ];
+                r.extend(stats.iter().map(|m| if ci { m.ci95 } else { m.mean }.to_string()));
+                records.push(r);
+            }
+        }
+    }
+    sacmoe_core::logs::csv_text(&head, &records)
+}
+
+/// Which router a [`Specialisation`] counts: the run's, or the same network as the run's seed
+/// initialised it (the baseline: what routing by the states alone shows).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Router {
+    Trained,
+    Initial,
+}
+
+impl Router {
+    fn name(self) -> &'static str {
+        match self {
+            Router::Trained => "trained",
+            Router::Initial => "initial",
+        }
+    }
+}
+
+/// A policy's routing of the visited states: each state's mix under every count, the per-token
+/// counts summed by token index, and the encoder's tokens of each state.
+struct Routed {
+    mixes: BTreeMap<Count, Vec<Vec<f64>>>,
+    by_token: BTreeMap<Count, Vec<Vec<f64>>>,
+    tokens: Vec<Vec<f32>>,
+}
+
+fn route_visits(sac: &sacmoe_agent::sac::Sac, visits: &[Visit]) -> Result<Routed> {
+    let experts = sac.actor.experts();
+    let mut r = Routed { mixes: BTreeMap::new(), by_token: BTreeMap::new(), tokens: Vec::with_capacity(visits.len()) };
+    for chunk in visits.chunks(512) {
+        let flat: Vec<f32> = chunk.iter().flat_map(|v| v.obs.iter().copied()).collect();
+        let routing = sac.routing(&flat).context("the run's actor has no router")?;
+        let h = sac.tokens(&flat).context("the run's actor has no encoder")?;
+        r.tokens.extend(h.chunks(h.len() / chunk.len()).map(<[f32]>::to_vec));
+        for count in Count::ALL {
+            r.mixes.entry(count).or_default().extend(state_mixes(&routing, count));
+            if let Some(t) = token_mixes(&routing, count) {
+                let sum = r.by_token.entry(count).or_insert_with(|| vec![vec![0.0; experts]; routing.tokens]);
+                for (row, add) in sum.iter_mut().zip(t) {
+                    row.iter_mut().zip(add).for_each(|(x, y)| *x += y);
+                }
+            }
+        }
+    }
+    Ok(r)
+}
+
+/// Bars of one count: a friction's label and its mix.
+type Panel = (Count, Vec<(String, Vec<f64>)>);
+
+/// Every count's [`Specialisation`] of a routing, the figure's panels and expert_activation.csv.
+fn specialisations(
+    visits: &[Visit],
+    routed: &Routed,
+    on_track: bool,
+    experts: usize,
+    router: Router,
+) -> Result<(Vec<Specialisation>, Vec<Panel>, String)> {
+    let mut csv = String::from("count,friction,expert,fraction,states,js_vs_highest_bits\n");
+    let mut panels = Vec::new();
+    let mut specs = Vec::new();
+    for count in Count::ALL {
+        let mut table = ModeTable::new();
+        let mut groups: BTreeMap<i64, ModeTable> = BTreeMap::new();
+        for (v, m) in visits.iter().zip(&routed.mixes[&count]) {
+            let key = friction_key(v.mu, on_track);
+            let add = |row: &mut Vec<f64>| row.iter_mut().zip(m).for_each(|(x, y)| *x += y);
+            add(table.entry(key).or_insert_with(|| vec![0.0; experts]));
+            add(groups.entry(v.stretch).or_default().entry(key).or_insert_with(|| vec![0.0; experts]));
+        }
+        let dep = mode_dependence(&table).context("no friction was visited")?;
+        let highest = &table[&dep.highest];
+        let mut bars = Vec::new();
+        for (key, row) in &table {
+            let total: f64 = row.iter().sum();
+            let js = js_divergence_bits(row, highest);
+            let label = friction_label(*key, on_track);
+            for (e, n) in row.iter().enumerate() {
+                csv.push_str(&format!("{},{label},{e},{},{total},{js}\n", count.name(), n / total));
+            }
+            bars.push((label, row.iter().map(|n| n / total).collect()));
+        }
+        panels.push((count, bars));
+        let (mi_given, js_within) = if on_track { within_groups(&groups) } else { (f64::NAN, f64::NAN) };
+        specs.push(Specialisation {
+            count,
+            router,
+            lowest: dep.lowest as f64 / 100.0,
+            highest: dep.highest as f64 / 100.0,
+            js_low_high_bits: dep.js_low_high_bits,
+            mi_friction_bits: dep.mutual_information_bits,
+            mi_token_bits: routed.by_token.get(&count).map_or(f64::NAN, |t| mutual_information_bits(t)),
+            mi_given_stretch_bits: mi_given,
+            js_within_stretch_bits: js_within,
+            states: visits.len(),
+        });
+    }
+    Ok((specs, panels, csv))
 }
 
 fn expert_color(e: usize) -> RGBColor {
@@ -408,50 +674,54 @@ fn expert_color(e: usize) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
-/// The expert fractions per friction value; `friction` names the axis (where it is measured).
+/// The expert mixes per friction, one panel per count; `friction` names the axis (where it
+/// is measured).
 fn activation_png(
     out: &std::path::Path,
-    bars: &[(f64, Vec<f64>)],
+    panels: &[(Count, Vec<(String, Vec<f64>)>)],
     experts: usize,
     set: &str,
     friction: &str,
 ) -> Result<()> {
     init_fonts();
-    let root = BitMapBackend::new(out, (900, 520)).into_drawing_area();
+    let root = BitMapBackend::new(out, (1400, 900)).into_drawing_area();
     let err = draw_error(out);
     root.fill(&WHITE).map_err(err)?;
-    let n = bars.len().max(1) as f64;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(format!("Token activations per expert by friction ({set})"), ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(55)
-        .build_cartesian_2d(-0.5..n - 0.5, 0.0..1.0)
-        .map_err(err)?;
-    let labels: Vec<String> = bars.iter().map(|b| format!("{:.2}", b.0)).collect();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(bars.len().max(1))
-        .x_label_formatter(&|x| crate::render::index_label(&labels, *x))
-        .x_desc(friction)
-        .y_desc("fraction of token activations")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
-    let width = 0.8 / experts.max(1) as f64;
-    for e in 0..experts {
-        let color = expert_color(e);
+    let root = root.titled(&format!("Expert mix by friction ({set})"), ("sans-serif", 22)).map_err(err)?;
+    for (area, (count, bars)) in root.split_evenly((2, 2)).iter().zip(panels) {
+        let n = bars.len().max(1) as f64;
+        let mut chart = ChartBuilder::on(area)
+            .caption(count.describe(), ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(-0.5..n - 0.5, 0.0..1.0)
+            .map_err(err)?;
+        let labels: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
         chart
-            .draw_series(bars.iter().enumerate().map(|(i, (_, fr))| {
-                let x0 = i as f64 - 0.4 + e as f64 * width;
-                Rectangle::new([(x0, 0.0), (x0 + width * 0.9, fr[e])], color.filled())
-            }))
-            .map_err(err)?
-            .label(format!("expert {e}"))
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled()));
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(bars.len().max(1))
+            .x_label_formatter(&|x| crate::render::index_label(&labels, *x))
+            .x_desc(friction)
+            .y_desc("fraction")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+        let width = 0.8 / experts.max(1) as f64;
+        for e in 0..experts {
+            let color = expert_color(e);
+            chart
+                .draw_series(bars.iter().enumerate().map(|(i, (_, fr))| {
+                    let x0 = i as f64 - 0.4 + e as f64 * width;
+                    Rectangle::new([(x0, 0.0), (x0 + width * 0.9, fr[e])], color.filled())
+                }))
+                .map_err(err)?
+                .label(format!("expert {e}"))
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled()));
+        }
+        series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
-    series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present().map_err(err)?;
     Ok(())
 }

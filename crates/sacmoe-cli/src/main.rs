@@ -5,6 +5,7 @@ mod analyze;
 mod bench;
 mod example;
 mod plot;
+mod probe;
 mod race;
 mod reproduce;
 mod runner;
