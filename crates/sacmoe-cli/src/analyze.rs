@@ -433,9 +433,14 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
         ("history", history),
     ];
     let mut probes = Vec::new();
-    for (name, rows) in features {
-        let data = crate::probe::ProbeData { rows, class: class.clone(), episode: episode.clone() };
-        probes.push((name, crate::probe::probe(&data, PROBE_MAX_TRAIN)?));
+    let classes: std::collections::BTreeSet<i64> = class.iter().copied().collect();
+    if visits.last().is_some_and(|v| v.episode >= 3) && classes.len() >= 2 {
+        for (name, rows) in features {
+            let data = crate::probe::ProbeData { rows, class: class.clone(), episode: episode.clone() };
+            probes.push((name, crate::probe::probe(&data, PROBE_MAX_TRAIN)?));
+        }
+    } else {
+        println!("no probes: they need 4 episodes or more (one in four is held out) and two friction classes");
     }
 
     // (c) traces.

@@ -570,7 +570,7 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
         "--contexts",
         "track1-eval:LMH",
         "--episodes",
-        "3",
+        "4",
         "--out",
         figs.to_str().unwrap(),
     ]);
@@ -592,39 +592,55 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     assert!(coords.iter().all(|c| c.0.is_finite() && c.1.is_finite()));
     let spread = coords.iter().map(|c| c.0.abs().max(c.1.abs())).fold(0.0, f64::max);
     assert!(spread > 1.0, "the embedding moved away from its 1e-4 start: {spread}");
+    // expert_activation.csv: every count's mix per friction sums to 1; specialisation.csv's
+    // JS divergence between the lowest and highest friction's mixes, recomputed here.
     let csv = std::fs::read_to_string(figs.join("expert_activation.csv")).unwrap();
-    let mut sums: std::collections::BTreeMap<String, f64> = Default::default();
+    assert!(csv.starts_with("count,friction,expert,fraction,states,js_vs_highest_bits\n"), "{csv}");
+    let mut mixes: std::collections::BTreeMap<(String, String), Vec<f64>> = Default::default();
     for line in csv.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
-        *sums.entry(f[0].to_string()).or_default() += f[2].parse::<f64>().unwrap();
+        mixes.entry((f[0].to_string(), f[1].to_string())).or_default().push(f[3].parse::<f64>().unwrap());
     }
-    assert!(sums.len() >= 2, "several friction values: {sums:?}");
-    for (mu, s) in &sums {
-        assert!((s - 1.0).abs() < 1e-9, "friction {mu}: fractions sum to {s}");
+    let counts: std::collections::BTreeSet<&str> = mixes.keys().map(|k| k.0.as_str()).collect();
+    assert_eq!(counts, ["mass", "slots", "state_top1", "token_top1"].into(), "four counts");
+    assert!(mixes.len() >= 2 * 4, "several friction classes: {mixes:?}");
+    for (key, mix) in &mixes {
+        assert_eq!(mix.len(), 4, "four experts");
+        assert!((mix.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{key:?}: fractions sum to {mix:?}");
     }
-    assert!(std::fs::read_to_string(figs.join("traces.csv")).unwrap().lines().count() > 3);
-    // specialisation.csv: the JS divergence between the lowest and highest friction's mixes of
-    // expert_activation.csv, recomputed here.
-    let mixes: Vec<(f64, Vec<f64>)> = sums
-        .keys()
-        .map(|mu| {
-            let row = csv.lines().skip(1).filter(|l| l.split(',').next() == Some(mu.as_str()));
-            (mu.parse().unwrap(), row.map(|l| l.split(',').nth(2).unwrap().parse().unwrap()).collect())
-        })
-        .collect();
-    let (lo, hi) = (
-        mixes.iter().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap(),
-        mixes.iter().max_by(|a, b| a.0.total_cmp(&b.0)).unwrap(),
-    );
+    // Friction labels sort as the surface types do (0.25-0.35, 0.45-0.6, 0.8-1).
+    let top1: Vec<&Vec<f64>> = mixes.iter().filter(|(k, _)| k.0 == "state_top1").map(|(_, m)| m).collect();
+    let (lo, hi) = (top1[0], top1[top1.len() - 1]);
     let kl = |p: &[f64], q: &[f64]| -> f64 {
         p.iter().zip(q).filter(|(x, _)| **x > 0.0).map(|(x, y)| x * (2.0 * x / (x + y)).log2()).sum()
     };
-    let js = 0.5 * (kl(&lo.1, &hi.1) + kl(&hi.1, &lo.1));
+    let js = 0.5 * (kl(lo, hi) + kl(hi, lo));
     let spec = std::fs::read_to_string(figs.join("specialisation.csv")).unwrap();
-    let row: Vec<f64> = spec.lines().nth(1).unwrap().split(',').skip(1).map(|x| x.parse().unwrap()).collect();
-    assert_eq!((row[0], row[1]), (lo.0, hi.0), "{spec}");
+    assert!(spec.starts_with("run,router,count,lowest_friction,highest_friction,js_low_high_bits,mi_friction_bits"));
+    let row_of = |spec: &str, router: &str, count: &str| -> Vec<f64> {
+        let line = spec.lines().find(|l| l.split(',').nth(1) == Some(router) && l.split(',').nth(2) == Some(count));
+        line.unwrap_or_else(|| panic!("{router} {count}: {spec}"))
+            .split(',')
+            .skip(3)
+            .map(|x| x.parse().unwrap())
+            .collect()
+    };
+    let row = row_of(&spec, "trained", "state_top1");
+    assert_eq!(row[0], 0.25, "{spec}");
     assert!((row[2] - js).abs() < 1e-9 && row[3] >= 0.0, "{spec}: JS {js}");
-    assert_eq!(row[4] as usize, visited);
+    assert!(row[4].is_nan(), "a per-state count has no per-token mix: {spec}");
+    assert!(row[5] >= 0.0 && row[5].is_finite(), "a within-stretch dependence on the racetrack: {spec}");
+    assert_eq!(row[7] as usize, visited);
+    assert!(row_of(&spec, "trained", "slots")[4] >= 0.0, "I(expert; token) for slots: {spec}");
+    assert_eq!(spec.lines().count(), 1 + 2 * 4, "trained and initial routers, four counts each: {spec}");
+    // probes.csv: three feature sets, scores between 0 and 1.
+    let probes = std::fs::read_to_string(figs.join("probes.csv")).unwrap();
+    let names: Vec<&str> = probes.lines().skip(1).map(|l| l.split(',').nth(1).unwrap()).collect();
+    assert_eq!(names, ["observation", "tokens", "history"], "{probes}");
+    for l in probes.lines().skip(1) {
+        let acc: f64 = l.split(',').nth(6).unwrap().parse().unwrap();
+        assert!((0.0..=1.0).contains(&acc), "{l}");
+    }
     // Several runs (two seeds): each analysed into its own folder, and their mean.
     let run2 = dir.path().join("moe2");
     let small = [
@@ -648,13 +664,14 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     assert_eq!(std::fs::read_to_string(figs2.join("moe/specialisation.csv")).ok(), None, "one summary, in OUT");
     assert!(figs2.join("moe/expert_activation.png").exists() && figs2.join("moe2/tsne.png").exists());
     let spec2 = std::fs::read_to_string(figs2.join("specialisation.csv")).unwrap();
-    let js_of = |l: &str| l.split(',').nth(3).unwrap().parse::<f64>().unwrap();
     let lines: Vec<&str> = spec2.lines().collect();
-    assert_eq!(lines.len(), 5, "header, 2 runs, mean, ci95: {spec2}");
-    assert_eq!(js_of(lines[1]), row[2], "the same run, the same numbers");
-    assert!(
-        lines[3].starts_with("mean,") && (js_of(lines[3]) - 0.5 * (js_of(lines[1]) + js_of(lines[2]))).abs() < 1e-12
-    );
+    assert_eq!(lines.len(), 1 + 2 * 8 + 2 * 8, "header, 2 runs x 8, mean and ci95 x 8: {spec2}");
+    let js_of = |l: &str| l.split(',').nth(5).unwrap().parse::<f64>().unwrap();
+    let top1: Vec<&str> = lines.iter().copied().filter(|l| l.contains(",trained,state_top1,")).collect();
+    assert_eq!(js_of(top1[0]), row[2], "the same run, the same numbers");
+    assert!(top1[2].starts_with("mean,") && (js_of(top1[2]) - 0.5 * (js_of(top1[0]) + js_of(top1[1]))).abs() < 1e-12);
+    let probes2 = std::fs::read_to_string(figs2.join("probes.csv")).unwrap();
+    assert_eq!(probes2.lines().count(), 1, "3 episodes are too few to hold one in four out: {probes2}");
     // An MLP run has no router.
     let sac = dir.path().join("sac");
     let o = racetrack_train(&sac, "sac", "150", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);
@@ -766,6 +783,21 @@ fn reproduce_table_3_smoke_on_walker2d_is_complete_and_resumable() {
         let (w, h) = png_size(&figs.join(png));
         assert!(w > 100 && h > 100, "{png}");
     }
+    // The paper's figure's way: single surfaces pooled, 0.01 and 0.05 counted apart.
+    let pooled = dir.path().join("pooled");
+    let mut args = vec!["analyze", "--run", run.to_str().unwrap(), "--episodes", "1", "--tsne-points", "20"];
+    args.extend(["--contexts", "walker-eval:0.01", "--contexts", "walker-eval:0.05", "--out", pooled.to_str().unwrap()]);
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(pooled.join("expert_activation.csv")).unwrap();
+    let surfaces: std::collections::BTreeSet<&str> = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.starts_with("state_top1,"))
+        .map(|l| l.split(',').nth(1).unwrap())
+        .collect();
+    assert_eq!(surfaces, ["0.01", "0.05"].into(), "{csv}");
+    assert!(stdout(&o).contains("walker-eval:0.01 + walker-eval:0.05"), "{}", stdout(&o));
     // Figure 5: render's torso-angle traces of three policies (SAC-Sw's switch too) on the
     // same episode; SAC-MoE's is analyze's episode 0, read from the simulator's state there.
     let png = dir.path().join("fig5.png");
