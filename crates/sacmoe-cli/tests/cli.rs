@@ -786,16 +786,19 @@ fn reproduce_table_3_smoke_on_walker2d_is_complete_and_resumable() {
     // The paper's figure's way: single surfaces pooled, 0.01 and 0.05 counted apart.
     let pooled = dir.path().join("pooled");
     let mut args = vec!["analyze", "--run", run.to_str().unwrap(), "--episodes", "1", "--tsne-points", "20"];
-    args.extend(["--contexts", "walker-eval:0.01", "--contexts", "walker-eval:0.05", "--out", pooled.to_str().unwrap()]);
+    args.extend([
+        "--contexts",
+        "walker-eval:0.01",
+        "--contexts",
+        "walker-eval:0.05",
+        "--out",
+        pooled.to_str().unwrap(),
+    ]);
     let o = sacmoe(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     let csv = std::fs::read_to_string(pooled.join("expert_activation.csv")).unwrap();
-    let surfaces: std::collections::BTreeSet<&str> = csv
-        .lines()
-        .skip(1)
-        .filter(|l| l.starts_with("state_top1,"))
-        .map(|l| l.split(',').nth(1).unwrap())
-        .collect();
+    let surfaces: std::collections::BTreeSet<&str> =
+        csv.lines().skip(1).filter(|l| l.starts_with("state_top1,")).map(|l| l.split(',').nth(1).unwrap()).collect();
     assert_eq!(surfaces, ["0.01", "0.05"].into(), "{csv}");
     assert!(stdout(&o).contains("walker-eval:0.01 + walker-eval:0.05"), "{}", stdout(&o));
     // Figure 5: render's torso-angle traces of three policies (SAC-Sw's switch too) on the
