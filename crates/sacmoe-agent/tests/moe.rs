@@ -345,3 +345,35 @@ fn routing_api_reports_choices_and_weights_per_token() {
     let plain = Sac::new(3, 2, &sacmoe_core::config::SacConfig::default(), &mut stream(0, "init"), Device::Cpu);
     assert!(plain.routing(&obs).is_none());
 }
+
+#[test]
+fn logit_margins_by_hand() {
+    // E = 4, k = 2: sorted rows (3, 1, 0.5, 0) and (2, 2, 2, -1); margins (1 - 0.5) * 4, 0.
+    let z = t64(&[0.0, 3.0, 0.5, 1.0, 2.0, -1.0, 2.0, 2.0], &[2, 4]);
+    assert_eq!(sacmoe_agent::moe::logit_margins(&z, 2), vec![2.0, 0.0]);
+    assert_eq!(sacmoe_agent::moe::logit_margins(&z, 1), vec![8.0, 0.0]);
+    assert!(sacmoe_agent::moe::logit_margins(&z, 4).is_empty(), "k = E decides nothing");
+}
+
+#[test]
+fn router_health_measures_without_changing_anything() {
+    for lambda in [0.0, 0.01] {
+        let mut sac = tiny_moe(Dispatch::Gathered, lambda);
+        let b = batch(&sac, 9);
+        sac.update(&b, &mut stream(4, "update"));
+        let before: Vec<Vec<f32>> = [sac.actor.params(), &sac.critic.params].iter().map(|p| p.to_vec()).collect();
+        let h = sac.router_health(&b, &mut stream(5, "health")).unwrap();
+        let again = sac.router_health(&b, &mut stream(5, "health")).unwrap();
+        assert_eq!(h, again, "the same stream, the same measurement");
+        let after: Vec<Vec<f32>> = [sac.actor.params(), &sac.critic.params].iter().map(|p| p.to_vec()).collect();
+        assert_eq!(before, after, "no parameter moves");
+        assert!(h.grad_actor > 0.0 && h.expert_spread > 0.0, "{h:?}");
+        assert_eq!(h.grad_load == 0.0, lambda == 0.0, "the load loss's share of the gradient: {h:?}");
+        // The margin is the clean routing's, by hand from the logits.
+        let m = moe_of(&sac);
+        let clean = m.route(&m.tokens(&b.obs), None);
+        let by_hand = sacmoe_agent::moe::logit_margins(&clean.logits, 2);
+        let mean = by_hand.iter().sum::<f64>() / by_hand.len() as f64;
+        assert!((h.margin - mean).abs() < 1e-9, "{} vs {mean}", h.margin);
+    }
+}

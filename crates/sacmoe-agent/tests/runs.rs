@@ -69,6 +69,13 @@ fn sac_moe_runs_are_deterministic_resumable_and_log_routing() {
     assert!(last[col("train/load_loss")].unwrap() >= 0.0);
     let entropy = last[col("moe/gate_entropy")].unwrap();
     assert!(entropy > 0.0 && entropy <= 4f64.ln() + 1e-9);
+    // Router health on every log row, and deterministic (the comparisons above include it).
+    for row in rows.iter().filter(|r| r[col("train/n_updates")].is_some_and(|n| n > 0.0)) {
+        let h = |c: &str| row[col(c)].unwrap_or_else(|| panic!("{c} empty"));
+        assert!(h("moe/logit_margin") >= 0.0 && (0.0..=1.0).contains(&h("moe/within_noise")));
+        assert!(h("moe/router_grad_actor") > 0.0 && h("moe/router_grad_load") > 0.0);
+        assert!(h("moe/expert_spread") > 0.0 && h("moe/expert_spread").is_finite());
+    }
     let (_, sac, _) = load_agent(&a, tch::Device::Cpu).unwrap();
     assert!(sac.routing(&[0.1, 0.2, 0.3]).is_some(), "the checkpoint restores an MoE actor");
 }
