@@ -1,10 +1,11 @@
-//! How a router's choices are counted, and how far the count depends on a mode (docs/design.md,
-//! "Router specialisation"). One routing can be counted four ways, and they answer different
-//! questions: the share of top-k token slots (at most 1/k per expert and token, so an expert
-//! can never carry more than 50% with k = 2), each token's top-1 expert, each state's expert
-//! with the most routing weight summed over its tokens (the count of the paper's figure, where
-//! one expert carries 78%), and the routing weight's mass (the router's softmax over all
-//! experts, noise off). Every count gives each state the weight 1, spread over experts.
+//! How a router's choices are counted, and how far the count depends on a mode
+//! (docs/results/router/README.md). One routing can be counted four ways, and they answer
+//! different questions: the share of top-k token slots (at most 1/k per expert and token, so
+//! an expert can never carry more than 50% with k = 2), each token's top-1 expert, each
+//! state's expert with the most routing weight summed over its tokens (the count of the
+//! paper's figure, where one expert carries 78%), and the routing weight's mass (the router's
+//! softmax over all experts, noise off). Every count gives each state the weight 1, spread
+//! over experts.
 
 use std::collections::BTreeMap;
 

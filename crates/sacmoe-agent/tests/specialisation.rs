@@ -1,4 +1,4 @@
-//! The positive control of the router analysis (docs/design.md, "Router specialisation"): a
+//! The positive control of the router analysis (docs/results/router/README.md): a
 //! task where a working MoE routes by mode, so the measurement `sacmoe analyze` makes must
 //! find the mode in the routing there, and must not find it in a router that is broken.
 //!
