@@ -19,7 +19,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::nets::Mlp;
 use crate::params::{ParamBuilder, ParamId, ParamStore};
-use sacmoe_core::config::{Dispatch, MoeConfig};
+use sacmoe_core::config::{Dispatch, MoeConfig, RouterInput};
 use sacmoe_core::seed::Rng;
 
 /// The routing of a batch of tokens (`N = B * T`). The router computes its logits as `[E, N]`
@@ -153,7 +153,7 @@ pub struct MoeOut {
 pub struct MoeActor {
     pub params: ParamStore,
     encoder: Mlp,
-    /// `weight [E, d]`, `bias [E]`.
+    /// `weight [E, d]` (`[E, o]` when the router reads the observation), `bias [E]`.
     router: (ParamId, ParamId),
     /// All experts' first layers stacked along the output: `weight [E h, d]`, `bias [E h]`.
     expert_in: (ParamId, ParamId),
@@ -180,7 +180,11 @@ impl MoeActor {
         let (t, d, e, h) = (cfg.tokens, cfg.token_dim, cfg.experts, cfg.expert_hidden);
         let mut b = ParamBuilder::new();
         let encoder = Mlp::new(&mut b, "encoder", obs_dim, &cfg.encoder_hidden, t * d, rng);
-        let router = b.linear("router", d, e, rng);
+        let router_in = match cfg.router_input {
+            RouterInput::Tokens => d,
+            RouterInput::Observation => obs_dim,
+        };
+        let router = b.linear("router", router_in, e, rng);
         let expert_in = b.stacked_linear("experts.0", e, d, h, rng, false);
         let expert_out = b.side_by_side_linear("experts.1", e, h, d, rng);
         let head = b.linear("head", t * d, 2 * act_dim, rng);
@@ -206,8 +210,18 @@ impl MoeActor {
         self.encoder.forward(&self.params, obs).reshape([-1, self.cfg.token_dim as i64])
     }
 
-    /// Routes tokens `h [N, d]`; `noise [N, E]` is standard normal (scaled by 1/E here) or
-    /// `None` for clean routing. The top-k selection (not differentiated) is made on the host.
+    /// What the router reads for the tokens `h [B T, d]` of `obs [B, o]`: the tokens, or each
+    /// token's observation (`[B T, o]`, repeated over the state's tokens).
+    pub fn router_input(&self, obs: &Tensor, h: &Tensor) -> Tensor {
+        match self.cfg.router_input {
+            RouterInput::Tokens => h.shallow_clone(),
+            RouterInput::Observation => obs.repeat_interleave_self_int(self.cfg.tokens as i64, Some(0), None),
+        }
+    }
+
+    /// Routes tokens given the router's input for them, `h [N, in]` ([`Self::router_input`]);
+    /// `noise [N, E]` is standard normal (scaled by 1/E here) or `None` for clean routing. The
+    /// top-k selection (not differentiated) is made on the host.
     pub fn route(&self, h: &Tensor, noise: Option<&Tensor>) -> Routing {
         let p = &self.params;
         let (e, k) = (self.cfg.experts, self.cfg.top_k);
@@ -281,7 +295,7 @@ impl MoeActor {
     pub fn forward(&self, obs: &Tensor, noise: Option<&Tensor>) -> MoeOut {
         let bsz = obs.size()[0];
         let h = self.tokens(obs);
-        let routing = self.route(&h, noise);
+        let routing = self.route(&self.router_input(obs, &h), noise);
         let y = self.experts(&h, &routing).reshape([bsz, -1]);
         let out = y.linear(self.params.get(self.head.0), Some(self.params.get(self.head.1)));
         let a = self.act_dim as i64;
@@ -356,7 +370,8 @@ impl MoeActor {
             (self.cfg.tokens, self.cfg.token_dim, self.cfg.experts, self.cfg.expert_hidden, self.cfg.top_k);
         let enc = self.encoder.macs(&self.params);
         let per_expert = 2 * d * h;
-        enc + t * (d * e + if dense { e } else { k } * per_expert) + t * d * 2 * self.act_dim
+        let router_in = self.params.get(self.router.0).size()[1] as usize;
+        enc + t * (router_in * e + if dense { e } else { k } * per_expert) + t * d * 2 * self.act_dim
     }
 }
 

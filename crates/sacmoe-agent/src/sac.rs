@@ -165,7 +165,7 @@ impl Sac {
         let Policy::Moe(m) = &self.actor else { return None };
         tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
-            let r = m.route(&m.tokens(&x), None);
+            let r = m.route(&m.router_input(&x, &m.tokens(&x)), None);
             let (b, t, k) = (x.size()[0] as usize, m.cfg.tokens, m.cfg.top_k);
             let idx: Vec<i64> = Vec::try_from(r.topk.to_device(Device::Cpu).reshape([-1])).unwrap_or_default();
             let w = tensor_to_vec(&r.weights.gather(1, &r.topk, false));

@@ -13,7 +13,7 @@ use sacmoe_agent::params::tensor_to_vec;
 use sacmoe_agent::policy::Policy;
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
-use sacmoe_core::config::{Algo, Dispatch, MoeConfig, RawConfig};
+use sacmoe_core::config::{Algo, Dispatch, MoeConfig, RawConfig, RouterInput};
 use sacmoe_core::replay::Batch;
 use sacmoe_core::seed::stream;
 
@@ -371,9 +371,33 @@ fn router_health_measures_without_changing_anything() {
         assert_eq!(h.grad_load == 0.0, lambda == 0.0, "the load loss's share of the gradient: {h:?}");
         // The margin is the clean routing's, by hand from the logits.
         let m = moe_of(&sac);
-        let clean = m.route(&m.tokens(&b.obs), None);
+        let clean = m.route(&m.router_input(&b.obs, &m.tokens(&b.obs)), None);
         let by_hand = sacmoe_agent::moe::logit_margins(&clean.logits, 2);
         let mean = by_hand.iter().sum::<f64>() / by_hand.len() as f64;
         assert!((h.margin - mean).abs() < 1e-9, "{} vs {mean}", h.margin);
     }
+}
+
+#[test]
+fn an_observation_router_routes_every_token_of_a_state_alike_and_its_gradient_checks() {
+    let mut sac = tiny_moe(Dispatch::Gathered, 0.0);
+    let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
+    raw.sac.critic_hidden = vec![6];
+    raw.moe = MoeConfig { router_input: RouterInput::Observation, ..moe_of(&sac).cfg.clone() };
+    sac = Sac::from_config_with_kind(3, 2, &raw, &mut stream(1, "init"), Device::Cpu, Kind::Double);
+    let b = batch(&sac, 5);
+    let m = moe_of(&sac);
+    let r = m.route(&m.router_input(&b.obs, &m.tokens(&b.obs)), None);
+    let logits: Vec<f64> = Vec::try_from(r.logits.reshape([-1])).unwrap();
+    for state in logits.chunks(2 * 3) {
+        assert_eq!(state[..3], state[3..], "the state's two tokens get the same logits");
+    }
+    let eps = sac.draw_noise(5, &mut stream(3, "update"));
+    let alpha = Tensor::from_slice(&[0.3f64]);
+    let loss = || {
+        let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
+        sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref()).0
+    };
+    let g = common::gradient(sac.actor.params(), &loss());
+    common::check_gradient(sac.actor.params(), &g, &|| tch::no_grad(|| loss().double_value(&[])), "actor loss");
 }

@@ -99,6 +99,17 @@ pub enum Dispatch {
     Gathered,
 }
 
+/// What the MoE actor's router reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RouterInput {
+    /// Each token (the paper's): tokens of one state can go to different experts.
+    Tokens,
+    /// The observation [ours]: every token of a state gets the same logits, so experts can be
+    /// told apart by the state only, not by the token's position.
+    Observation,
+}
+
 /// The MoE actor of SPEC §3 (used when `algo = "sac-moe"`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -120,6 +131,8 @@ pub struct MoeConfig {
     /// Noisy top-k routing (noise N(0, 1/E^2)) inside gradient updates.
     pub routing_noise: bool,
     pub dispatch: Dispatch,
+    /// What the router reads: `tokens` (the paper's) or `observation` [ours].
+    pub router_input: RouterInput,
 }
 
 impl Default for MoeConfig {
@@ -134,6 +147,7 @@ impl Default for MoeConfig {
             lambda_load: 0.01,
             routing_noise: true,
             dispatch: Dispatch::Gathered,
+            router_input: RouterInput::Tokens,
         }
     }
 }
