@@ -52,6 +52,11 @@ pub struct ReproduceArgs {
     /// Output folder (runs, evaluations, tables, figures); rerun the same command to continue.
     #[arg(long)]
     pub out: PathBuf,
+    /// Keep runs in OUT made with other settings than their cell now gives (a warning names the
+    /// difference), instead of refusing them: for a table file edited on purpose after its
+    /// runs were made.
+    #[arg(long)]
+    pub keep_changed_runs: bool,
     #[command(flatten)]
     pub runner: RunnerArgs,
 }
@@ -185,6 +190,11 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     };
     let t = Table::load(table, &a)?;
     match mode {
+        Mode::Local | Mode::Submit => t.check_settings(Changed::refuse_unless(a.keep_changed_runs))?,
+        Mode::Status => t.check_settings(Changed::Report)?,
+        Mode::Task { .. } => {}
+    }
+    match mode {
         Mode::Local => t.run_local(&a, machine),
         Mode::Submit => slurm::submit(&t.plan(&a)?, &a.runner),
         Mode::Status => {
@@ -266,18 +276,18 @@ impl Table {
             .join(format!("{}.json", self.spec.eval_sets[set].replace(':', "_")))
     }
 
-    /// The key of run (cell, seed)'s evaluation on `set`, from its checkpoints' CRC.
-    fn eval_key(&self, crc: &str, set: usize) -> EvalKey {
-        EvalKey::new(crc, &self.spec.eval_env, &self.spec.eval_sets[set], self.preset.eval_episodes)
+    /// The key of run (cell, seed)'s evaluation on `set`, from its checkpoints' digest.
+    fn eval_key(&self, digest: &str, set: usize) -> EvalKey {
+        EvalKey::new(digest, &self.spec.eval_env, &self.spec.eval_sets[set], self.preset.eval_episodes)
     }
 
     /// The evaluation sets of a trained run with no usable cached result (none, or one that does
     /// not match the run: a damaged or edited file, a retrained run), saying why when `tell`.
-    fn missing_evals(&self, cell: usize, seed: u64, crc: &str, tell: bool) -> Vec<usize> {
+    fn missing_evals(&self, cell: usize, seed: u64, digest: &str, tell: bool) -> Vec<usize> {
         (0..self.spec.eval_sets.len())
             .filter(|&set| {
                 let file = self.eval_file(cell, seed, set);
-                match read_cache(&file, &self.eval_key(crc, set)) {
+                match read_cache(&file, &self.eval_key(digest, set)) {
                     Ok(_) => false,
                     Err(CacheMiss::Absent) => true,
                     Err(CacheMiss::Invalid(why)) => {
@@ -291,20 +301,63 @@ impl Table {
             .collect()
     }
 
+    /// The runs in OUT whose settings (their config.toml) differ from what their cell gives
+    /// now, each difference named: refused, kept with a warning, or reported ([`Changed`]). A
+    /// finished run of another step count is [`finished`]'s error; an unfinished one continues
+    /// to the preset's steps.
+    fn check_settings(&self, then: Changed) -> Result<()> {
+        let mut changed = Vec::new();
+        for &(cell, seed) in &self.order {
+            let dir = self.run_dir(cell, seed);
+            finished(&dir, self.preset.steps)?;
+            let path = dir.join("config.toml");
+            let Ok(text) = std::fs::read_to_string(&path) else { continue };
+            let theirs = RawConfig::from_toml(&text, &path.display().to_string())
+                .with_context(|| format!("{} is damaged: delete the run folder to train it again", path.display()))?;
+            let diff = config_diff(&theirs, &self.configs[cell].raw);
+            if !diff.is_empty() {
+                changed.push(format!("{} ({})", dir.display(), diff.join(", ")));
+            }
+        }
+        if changed.is_empty() {
+            return Ok(());
+        }
+        match then {
+            Changed::Keep | Changed::Report => {
+                let what = if then == Changed::Keep { "keeping" } else { "changed settings:" };
+                for c in &changed {
+                    eprintln!("reproduce: {what} {c}, made with other settings than its cell now gives");
+                }
+                if then == Changed::Report {
+                    eprintln!("reproduce: a run refuses these (delete them, or pass --keep-changed-runs)");
+                }
+                return Ok(());
+            }
+            Changed::Refuse => {}
+        }
+        bail!(
+            "{} run(s) in {} were made with other settings than their cells now give: {}; delete those run folders \
+             to train them again, use another --out, or pass --keep-changed-runs to keep them on purpose",
+            changed.len(),
+            self.out.display(),
+            changed.join("; ")
+        )
+    }
+
     /// What is left of run (cell, seed).
     fn todo(&self, cell: usize, seed: u64) -> Result<Todo> {
         let dir = self.run_dir(cell, seed);
         if finished(&dir, self.preset.steps)?.is_none() {
             return Ok(Todo::Train);
         }
-        let missing = self.missing_evals(cell, seed, &checkpoints_crc(&dir)?, false).len();
+        let missing = self.missing_evals(cell, seed, &checkpoints_digest(&dir)?, false).len();
         Ok(if missing == 0 { Todo::Nothing } else { Todo::Evaluate(missing) })
     }
 
-    /// Evaluates the trained run (cell, seed), whose checkpoints have the CRC `crc`, on `set`
+    /// Evaluates the trained run (cell, seed), whose checkpoints have the digest `digest`, on `set`
     /// into its cache file.
-    fn evaluate(&self, cell: usize, seed: u64, set: usize, crc: &str, device: tch::Device) -> Result<()> {
-        let (file, key) = (self.eval_file(cell, seed, set), self.eval_key(crc, set));
+    fn evaluate(&self, cell: usize, seed: u64, set: usize, digest: &str, device: tch::Device) -> Result<()> {
+        let (file, key) = (self.eval_file(cell, seed, set), self.eval_key(digest, set));
         eval_one(&self.spec, &self.run_dir(cell, seed), set, self.preset.eval_episodes, device, &file, &key)
     }
 
@@ -348,9 +401,9 @@ impl Table {
 
     /// Evaluates the trained run (cell, seed) on every set whose result is not cached yet.
     fn evaluate_missing(&self, cell: usize, seed: u64, device: tch::Device) -> Result<()> {
-        let crc = checkpoints_crc(&self.run_dir(cell, seed))?;
-        for set in self.missing_evals(cell, seed, &crc, true) {
-            self.evaluate(cell, seed, set, &crc, device)
+        let digest = checkpoints_digest(&self.run_dir(cell, seed))?;
+        for set in self.missing_evals(cell, seed, &digest, true) {
+            self.evaluate(cell, seed, set, &digest, device)
                 .with_context(|| format!("evaluating on {}", self.spec.eval_sets[set]))?;
         }
         Ok(())
@@ -384,17 +437,17 @@ impl Table {
         run_tasks(jobs, a.runner.jobs, on.threads)?;
 
         // Phase 2: evaluations not cached yet (runs trained before, elsewhere or by an older
-        // version), or whose cache does not match the run. The checkpoints' CRC of every run is
+        // version), or whose cache does not match the run. The checkpoints' digest of every run is
         // read once (nothing trains from here on).
         let mut jobs = VecDeque::new();
         for seed in 0..a.seeds {
             for cell in (0..self.spec.cell.len()).filter(|&cell| seed < self.cell_seeds(cell)) {
-                let crc = checkpoints_crc(&self.run_dir(cell, seed))?;
-                for set in self.missing_evals(cell, seed, &crc, true) {
-                    let crc = crc.clone();
+                let digest = checkpoints_digest(&self.run_dir(cell, seed))?;
+                for set in self.missing_evals(cell, seed, &digest, true) {
+                    let digest = digest.clone();
                     jobs.push_back(Task {
                         name: format!("eval {} seed {seed} on {}", self.spec.cell[cell].name, self.spec.eval_sets[set]),
-                        work: Box::new(move |_| self.evaluate(cell, seed, set, &crc, on.device)),
+                        work: Box::new(move |_| self.evaluate(cell, seed, set, &digest, on.device)),
                     });
                 }
             }
@@ -421,11 +474,11 @@ impl Table {
                 if partial && wall.is_none() {
                     continue;
                 }
-                let crc = checkpoints_crc(&dir)?;
+                let digest = checkpoints_digest(&dir)?;
                 let mut sets = Vec::new();
                 for set in 0..self.spec.eval_sets.len() {
                     let file = self.eval_file(cell, seed, set);
-                    match read_cache(&file, &self.eval_key(&crc, set)) {
+                    match read_cache(&file, &self.eval_key(&digest, set)) {
                         Ok(v) => {
                             let m = |k: &str| v["metrics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
                             let mut values: Vec<f64> = self.spec.metrics.iter().map(|metric| m(&metric.key)).collect();
@@ -522,7 +575,54 @@ fn eval_one(
     write_cache(file, key, v)
 }
 
-/// What an evaluation's result depends on: the run's checkpoints (their CRC-32), the
+/// What to do with runs made with other settings than their cell gives now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Changed {
+    Refuse,
+    Keep,
+    Report,
+}
+
+impl Changed {
+    fn refuse_unless(keep: bool) -> Self {
+        if keep {
+            Changed::Keep
+        } else {
+            Changed::Refuse
+        }
+    }
+}
+
+/// The keys whose values differ between two configs, as `key: theirs -> ours`, apart from
+/// `train.steps`.
+fn config_diff(theirs: &RawConfig, ours: &RawConfig) -> Vec<String> {
+    fn walk(prefix: &str, a: &toml::Value, b: &toml::Value, out: &mut Vec<String>) {
+        match (a, b) {
+            (toml::Value::Table(x), toml::Value::Table(y)) => {
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                for k in keys {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    match (x.get(k), y.get(k)) {
+                        (Some(p), Some(q)) => walk(&key, p, q, out),
+                        (p, q) => out.push(format!("{key}: {} -> {}", show(p), show(q))),
+                    }
+                }
+            }
+            _ if a != b => out.push(format!("{prefix}: {a} -> {b}")),
+            _ => {}
+        }
+    }
+    fn show(v: Option<&toml::Value>) -> String {
+        v.map_or("(unset)".into(), |v| v.to_string())
+    }
+    let value = |c: &RawConfig| toml::Value::try_from(c).unwrap_or(toml::Value::Table(Default::default()));
+    let mut out = Vec::new();
+    walk("", &value(theirs), &value(ours), &mut out);
+    out.retain(|d| !d.starts_with("train.steps:"));
+    out
+}
+
+/// What an evaluation's result depends on: the run's checkpoints (their SHA-256), the
 /// environment, the context set, the episodes and the evaluation seed. A cache entry is used
 /// only when its key is this one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -535,24 +635,28 @@ pub(crate) struct EvalKey {
 }
 
 impl EvalKey {
-    /// The key of an evaluation on `contexts` of a run whose checkpoints have the CRC `checkpoints`
-    /// ([`checkpoints_crc`], computed once per run).
+    /// The key of an evaluation on `contexts` of a run whose checkpoints have the digest `checkpoints`
+    /// ([`checkpoints_digest`], computed once per run).
     pub(crate) fn new(checkpoints: &str, env: &str, contexts: &str, episodes: usize) -> Self {
         Self { checkpoints: checkpoints.into(), env: env.into(), contexts: contexts.into(), episodes, seed: EVAL_SEED }
     }
 }
 
-/// The CRC-32 of every checkpoint of a run (its own, or a SAC-Sw run's members'), in path
-/// order; "none" before the run has one.
-fn checkpoints_crc(run: &Path) -> Result<String> {
-    let mut hasher = crc32fast::Hasher::new();
+/// The SHA-256 of every checkpoint of a run (its own, or a SAC-Sw run's members'), in path
+/// order, each file's length before its bytes; "none" before the run has one. (Not a CRC-32 of
+/// the files: a checkpoint ends in the CRC-32 of what precedes it, and the CRC-32 of any such
+/// file is the same constant, so it told no two runs apart.)
+fn checkpoints_digest(run: &Path) -> Result<String> {
+    use sha2::Digest as _;
+    let mut hasher = sha2::Sha256::new();
     let mut any = false;
     for f in &run_files(run, train::CHECKPOINT_FILE) {
         let bytes = std::fs::read(f).with_context(|| format!("reading {}", f.display()))?;
+        hasher.update((bytes.len() as u64).to_le_bytes());
         hasher.update(&bytes);
         any = true;
     }
-    Ok(if any { format!("{:08x}", hasher.finalize()) } else { "none".into() })
+    Ok(if any { format!("sha256:{:x}", hasher.finalize()) } else { "none".into() })
 }
 
 /// Why a cached evaluation is not used.

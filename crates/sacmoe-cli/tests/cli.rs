@@ -369,7 +369,39 @@ fn a_preset_runs_the_cells_it_names_group_by_group() {
     let mtime =
         |p: PathBuf| std::fs::metadata(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).modified().unwrap();
     let eval_c1 = out.join("evals/racetrack-track1/c-ep1/seed_1/track1-eval_H.json");
-    assert!(mtime(eval_c1) < mtime(out.join("runs/a/seed_0/finished.json")));
+    assert!(mtime(eval_c1.clone()) < mtime(out.join("runs/a/seed_0/finished.json")));
+    // Each run's evaluations are keyed by its own checkpoints: one run's cached evaluation
+    // copied over another's is noticed and evaluated again, and the table stays right.
+    let key = |p: &PathBuf| -> String {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        v["key"]["checkpoints"].as_str().unwrap().to_string()
+    };
+    let eval_c0 = out.join("evals/racetrack-track1/c-ep1/seed_0/track1-eval_H.json");
+    assert!(key(&eval_c0).starts_with("sha256:") && key(&eval_c0) != key(&eval_c1), "{}", key(&eval_c0));
+    std::fs::copy(&eval_c1, &eval_c0).unwrap();
+    let o = sacmoe(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stderr(&o).matches("re-evaluating").count(), 1, "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(out.join("t.md")).unwrap(), md, "the same table as before");
+    // A cell whose settings change is not served its old runs: refused with the difference
+    // named, kept on purpose with --keep-changed-runs, retrained once its folders are gone.
+    let changed =
+        table(r#"[["c"], ["a"]]"#).replace("curriculum = \"A\"\n", "curriculum = \"A\"\nset = [\"sac.gamma = 0.5\"]\n");
+    std::fs::write(&path, &changed).unwrap();
+    assert_clean_error(&sacmoe(&args), &["2 run(s)", "runs/a/seed_0", "sac.gamma: 0.99 -> 0.5", "--keep-changed-runs"]);
+    assert_eq!(std::fs::read_to_string(out.join("t.md")).unwrap(), md, "nothing rewritten");
+    let o = sacmoe(&[&args[..], &["--keep-changed-runs"]].concat());
+    assert!(
+        o.status.success() && stderr(&o).contains("keeping") && stderr(&o).contains("0 trainings to run"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(out.join("runs/a")).unwrap();
+    let o = sacmoe(&args);
+    assert!(o.status.success() && stderr(&o).contains("2 trainings to run (2 done)"), "{}", stderr(&o));
+    let cfg = std::fs::read_to_string(out.join("runs/a/seed_0/config.toml")).unwrap();
+    assert!(cfg.contains("gamma = 0.5"), "{cfg}");
+    std::fs::write(&path, table(r#"[["c"], ["a"]]"#)).unwrap();
     for (cells, needles) in [
         (r#"[["c"], ["x"]]"#, &["names cell x", "cells: a, b, c"][..]),
         (r#"[["c", "a"], ["c"]]"#, &["names cell c twice"][..]),
