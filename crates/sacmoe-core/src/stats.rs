@@ -82,7 +82,8 @@ pub fn mutual_information_bits(counts: &[Vec<f64>]) -> f64 {
             }
         }
     }
-    mi
+    // Rounding can leave an exactly independent table a hair below 0.
+    mi.max(0.0)
 }
 
 #[cfg(test)]
