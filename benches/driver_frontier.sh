@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The reference drivers on the learning-quality episodes (README "Learning quality"): the fixed
+# The reference drivers on the learning-quality episodes (docs/results "Learning quality"): the fixed
 # plans, the oracle and the sensing plan at several horizons, on Track 1's {H} and {L, M, H}
 # (100 episodes, evaluation seed 0, the discounted return at gamma 0.99); one CSV to stdout.
 #

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Learning-quality runs (README "Learning quality"): trains ALGO on ENV with curriculum
+# Learning-quality runs (docs/results "Learning quality"): trains ALGO on ENV with curriculum
 # CURRICULUM for STEPS steps on each seed in SEEDS, then evaluates each run deterministically
 # on EPISODES episodes of every set in EVAL_SETS and writes one JSON line per run and set
 # (every metric's mean, and the return) to OUT/results.jsonl. Runs that finished are evaluated

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The medium preset's figures and router numbers (README "Medium preset", issue 18), from the
+# The medium preset's figures and router numbers (docs/results "Medium preset", issue 18), from the
 # run folders of `reproduce --preset medium` in OUT into DEST, one `sacmoe` command each:
 #   curves-track1.png / curves-walker2d.png   learning curves of the P2 cells (plot: mean and
 #                                             95% CI over seeds)

@@ -58,7 +58,7 @@ fn profile(lane: &Lane, mu: f64) -> Vec<f64> {
 /// The speed profile of `lane` for the friction `mu[i]` at each of its profile points. With
 /// `circle`, braking in a corner gets only what the lateral demand leaves of the friction
 /// circle (needed where the friction drops inside a corner; the fixed plans keep their
-/// simpler profile, which the README's driver table was made with).
+/// simpler profile, which the driver table of docs/results was made with).
 fn profile_with(lane: &Lane, mu: &[f64], circle: bool) -> Vec<f64> {
     let n = mu.len();
     let ds = lane.length() / n as f64;
