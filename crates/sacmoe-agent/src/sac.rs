@@ -33,7 +33,9 @@ pub struct Sac {
 
 /// Per-token routing of a batch: `experts[(b * tokens + t) * top_k + j]` is the j-th choice of
 /// token t of observation b, `weights[...]` its weight (the k weights of a token sum to 1);
-/// `logits[(b * tokens + t) * n_experts + e]` is the clean router logit of expert e for it.
+/// `logits[(b * tokens + t) * n_experts + e]` is the clean router logit of expert e for it,
+/// `token_values[(b * tokens + t) * token_dim ..][..token_dim]` the token itself (the encoder's
+/// output the router read, for probes).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TokenRouting {
     pub batch: usize,
@@ -43,6 +45,7 @@ pub struct TokenRouting {
     pub experts: Vec<usize>,
     pub weights: Vec<f32>,
     pub logits: Vec<f32>,
+    pub token_values: Vec<f32>,
 }
 
 /// Standard-normal noise `[rows, cols]` from a named host stream, uploaded to `device`. All
@@ -165,7 +168,8 @@ impl Sac {
         let Policy::Moe(m) = &self.actor else { return None };
         tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
-            let r = m.route(&m.router_input(&x, &m.tokens(&x)), None);
+            let h = m.tokens(&x);
+            let r = m.route(&m.router_input(&x, &h), None);
             let (b, t, k) = (x.size()[0] as usize, m.cfg.tokens, m.cfg.top_k);
             let idx: Vec<i64> = Vec::try_from(r.topk.to_device(Device::Cpu).reshape([-1])).unwrap_or_default();
             let w = tensor_to_vec(&r.weights.gather(1, &r.topk, false));
@@ -177,17 +181,8 @@ impl Sac {
                 experts: idx.into_iter().map(|e| e as usize).collect(),
                 weights: w,
                 logits: tensor_to_vec(&r.logits),
+                token_values: tensor_to_vec(&h),
             })
-        })
-    }
-
-    /// The MoE actor's encoder output for a batch `[B, obs_dim]` (row-major): `[B, tokens *
-    /// token_dim]`, the tokens the router reads; None for an MLP actor.
-    pub fn tokens(&self, obs: &[f32]) -> Option<Vec<f32>> {
-        let Policy::Moe(m) = &self.actor else { return None };
-        tch::no_grad(|| {
-            let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
-            Some(tensor_to_vec(&m.tokens(&x)))
         })
     }
 

@@ -144,31 +144,21 @@ fn walker_rollouts(
 /// 0.45-0.60, H 0.80-1.00; the key is the range's lower end), elsewhere the value on a 0.01
 /// grid (Walker2d's surfaces 0.01 and 0.05 stay apart).
 fn friction_key(mu: f64, racetrack: bool) -> i64 {
-    use sacmoe_envs::contexts::Surface;
-    if racetrack {
-        for s in [Surface::Low, Surface::Medium, Surface::High] {
-            let (lo, hi) = s.range();
-            if mu >= lo - 1e-9 && mu <= hi + 1e-9 {
-                return (lo * 100.0).round() as i64;
-            }
-        }
-    }
-    (mu * 100.0).round() as i64
+    let range = surface_range(racetrack, |(lo, hi)| mu >= lo - 1e-9 && mu <= hi + 1e-9);
+    (range.map_or(mu, |(lo, _)| lo) * 100.0).round() as i64
 }
 
 /// A friction key's label: the surface type's range on the racetrack, else the value.
 fn friction_label(key: i64, racetrack: bool) -> String {
-    use sacmoe_envs::contexts::Surface;
     let mu = key as f64 / 100.0;
-    if racetrack {
-        for s in [Surface::Low, Surface::Medium, Surface::High] {
-            let (lo, hi) = s.range();
-            if (lo - mu).abs() < 1e-9 {
-                return format!("{}-{}", lo, hi);
-            }
-        }
-    }
-    format!("{mu}")
+    surface_range(racetrack, |(lo, _)| (lo - mu).abs() < 1e-9).map_or(format!("{mu}"), |(lo, hi)| format!("{lo}-{hi}"))
+}
+
+/// On the racetrack, the first surface type's friction range that `pick` accepts.
+fn surface_range(racetrack: bool, pick: impl Fn((f64, f64)) -> bool) -> Option<(f64, f64)> {
+    use sacmoe_envs::contexts::Surface;
+    let ranges = [Surface::Low, Surface::Medium, Surface::High].map(Surface::range);
+    ranges.into_iter().filter(|_| racetrack).find(|&r| pick(r))
 }
 
 /// The racetrack rollouts (deterministic actions on the evaluation contexts of each set, pooled),
@@ -339,16 +329,10 @@ fn specialisation_csv(rows: &[(String, Vec<Specialisation>)], over: bool) -> Str
     if over {
         for (router, count) in [Router::Trained, Router::Initial].into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
             let pick = |s: &&Specialisation| s.count == count && s.router == router;
-            let all: Vec<[f64; 5]> = rows.iter().flat_map(|r| r.1.iter().filter(pick).map(values)).collect();
-            let stats: Vec<MeanCi> =
-                (0..5).map(|c| MeanCi::of(&all.iter().map(|v| v[c]).collect::<Vec<_>>())).collect();
-            for (name, pick) in [("mean", 0), ("ci95", 1)] {
-                let mut r =
-                    vec![name.to_string(), router.name().into(), count.name().into(), String::new(), String::new()];
-                r.extend(stats.iter().map(|m| if pick == 0 { m.mean } else { m.ci95 }.to_string()));
-                r.push(String::new());
-                records.push(r);
-            }
+            let all: Vec<Vec<f64>> =
+                rows.iter().flat_map(|r| r.1.iter().filter(pick).map(|s| values(s).to_vec())).collect();
+            let key = [router.name(), count.name(), "", ""];
+            records.extend(mean_ci_records(&key, &all, 1));
         }
     }
     sacmoe_core::logs::csv_text(&head, &records)
@@ -517,6 +501,20 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
     Ok((specs, probes))
 }
 
+/// The `mean` and `ci95` rows of a summary CSV over runs: `key` after the row's name, then each
+/// column's mean (95% CI half width) over `runs` (a row of values per run), then `pad` empty
+/// cells.
+fn mean_ci_records(key: &[&str], runs: &[Vec<f64>], pad: usize) -> [Vec<String>; 2] {
+    let columns = runs.first().map_or(0, Vec::len);
+    let stats: Vec<MeanCi> = (0..columns).map(|c| MeanCi::of(&runs.iter().map(|v| v[c]).collect::<Vec<_>>())).collect();
+    [("mean", false), ("ci95", true)].map(|(name, ci)| {
+        let mut r: Vec<String> = std::iter::once(name).chain(key.iter().copied()).map(String::from).collect();
+        r.extend(stats.iter().map(|m| if ci { m.ci95 } else { m.mean }.to_string()));
+        r.extend(std::iter::repeat_n(String::new(), pad));
+        r
+    })
+}
+
 /// A run's probe scores, by feature set.
 type RunProbes = Vec<(&'static str, ProbeScore)>;
 
@@ -527,7 +525,7 @@ const PROBE_MAX_TRAIN: usize = 20_000;
 
 /// The probes' scores, one row per run and feature set, with each feature set's mean and 95%
 /// CI over runs when `over`.
-fn probes_csv(rows: &[(String, Vec<(&'static str, ProbeScore)>)], over: bool) -> String {
+fn probes_csv(rows: &[(String, RunProbes)], over: bool) -> String {
     let head = [
         "run",
         "features",
@@ -552,24 +550,12 @@ fn probes_csv(rows: &[(String, Vec<(&'static str, ProbeScore)>)], over: bool) ->
     if over {
         let names: Vec<&str> = rows.first().map(|r| r.1.iter().map(|p| p.0).collect()).unwrap_or_default();
         for name in names {
-            let pick = |f: fn(&ProbeScore) -> f64| {
-                MeanCi::of(
-                    &rows.iter().flat_map(|r| r.1.iter().filter(|p| p.0 == name).map(|p| f(&p.1))).collect::<Vec<_>>(),
-                )
-            };
-            let stats = [pick(|p| p.accuracy), pick(|p| p.majority), pick(|p| p.balanced_accuracy), pick(|p| p.chance)];
-            for (label, ci) in [("mean", false), ("ci95", true)] {
-                let mut r = vec![
-                    label.to_string(),
-                    name.to_string(),
-                    String::new(),
-                    String::new(),
-                    String::new(),
-                    String::new(),
-                ];
-                r.extend(stats.iter().map(|m| if ci { m.ci95 } else { m.mean }.to_string()));
-                records.push(r);
-            }
+            let all: Vec<Vec<f64>> = rows
+                .iter()
+                .flat_map(|r| r.1.iter().filter(|p| p.0 == name))
+                .map(|(_, p)| vec![p.accuracy, p.majority, p.balanced_accuracy, p.chance])
+                .collect();
+            records.extend(mean_ci_records(&[name, "", "", "", ""], &all, 0));
         }
     }
     sacmoe_core::logs::csv_text(&head, &records)
@@ -606,8 +592,8 @@ fn route_visits(sac: &sacmoe_agent::sac::Sac, visits: &[Visit]) -> Result<Routed
     for chunk in visits.chunks(512) {
         let flat: Vec<f32> = chunk.iter().flat_map(|v| v.obs.iter().copied()).collect();
         let routing = sac.routing(&flat).context("the run's actor has no router")?;
-        let h = sac.tokens(&flat).context("the run's actor has no encoder")?;
-        r.tokens.extend(h.chunks(h.len() / chunk.len()).map(<[f32]>::to_vec));
+        let per_state = routing.token_values.len() / chunk.len();
+        r.tokens.extend(routing.token_values.chunks(per_state).map(<[f32]>::to_vec));
         for count in Count::ALL {
             r.mixes.entry(count).or_default().extend(state_mixes(&routing, count));
             if let Some(t) = token_mixes(&routing, count) {
