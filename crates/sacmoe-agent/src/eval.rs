@@ -94,7 +94,7 @@ fn run_episodes(
     seed_base: u64,
     options: &dyn Fn(usize) -> ResetOptions,
 ) -> Result<Vec<EpisodeOutcome>, EnvError> {
-    let mut out = Vec::with_capacity(episodes.len());
+    let mut out = Vec::new();
     for i in episodes {
         let (mut obs, mut info) = env.reset(Some(seed_base.wrapping_add(i as u64)), &options(i))?;
         let context_id = info.context_id;

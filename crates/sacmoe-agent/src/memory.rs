@@ -13,13 +13,19 @@ pub struct MemoryNeed {
     pub networks: f64,
     /// Activations of one gradient step (forward and backward of actor and critics).
     pub batch: f64,
+    /// The outcomes the final evaluation keeps (`train.eval_episodes` of them).
+    pub eval: f64,
 }
 
 impl MemoryNeed {
     pub fn total(&self) -> f64 {
-        self.replay + self.networks + self.batch
+        self.replay + self.networks + self.batch + self.eval
     }
 }
+
+/// Bytes an evaluation keeps per episode: its outcome with a handful of named metrics and its
+/// entries in the summary (on the high side).
+pub const EPISODE_BYTES: f64 = 512.0;
 
 fn mlp_params(input: usize, hidden: &[usize], output: usize) -> f64 {
     let mut widths = vec![input as f64];
@@ -57,7 +63,21 @@ pub fn estimate(cfg: &RawConfig, obs: usize, act: usize) -> MemoryNeed {
     // Forward and backward of the actor and the critics (online and target), with slack for
     // the element-wise temporaries.
     let batch = 4.0 * 8.0 * s.batch_size as f64 * (actor_width + 2.0 * critic_width + (obs + act) as f64);
-    MemoryNeed { replay, networks, batch }
+    let eval = cfg.train.eval_episodes as f64 * EPISODE_BYTES;
+    MemoryNeed { replay, networks, batch, eval }
+}
+
+/// An error message when `need` bytes (for `what`, from `flag` given as `given`) do not fit in
+/// the memory the machine has now; `Ok` where the available memory is unknown.
+pub fn check_count(flag: &str, given: impl std::fmt::Display, need: f64, what: &str) -> Result<(), String> {
+    match available_bytes() {
+        Some(available) if need > available => Err(format!(
+            "{flag} {given}: {what} would take about {} of memory, but the machine has {} available: lower {flag}",
+            human(need),
+            human(available)
+        )),
+        _ => Ok(()),
+    }
 }
 
 /// Memory the OS can give this process now (`MemAvailable`), in bytes; `None` where unknown.
@@ -94,13 +114,20 @@ pub fn human(bytes: f64) -> String {
 /// consumer's config key and the bytes. `on_gpu`: the networks and batch live on the device.
 pub fn check(cfg: &RawConfig, obs: usize, act: usize, available: f64, on_gpu: bool) -> Result<(), String> {
     let need = estimate(cfg, obs, act);
-    let host = if on_gpu { need.replay } else { need.total() };
+    let host = if on_gpu { need.replay + need.eval } else { need.total() };
     if host <= available {
         return Ok(());
     }
     let s = &cfg.sac;
     let capacity = s.buffer_size.min(cfg.train.steps.max(1));
-    let (key, what) = if need.replay >= need.networks.max(need.batch) || on_gpu {
+    // On a GPU only the replay buffer and the evaluation's outcomes stay on the host.
+    let largest = if on_gpu { need.replay } else { need.replay.max(need.networks).max(need.batch) };
+    let (key, what) = if need.eval > largest {
+        (
+            "train.eval_episodes",
+            format!("the outcomes of {} evaluation episodes ({})", cfg.train.eval_episodes, human(need.eval)),
+        )
+    } else if need.replay >= need.networks.max(need.batch) || on_gpu {
         (
             "sac.buffer_size",
             format!(
@@ -172,5 +199,10 @@ mod tests {
         let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
         assert!(err.contains("lower sac.batch_size"), "{err}");
         assert!(check(&RawConfig::default(), 294, 2, 16e9, false).is_ok());
+        // The final evaluation keeps every episode: a huge count is refused before training.
+        let mut cfg = RawConfig::default();
+        cfg.train.eval_episodes = 1_000_000_000;
+        let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
+        assert!(err.contains("lower train.eval_episodes") && err.contains("GiB"), "{err}");
     }
 }

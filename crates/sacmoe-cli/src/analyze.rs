@@ -112,6 +112,7 @@ fn walker_rollouts(
         names.push(set.name().to_string());
         let space = env.action_space().clone();
         let limit = env.max_episode_steps().unwrap_or(usize::MAX);
+        check_states(episodes * sets.len(), limit, cfg, sac)?;
         for ep in 0..episodes {
             let ctx = set.episode_context(base, ep);
             let (mut obs, _) = env.reset(Some(base.wrapping_add(ep as u64)), &ResetOptions { context: Some(ctx) })?;
@@ -185,6 +186,7 @@ fn racetrack_rollouts(
         names.push(set.name().to_string());
         let space = env.action_space().clone();
         let mut first_ctx = None;
+        check_states(a.episodes * a.contexts.len().max(1), env.max_episode_steps().unwrap_or(usize::MAX), cfg, sac)?;
         for ep in 0..a.episodes {
             let ctx = set.episode_context(base, ep);
             first_ctx.get_or_insert_with(|| ctx.clone());
@@ -219,10 +221,30 @@ fn racetrack_rollouts(
     Ok((visits, names.join(" + "), first.context("no context set")?))
 }
 
+/// Refuses rollouts whose states would not fit in memory: `episodes` of up to `limit` steps,
+/// each state kept with its routing by the trained and the initial network (tokens, logits and
+/// values; on the high side).
+fn check_states(
+    episodes: usize,
+    limit: usize,
+    cfg: &sacmoe_core::config::Config,
+    sac: &sacmoe_agent::sac::Sac,
+) -> Result<()> {
+    let m = &cfg.raw.moe;
+    let routing = (m.tokens * (m.token_dim + 2 * m.experts + 2)) as f64 * 4.0;
+    let state = 256.0 + 4.0 * (sac.obs_dim + sac.act_dim) as f64 + 2.0 * routing;
+    let states = episodes as f64 * limit.min(1 << 20) as f64;
+    sacmoe_agent::memory::check_count(
+        "--episodes",
+        episodes,
+        states * state,
+        &format!("the states of {episodes} episodes of up to {limit} steps"),
+    )
+    .map_err(anyhow::Error::msg)
+}
+
 pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
+    crate::limits::episodes("--episodes", a.episodes)?;
     set_threads(1);
     // One run: its figures in OUT; several: each in OUT/<run>/.
     let single = a.run.len() == 1;

@@ -355,6 +355,9 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
     for &precision in &args.precision {
         sacmoe_agent::device::check_precision(precision, device)?;
     }
+    for &threads in &args.threads {
+        crate::limits::parallel("--threads", threads)?;
+    }
     if args.breakdown {
         if device != Device::Cpu {
             bail!("bench --breakdown times the phases of an update on the CPU only (a GPU runs them asynchronously): leave out --device");

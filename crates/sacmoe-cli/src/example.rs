@@ -84,6 +84,7 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
     if components.len() < 2 {
         bail!("{}: pi_sw needs at least two policies with a `mode`", path.display());
     }
+    crate::limits::seeds(a.seeds, a.seeds.saturating_mul(spec.policy.len() as u64))?;
     let base = read_base(&path, &spec.base)?;
     let configs: Vec<Config> = spec
         .policy

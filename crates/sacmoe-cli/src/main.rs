@@ -4,6 +4,7 @@
 mod analyze;
 mod bench;
 mod example;
+mod limits;
 mod plot;
 mod probe;
 mod race;
@@ -17,7 +18,7 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use sacmoe_render as render;
@@ -257,9 +258,7 @@ fn progress_bar(total: usize) -> ProgressBar {
 
 fn cmd_train(args: TrainArgs) -> Result<ExitCode> {
     let device = parse_device(&args.device)?;
-    if args.threads == 0 {
-        bail!("--threads must be at least 1");
-    }
+    limits::parallel("--threads", args.threads)?;
     let bar_cell: BarCell = std::cell::RefCell::new(None);
     let result = train_with_bar(args, device, &bar_cell);
     if let Some((bar, _, _)) = bar_cell.borrow_mut().take() {
@@ -360,6 +359,7 @@ pub(crate) fn load_config(file: Option<&std::path::Path>, sets: &[String]) -> Re
 }
 
 fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> Result<ExitCode> {
+    limits::episodes("--episodes", episodes)?;
     let out = out.unwrap_or_else(|| {
         (1..)
             .map(|k| PathBuf::from(format!("runs/demo-{k}")))
@@ -421,9 +421,7 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
 
 fn cmd_eval(args: EvalArgs) -> Result<ExitCode> {
     let device = parse_device(&args.device)?;
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
+    limits::episodes("--episodes", args.episodes)?;
     set_threads(1);
     let res = eval_run(&args.run, args.env.as_deref(), args.contexts.as_deref(), args.episodes, args.seed, device)?;
     if args.json {

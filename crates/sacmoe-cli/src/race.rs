@@ -130,9 +130,7 @@ impl RaceSummary {
 }
 
 pub fn cmd_drive(a: DriveArgs) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
+    crate::limits::episodes("--episodes", a.episodes)?;
     if let Err(m) = sacmoe_envs::contexts::check_friction(a.assumed_mu) {
         bail!("--assumed-mu: {m}");
     }

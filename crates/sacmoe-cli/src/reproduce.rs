@@ -236,6 +236,8 @@ impl Table {
                 cell.name
             );
         }
+        let runs = groups.iter().flatten().fold(0u64, |n, &c| n.saturating_add(spec.cell[c].seeds(a.seeds)));
+        crate::limits::seeds(a.seeds, runs)?;
         let mut order = run_order(&groups, a.seeds);
         order.retain(|&(cell, seed)| seed < spec.cell[cell].seeds(a.seeds));
         let stem = path.file_stem().map_or("table".into(), |s| s.to_string_lossy().into_owned());

@@ -244,6 +244,63 @@ fn a_corrupted_replay_buffer_is_named() {
 }
 
 /// A table of one cell and three evaluation sets, smoke-sized, for the cache checks.
+/// Every count a user gives is checked against the machine before any work starts: episodes
+/// against the memory their outcomes take (a huge `train.eval_episodes` before training, not
+/// at the final evaluation), threads and jobs against the CPUs, seeds against the memory of
+/// their bookkeeping (with `--status` too) and the disk of their runs. Each is one message,
+/// exit 2, at once, and no run folder is created.
+#[test]
+fn huge_counts_are_refused_before_any_work_starts() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("huge");
+    let o = out.to_str().unwrap();
+    let table = tiny_table(d.path());
+    let t = table.to_str().unwrap();
+    // Runs of a billion steps with a buffer as large: 1000 of them need petabytes of disk.
+    let big = d.path().join("big.toml");
+    let text = std::fs::read_to_string(&table).unwrap();
+    let text = text
+        .replace("steps = 200", "steps = 1_000_000_000")
+        .replace("set = [", "set = [\"sac.buffer_size = 1_000_000_000\", ");
+    std::fs::write(&big, text).unwrap();
+    let demo = d.path().join("demo");
+    let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+        (vec!["eval", "--run", o, "--episodes", "1000000000000"], vec!["--episodes 1000000000000", "lower --episodes"]),
+        (
+            vec!["train", "--env", "pendulum", "--out", o, "--set", "train.eval_episodes=1000000000000"],
+            vec!["mostly the outcomes of 1000000000000 evaluation episodes", "lower train.eval_episodes"],
+        ),
+        (
+            vec!["train", "--env", "pendulum", "--out", o, "--threads", "100000"],
+            vec!["--threads 100000", "give at most"],
+        ),
+        (vec!["reproduce", "--table", t, "--preset", "smoke", "--out", o, "--jobs", "100000"], vec!["--jobs 100000"]),
+        (
+            vec!["reproduce", "--table", t, "--preset", "smoke", "--out", o, "--threads", "100000"],
+            vec!["--threads 100000"],
+        ),
+        (
+            vec!["reproduce", "--table", t, "--preset", "smoke", "--out", o, "--seeds", "1000000000000", "--status"],
+            vec!["--seeds 1000000000000: the bookkeeping of 1000000000000 runs", "lower --seeds"],
+        ),
+        (
+            vec!["reproduce", "--table", big.to_str().unwrap(), "--preset", "smoke", "--out", o, "--seeds", "1000"],
+            vec!["the 1000 trainings to run would take about", "lower --seeds"],
+        ),
+        (vec!["demo", "--episodes", "1000000000000", "--out", demo.to_str().unwrap()], vec!["lower --episodes"]),
+        (vec!["bench", "--threads", "1,100000"], vec!["--threads 100000"]),
+    ];
+    for (args, needles) in cases {
+        let t0 = Instant::now();
+        assert_clean_error(&sacmoe(&args), &needles);
+        assert!(t0.elapsed() < Duration::from_secs(60), "{args:?} took {:?}", t0.elapsed());
+        // `reproduce` takes OUT's lock before it looks at the runs: no run folder is made.
+        let made = if args[0] == "reproduce" { out.join("runs") } else { out.clone() };
+        assert!(!made.exists() && !demo.exists(), "{args:?} created {}", made.display());
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
 fn tiny_table(dir: &Path) -> PathBuf {
     write_table_base(dir);
     let table = dir.join("tiny.toml");

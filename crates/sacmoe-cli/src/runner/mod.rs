@@ -107,6 +107,14 @@ impl RunnerArgs {
         } else {
             Mode::Local
         };
+        // Threads and jobs run here in these modes; a Slurm array's threads are its nodes'
+        // --cpus-per-task, which sbatch checks (and the task checks again on its node).
+        if matches!(mode, Mode::Local | Mode::Task { .. }) {
+            crate::limits::parallel("--threads", self.threads)?;
+        }
+        if mode == Mode::Local {
+            crate::limits::parallel("--jobs", self.jobs)?;
+        }
         Ok((mode, machine))
     }
 }
@@ -310,9 +318,12 @@ pub(crate) fn run_train(
 
 /// The preset `name` of an experiment file at `path`, or an error listing the file's presets.
 pub(crate) fn pick_preset(presets: &BTreeMap<String, Preset>, name: &str, path: &Path) -> Result<Preset> {
-    presets.get(name).cloned().with_context(|| {
+    let preset = presets.get(name).cloned().with_context(|| {
         format!("--preset {name}: {} has {}", path.display(), presets.keys().cloned().collect::<Vec<_>>().join(", "))
-    })
+    })?;
+    crate::limits::episodes("eval_episodes", preset.eval_episodes)
+        .with_context(|| format!("{} [preset.{name}]", path.display()))?;
+    Ok(preset)
 }
 
 /// The base config an experiment file at `path` names (relative to the file).
@@ -344,14 +355,32 @@ pub(crate) fn training_tasks<'a>(
     run: &dyn Fn(usize, u64) -> (PathBuf, String),
     then: Option<Then<'a>>,
 ) -> Result<(VecDeque<Task<'a>>, usize)> {
-    let mut tasks = VecDeque::new();
-    let mut done = 0;
+    // The trainings not finished, and the disk they take (per config, from its environment's
+    // sizes), checked before any task is made.
+    let mut pending = Vec::new();
+    let mut disk_each: BTreeMap<usize, f64> = BTreeMap::new();
+    let mut need = 0.0;
     for &(i, seed) in order {
         let (dir, name) = run(i, seed);
         if finished(&dir, steps)?.is_some() {
-            done += 1;
             continue;
         }
+        if !disk_each.contains_key(&i) {
+            let env = train::make_env(&configs[i])?;
+            let (obs, act) = (env.observation_space().dim(), env.action_space().dim());
+            // A SAC-Sw run holds one training per mode.
+            let members = (train_steps(&configs[i]) / configs[i].train.steps.max(1)).max(1) as f64;
+            disk_each.insert(i, members * crate::limits::run_disk_bytes(&configs[i], obs, act));
+        }
+        need += disk_each[&i];
+        pending.push((i, seed, dir, name));
+    }
+    if let Some((_, _, dir, _)) = pending.first() {
+        crate::limits::disk(dir, pending.len(), need)?;
+    }
+    let done = order.len() - pending.len();
+    let mut tasks = VecDeque::new();
+    for (i, seed, dir, name) in pending {
         let cfg = configs[i].clone();
         tasks.push_back(Task {
             name,
