@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use sacmoe_core::interrupt::{requested, signal_name};
 use sacmoe_core::stats::MeanCi;
 use sacmoe_core::{Env, EnvError, Info, ResetOptions};
 use sacmoe_envs::contexts::ContextSet;
@@ -29,6 +30,35 @@ impl EvalResult {
     }
 }
 
+/// An evaluation stopped by a signal (SIGINT, SIGTERM, SIGUSR1) at the end of an episode: the
+/// episode that was running when it came is finished, no further one starts, and nothing of
+/// the evaluation is kept.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("evaluation interrupted by {} after {done} of {total} episodes", signal_name(*signal))]
+pub struct EvalInterrupted {
+    pub signal: i32,
+    pub done: usize,
+    pub total: usize,
+}
+
+/// Why an evaluation returned no result.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Interrupted(#[from] EvalInterrupted),
+}
+
+/// Stops an evaluation loop between episodes when a signal asked for a stop: `done` of `total`
+/// episodes have run.
+pub fn stop_between_episodes(done: usize, total: usize) -> Result<(), EvalInterrupted> {
+    match requested() {
+        Some(signal) => Err(EvalInterrupted { signal, done, total }),
+        None => Ok(()),
+    }
+}
+
 /// Runs `episodes` episodes; episode `i` starts from `reset(seed_base + i)`. `policy` maps an
 /// observation to an action in `[-1, 1]^A`, which is scaled into the env's action space.
 pub fn evaluate(
@@ -37,7 +67,7 @@ pub fn evaluate(
     episodes: usize,
     seed_base: u64,
     options: &ResetOptions,
-) -> Result<EvalResult, EnvError> {
+) -> Result<EvalResult, EvalError> {
     let eps = run_episodes(env, &mut |obs, _| policy(obs), 0..episodes, seed_base, &|_| options.clone())?;
     Ok(EvalResult::from_episodes(eps.iter().map(|e| e.ret).collect(), eps.iter().map(|e| e.len).collect()))
 }
@@ -67,7 +97,7 @@ pub fn evaluate_episodes(
     episodes: usize,
     seed_base: u64,
     contexts: Option<&ContextSet>,
-) -> Result<Vec<EpisodeOutcome>, EnvError> {
+) -> Result<Vec<EpisodeOutcome>, EvalError> {
     let options = |i: usize| episode_reset(contexts, seed_base, i).1;
     run_episodes(env, policy, 0..episodes, seed_base, &options)
 }
@@ -79,23 +109,25 @@ pub fn evaluate_episode(
     i: usize,
     seed_base: u64,
     contexts: Option<&ContextSet>,
-) -> Result<EpisodeOutcome, EnvError> {
+) -> Result<EpisodeOutcome, EvalError> {
     let options = |i: usize| episode_reset(contexts, seed_base, i).1;
     let mut one = run_episodes(env, policy, i..i + 1, seed_base, &options)?;
     Ok(one.remove(0))
 }
 
 /// The evaluation loop: episode `i` from `reset(seed_base + i, options(i))` to its end, for
-/// each `i` of `episodes`.
+/// each `i` of `episodes`; a signal stops it before the next episode ([`EvalInterrupted`]).
 fn run_episodes(
     env: &mut dyn Env,
     policy: &mut dyn FnMut(&[f32], &Info) -> Vec<f32>,
     episodes: std::ops::Range<usize>,
     seed_base: u64,
     options: &dyn Fn(usize) -> ResetOptions,
-) -> Result<Vec<EpisodeOutcome>, EnvError> {
+) -> Result<Vec<EpisodeOutcome>, EvalError> {
     let mut out = Vec::new();
+    let total = episodes.len();
     for i in episodes {
+        stop_between_episodes(out.len(), total)?;
         let (mut obs, mut info) = env.reset(Some(seed_base.wrapping_add(i as u64)), &options(i))?;
         let context_id = info.context_id;
         let (mut ret, mut len) = (0.0, 0usize);

@@ -236,6 +236,18 @@ pub enum TrainError {
     Memory(String),
     #[error(transparent)]
     Device(#[from] crate::device::DeviceError),
+    /// An evaluation outside a training (`eval`) stopped by a signal: nothing of it is kept.
+    #[error("{0}; nothing of it is written")]
+    EvalInterrupted(#[from] crate::eval::EvalInterrupted),
+}
+
+impl From<crate::eval::EvalError> for TrainError {
+    fn from(e: crate::eval::EvalError) -> Self {
+        match e {
+            crate::eval::EvalError::Env(e) => TrainError::Env(e),
+            crate::eval::EvalError::Interrupted(i) => TrainError::EvalInterrupted(i),
+        }
+    }
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -281,6 +293,11 @@ struct LoopState {
     replay_file: Option<String>,
     /// The last update's logged values.
     last_losses: Option<UpdateValues>,
+    /// The evaluation at `steps` has not run to its end: a signal stopped it, or this is the
+    /// checkpoint written before the final evaluation. A resume runs it again where an
+    /// uninterrupted run has it (on the `train.eval_every` grid, or the final one).
+    #[serde(default)]
+    eval_pending: bool,
     /// Present exactly when the run has training contexts.
     #[serde(default)]
     schedule: Option<Schedule>,
@@ -492,6 +509,7 @@ fn start(
         eval_lines: logs.eval.lines(),
         replay_file: None,
         last_losses: None,
+        eval_pending: false,
         schedule,
     };
     let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, t_start, lock);
@@ -555,7 +573,11 @@ pub fn resume(
     let cfg = raw.validate()?;
     let mut st: LoopState = serde_json::from_value(ckpt.header.trainer.clone())
         .map_err(|e| TrainError::Resume(format!("{}: trainer state unreadable: {e}", ckpt_path.display())))?;
-    if cfg.train.steps <= st.steps {
+    // A run stopped in its final evaluation resumes to run that evaluation alone; one whose
+    // final evaluation's row is in eval.csv (whole lines past the checkpoint's) is finished.
+    let complete_lines = |p: &Path| std::fs::read(p).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count());
+    let final_eval_left = st.eval_pending && complete_lines(&out.join("eval.csv")) <= st.eval_lines;
+    if cfg.train.steps < st.steps || (cfg.train.steps == st.steps && !final_eval_left) {
         return Err(TrainError::Resume(format!(
             "the run in {} is already at step {}; pass --steps above that to train further",
             out.display(),
@@ -679,6 +701,14 @@ impl Trainer {
         let sac_cfg = self.cfg.sac.clone();
         let tcfg = self.cfg.train.clone();
         let mut final_eval = None;
+        // A resumed run whose evaluation at this step did not finish runs it now if an
+        // uninterrupted run has one here on the grid; the final one comes after the loop.
+        if std::mem::take(&mut self.st.eval_pending)
+            && tcfg.eval_every > 0
+            && self.st.steps.is_multiple_of(tcfg.eval_every)
+        {
+            final_eval = Some(self.evaluate_or_stop()?);
+        }
         while self.st.steps < total {
             // Uniform random actions before learning starts (SB3: `num_timesteps < learning_starts`).
             let action: Vec<f32> = if self.st.steps < sac_cfg.learning_starts {
@@ -741,8 +771,7 @@ impl Trainer {
                 self.st.progress_lines = self.logs.progress.lines();
             }
             if tcfg.eval_every > 0 && s.is_multiple_of(tcfg.eval_every) {
-                final_eval = Some(self.evaluate()?);
-                self.st.eval_lines = self.logs.eval.lines();
+                final_eval = Some(self.evaluate_or_stop()?);
             }
             let by_steps = tcfg.checkpoint_every > 0 && s.is_multiple_of(tcfg.checkpoint_every);
             if (by_steps || self.checkpoint_due()) && s < total {
@@ -769,9 +798,14 @@ impl Trainer {
             self.log_progress()?;
         }
         if tcfg.eval_every == 0 || !self.st.steps.is_multiple_of(tcfg.eval_every) {
-            final_eval = Some(self.evaluate()?);
+            // The checkpoint comes first, so that a stop or a crash during the final
+            // evaluation loses no training: a resume runs only the evaluation again.
+            self.st.eval_pending = true;
+            self.save_checkpoint()?;
+            final_eval = Some(self.evaluate_or_stop()?);
+        } else {
+            self.save_checkpoint()?;
         }
-        self.save_checkpoint()?;
         Ok(TrainSummary {
             steps: self.st.steps,
             episodes: self.st.episodes,
@@ -858,6 +892,32 @@ impl Trainer {
             row.extend((0..cur.len()).map(|c| Some(cur.g(c)).filter(|g| !g.is_nan())));
         }
         self.logs.progress.row(&row).map_err(io(self.logs.progress.path()))
+    }
+
+    /// The evaluation at this step, its row in eval.csv counted in the checkpoints from now on.
+    /// A signal stops it at the end of an episode: the checkpoint is written with the
+    /// evaluation pending (a resume runs it again) and the run returns
+    /// [`TrainError::Interrupted`].
+    fn evaluate_or_stop(&mut self) -> Result<EvalResult, TrainError> {
+        match self.evaluate() {
+            Err(TrainError::EvalInterrupted(i)) => {
+                self.st.eval_pending = true;
+                self.save_checkpoint()?;
+                Err(TrainError::Interrupted {
+                    signal: i.signal,
+                    step: self.st.steps,
+                    total: self.cfg.train.steps,
+                    dir: self.opts.out.display().to_string(),
+                })
+            }
+            Ok(res) => {
+                // (The final evaluation's checkpoint, written before it, keeps the flag.)
+                self.st.eval_pending = false;
+                self.st.eval_lines = self.logs.eval.lines();
+                Ok(res)
+            }
+            Err(e) => Err(e),
+        }
     }
 
     fn evaluate(&mut self) -> Result<EvalResult, TrainError> {

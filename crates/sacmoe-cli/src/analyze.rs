@@ -114,6 +114,7 @@ fn walker_rollouts(
         let limit = env.max_episode_steps().unwrap_or(usize::MAX);
         check_states(episodes * sets.len(), limit, cfg, sac)?;
         for ep in 0..episodes {
+            sacmoe_agent::eval::stop_between_episodes(k * episodes + ep, episodes * sets.len())?;
             let ctx = set.episode_context(base, ep);
             let (mut obs, _) = env.reset(Some(base.wrapping_add(ep as u64)), &ResetOptions { context: Some(ctx) })?;
             for step in 0..limit {
@@ -188,6 +189,7 @@ fn racetrack_rollouts(
         let mut first_ctx = None;
         check_states(a.episodes * a.contexts.len().max(1), env.max_episode_steps().unwrap_or(usize::MAX), cfg, sac)?;
         for ep in 0..a.episodes {
+            sacmoe_agent::eval::stop_between_episodes(k * a.episodes + ep, a.episodes * a.contexts.len().max(1))?;
             let ctx = set.episode_context(base, ep);
             first_ctx.get_or_insert_with(|| ctx.clone());
             let mut step = 0;

@@ -192,11 +192,13 @@ fn main() -> ExitCode {
         Err(e) => {
             let message = error_message(&e);
             if let Some(runner::Stop { signal, dir, .. }) = runner::stop_of(&e) {
+                // An evaluation alone (eval, drive, analyze) has nothing to continue.
                 let hint = match dir {
-                    Some(dir) if !reproducing => format!("continue with `sacmoe train --resume {dir}`"),
-                    _ => "rerun the same command to continue".to_string(),
+                    Some(dir) if !reproducing => format!("; continue with `sacmoe train --resume {dir}`"),
+                    None if !reproducing => String::new(),
+                    _ => "; rerun the same command to continue".to_string(),
                 };
-                eprintln!("sacmoe: {message}; {hint}");
+                eprintln!("sacmoe: {message}{hint}");
                 return ExitCode::from((128 + signal).clamp(0, 255) as u8);
             }
             eprintln!("sacmoe: error: {message}");

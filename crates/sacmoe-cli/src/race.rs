@@ -160,6 +160,7 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     let base = eval_seed_base(a.seed);
     let (mut eps, mut outcomes) = (Vec::new(), Vec::new());
     for i in 0..a.episodes {
+        sacmoe_agent::eval::stop_between_episodes(i, a.episodes)?;
         let ep = drive_episode(&mut env, &mut driver, base.wrapping_add(i as u64), Some(set.episode_context(base, i)))?;
         finite_episode(i, ep.ret)?;
         outcomes.push(EpisodeOutcome {

@@ -119,6 +119,74 @@ fn sigint_and_sigterm_checkpoint_and_the_resumed_run_equals_an_uninterrupted_one
     }
 }
 
+/// Waits until progress.csv has a row for step `step`.
+fn wait_for_step(out: &Path, step: usize, child: &mut Child) {
+    let t = Instant::now();
+    let row = format!("\n{step},");
+    while !std::fs::read_to_string(out.join("progress.csv")).is_ok_and(|s| s.contains(&row)) {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before it logged step {step}");
+        assert!(t.elapsed() < Duration::from_secs(120), "no step {step} in {}", out.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The final checkpoint is written before the final evaluation, and a signal stops an
+/// evaluation at the end of the episode it is in: SIGINT during a training's final evaluation
+/// exits 130 with the checkpoint, and `--resume` runs only the evaluation (logs equal to an
+/// uninterrupted run's); kill -9 there loses no training either; a run continued past its
+/// final evaluation has the rows of an uninterrupted longer run; `eval` and `drive` stop at
+/// the next episode on SIGTERM / SIGINT, saying so, with the shell's code.
+#[test]
+fn a_signal_stops_an_evaluation_at_the_next_episode_and_the_final_one_follows_the_checkpoint() {
+    let d = tempfile::tempdir().unwrap();
+    // 600 steps: the last progress row (logged every 500) is off the grid; 600 evaluation
+    // episodes of Pendulum take a few seconds.
+    let eval = ["--set", "train.eval_episodes=600"];
+    let whole = d.path().join("whole");
+    assert!(sacmoe(&pendulum_args(&whole, 600, &eval)).status.success());
+    for (sig, code) in [(libc::SIGINT, Some(130)), (libc::SIGKILL, None)] {
+        let out = d.path().join(format!("stopped-{sig}"));
+        let mut child = spawn(&pendulum_args(&out, 600, &eval));
+        wait_for_step(&out, 600, &mut child);
+        std::thread::sleep(Duration::from_millis(800));
+        signal(&child, sig);
+        let (status, err) = finish(child);
+        assert_eq!(status, code, "{err}");
+        if sig == libc::SIGINT {
+            assert!(err.contains("interrupted by SIGINT at step 600 of 600; checkpoint written"), "{err}");
+        }
+        assert_eq!(std::fs::read_to_string(out.join("eval.csv")).unwrap().lines().count(), 1, "no evaluation row yet");
+        let o = sacmoe(&["train", "--resume", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(logs(&out), logs(&whole), "signal {sig}: the resumed run's logs differ");
+        // Finished now: a second resume to the same steps has nothing to do.
+        assert_clean_error(&sacmoe(&["train", "--resume", out.to_str().unwrap()]), &["already at step 600"]);
+    }
+    // Continued past its final evaluation, a run has the rows of an uninterrupted longer one.
+    let longer = d.path().join("longer");
+    assert!(sacmoe(&pendulum_args(&longer, 1100, &eval)).status.success());
+    let out = d.path().join(format!("stopped-{}", libc::SIGINT));
+    assert!(sacmoe(&["train", "--resume", out.to_str().unwrap(), "--steps", "1100"]).status.success());
+    assert_eq!(logs(&out), logs(&longer), "a continued run keeps an evaluation the longer run does not have");
+
+    let w = whole.to_str().unwrap();
+    let commands: [(&[&str], i32, Option<i32>, &str); 2] = [
+        (&["eval", "--run", w, "--episodes", "100000"], libc::SIGTERM, Some(143), "SIGTERM"),
+        (&["drive", "--env", "racetrack-track1", "--episodes", "1000000"], libc::SIGINT, Some(130), "SIGINT"),
+    ];
+    for (args, sig, code, name) in commands {
+        let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        let child = spawn(&args);
+        std::thread::sleep(Duration::from_millis(1500));
+        let t = Instant::now();
+        signal(&child, sig);
+        let (status, err) = finish(child);
+        assert!(t.elapsed() < Duration::from_secs(10), "{args:?} took {:?} to stop", t.elapsed());
+        assert_eq!(status, code, "{args:?}: {err}");
+        assert!(err.contains(&format!("evaluation interrupted by {name} after")) && !err.contains("panicked"), "{err}");
+    }
+}
+
 #[test]
 fn a_run_killed_before_its_first_checkpoint_is_restarted_by_resume() {
     let d = tempfile::tempdir().unwrap();

@@ -568,11 +568,17 @@ pub(crate) struct Stop<'a> {
 
 /// The stop by a signal that `e` reports, if it is one.
 pub(crate) fn stop_of(e: &anyhow::Error) -> Option<Stop<'_>> {
+    use sacmoe_agent::eval::{EvalError, EvalInterrupted};
+    let between = |signal: i32| Some(Stop { signal, step: None, dir: None });
     e.chain().find_map(|c| match c.downcast_ref::<TrainError>() {
         Some(TrainError::Interrupted { signal, step, dir, .. }) => {
             Some(Stop { signal: *signal, step: Some(*step), dir: Some(dir.as_str()) })
         }
-        _ => c.downcast_ref::<Interrupted>().map(|i| Stop { signal: i.0, step: None, dir: None }),
+        Some(TrainError::EvalInterrupted(i)) => between(i.signal),
+        _ => match (c.downcast_ref::<EvalError>(), c.downcast_ref::<EvalInterrupted>()) {
+            (Some(EvalError::Interrupted(i)), _) | (_, Some(i)) => between(i.signal),
+            _ => c.downcast_ref::<Interrupted>().and_then(|i| between(i.0)),
+        },
     })
 }
 
