@@ -291,6 +291,10 @@ struct LoopState {
     monitor_lines: usize,
     eval_lines: usize,
     replay_file: Option<String>,
+    /// The checksum `replay_file` was written with: a resume refuses another run's file of
+    /// the same name and sizes. (Absent in checkpoints written before it was recorded.)
+    #[serde(default)]
+    replay_crc: Option<u32>,
     /// The last update's logged values.
     last_losses: Option<UpdateValues>,
     /// The evaluation at `steps` has not run to its end: a signal stopped it, or this is the
@@ -405,10 +409,15 @@ impl Logs {
     ) -> Result<Self, TrainError> {
         let columns = progress_columns(cfg, contexts);
         let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
+        let open = |name: &str, columns: &[&str], lines: usize| {
+            let path = out.join(name);
+            CsvLog::resume(&path, columns, lines)
+                .map_err(|err| TrainError::Io { path: path.display().to_string(), err })
+        };
         Ok(Self {
-            progress: CsvLog::resume(&out.join("progress.csv"), &columns, st.progress_lines).map_err(io(out))?,
-            monitor: CsvLog::resume(&out.join("monitor.csv"), MONITOR_COLUMNS, st.monitor_lines).map_err(io(out))?,
-            eval: CsvLog::resume(&out.join("eval.csv"), EVAL_COLUMNS, st.eval_lines).map_err(io(out))?,
+            progress: open("progress.csv", &columns, st.progress_lines)?,
+            monitor: open("monitor.csv", MONITOR_COLUMNS, st.monitor_lines)?,
+            eval: open("eval.csv", EVAL_COLUMNS, st.eval_lines)?,
         })
     }
 }
@@ -510,6 +519,7 @@ fn start(
         replay_file: None,
         last_losses: None,
         eval_pending: false,
+        replay_crc: None,
         schedule,
     };
     let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, t_start, lock);
@@ -585,6 +595,7 @@ pub fn resume(
         )));
     }
     crate::device::set_threads(opts.threads);
+    repair_meta(&out, &cfg, st.seed)?;
     let contexts = train_contexts(&cfg)?;
     if contexts.is_some() != st.schedule.is_some() {
         return Err(TrainError::Resume(format!(
@@ -607,12 +618,24 @@ pub fn resume(
             out.display()
         ))
     })?;
-    let saved = ReplayBuffer::load(&out.join(&replay_name))?;
+    let replay_path = out.join(&replay_name);
+    let saved = ReplayBuffer::load(&replay_path)?;
+    if let Some(expected) = st.replay_crc {
+        let found = sacmoe_core::replay::file_checksum(&replay_path)?;
+        if found != expected {
+            return Err(TrainError::Resume(format!(
+                "{} is not the replay buffer {CHECKPOINT_FILE} was written with (checksum {found:08x}, the checkpoint \
+                 names {expected:08x}): another run's file? Put this run's {replay_name} back, or start a new run",
+                replay_path.display()
+            )));
+        }
+    }
     let capacity = cfg.sac.buffer_size.min(cfg.train.steps.max(1));
     let mut buffer = ReplayBuffer::new(obs_dim, act_dim, capacity.max(saved.capacity()));
     if saved.len() != st.steps.min(saved.capacity()) {
         return Err(TrainError::Resume(format!(
-            "{replay_name} holds {} transitions, the checkpoint expects {}",
+            "{} holds {} transitions, the checkpoint expects {}",
+            replay_path.display(),
             saved.len(),
             st.steps
         )));
@@ -637,6 +660,41 @@ pub fn resume(
     st.env = serde_json::Value::Null;
     let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, unix_now(), lock);
     trainer.run(on_progress)
+}
+
+/// Makes `meta.json` say what the checkpoint says (the seed, the algorithm, the environment),
+/// the checkpoint being the record the run continues from: a file that is missing, unreadable
+/// or edited is rewritten, with a warning naming what changed. Its other entries are kept.
+fn repair_meta(out: &Path, cfg: &Config, seed: u64) -> Result<(), TrainError> {
+    let path = out.join("meta.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    let mut meta = match serde_json::from_str::<serde_json::Value>(&text) {
+        Ok(serde_json::Value::Object(m)) => m,
+        _ => serde_json::Map::new(),
+    };
+    let truth =
+        [("seed", serde_json::json!(seed)), ("algo", cfg.algo.name().into()), ("env", cfg.env.name.clone().into())];
+    let mut changed = Vec::new();
+    for (key, value) in truth {
+        match meta.get(key) {
+            Some(v) if *v == value => {}
+            old => {
+                let was = old.map_or_else(|| "nothing".to_string(), |v| v.to_string());
+                changed.push(format!("{key} {value} (it said {was})"));
+                meta.insert(key.to_string(), value);
+            }
+        }
+    }
+    if changed.is_empty() {
+        return Ok(());
+    }
+    eprintln!(
+        "sacmoe: warning: {} did not match the checkpoint the run continues from; rewritten with {}",
+        path.display(),
+        changed.join(", ")
+    );
+    let text = serde_json::to_string_pretty(&serde_json::Value::Object(meta)).unwrap_or_default();
+    sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
 }
 
 fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
@@ -953,14 +1011,14 @@ impl Trainer {
         self.fetch_losses()?;
         let t = Instant::now();
         let out = self.opts.out.clone();
-        let old = self.st.replay_file.clone();
+        let (old, old_crc) = (self.st.replay_file.clone(), self.st.replay_crc);
         let mut new_replay = None;
         if self.cfg.train.save_replay {
             // A new file per checkpoint; the old one is removed only after the checkpoint that
             // names the new one is in place, so a crash at any point leaves a consistent pair.
             let name = format!("replay-{}.bin", self.st.steps);
             if Some(&name) != old.as_ref() {
-                self.buffer.save(&out.join(&name))?;
+                self.st.replay_crc = Some(self.buffer.save(&out.join(&name))?);
                 new_replay = Some(name.clone());
             }
             self.st.replay_file = Some(name);
@@ -982,6 +1040,7 @@ impl Trainer {
                 let _ = std::fs::remove_file(out.join(name));
             }
             self.st.replay_file = old;
+            self.st.replay_crc = old_crc;
             return Err(e);
         }
         if let Some(old) = old.filter(|o| Some(o) != self.st.replay_file.as_ref()) {

@@ -187,6 +187,59 @@ fn a_signal_stops_an_evaluation_at_the_next_episode_and_the_final_one_follows_th
     }
 }
 
+/// A copy of run folder `from` at `to` (its files; a run folder has no subfolders).
+fn copy_run(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+/// The files a resume reads are checked against the checkpoint: a log cut inside a row, or
+/// with another header, and another run's replay file of the same name and sizes are refused
+/// (exit 2, the file named, nothing changed); a meta.json that says another seed is rewritten
+/// from the checkpoint, with a warning.
+#[test]
+fn files_a_resume_reads_are_checked_against_the_checkpoint() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("a"), d.path().join("b"));
+    assert!(sacmoe(&pendulum_args(&a, 1000, &[])).status.success());
+    let o = sacmoe(&pendulum_train_args(&b, 1000, 5, &["--set", "sac.batch_size=32", "--set", "train.log_every=500"]));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let resume = |dir: &Path| sacmoe(&["train", "--resume", dir.to_str().unwrap(), "--steps", "1500"]);
+
+    let cut = |text: &str| text[..text.len() - 7].to_string();
+    let swapped = |text: &str| text.replacen("eval/mean_reward,eval/std_reward", "eval/std_reward,eval/mean_reward", 1);
+    let edits: [(&str, &dyn Fn(&str) -> String, &str); 2] = [
+        ("progress.csv", &cut, "2 whole lines where the checkpoint counts 3"),
+        ("eval.csv", &swapped, "its header is not this run's"),
+    ];
+    for (file, edit, needle) in edits {
+        let c = d.path().join(format!("edited-{file}"));
+        copy_run(&a, &c);
+        let text = edit(&std::fs::read_to_string(c.join(file)).unwrap());
+        std::fs::write(c.join(file), &text).unwrap();
+        assert_clean_error(&resume(&c), &[&format!("{file}: "), needle]);
+        assert_eq!(std::fs::read_to_string(c.join(file)).unwrap(), text, "{file} was changed");
+    }
+
+    let c = d.path().join("other-replay");
+    copy_run(&a, &c);
+    std::fs::copy(b.join("replay-1000.bin"), c.join("replay-1000.bin")).unwrap();
+    assert_clean_error(&resume(&c), &["replay-1000.bin is not the replay buffer checkpoint.ckpt was written with"]);
+
+    let c = d.path().join("edited-meta");
+    copy_run(&a, &c);
+    let meta = std::fs::read_to_string(c.join("meta.json")).unwrap().replace("\"seed\": 4", "\"seed\": 5");
+    std::fs::write(c.join("meta.json"), meta).unwrap();
+    let o = resume(&c);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("warning") && stderr(&o).contains("seed 4 (it said 5)"), "{}", stderr(&o));
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(c.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["seed"], 4);
+}
+
 #[test]
 fn a_run_killed_before_its_first_checkpoint_is_restarted_by_resume() {
     let d = tempfile::tempdir().unwrap();

@@ -110,8 +110,25 @@ impl CsvLog {
         })
     }
 
-    /// Reopens a log for appending after cutting it back to `lines` lines.
+    /// Reopens a log for appending after cutting it back to `lines` lines. A log with fewer
+    /// whole lines than that (cut inside a row by a full disk or a copy cut short: appending
+    /// would glue the next row onto it) or with another header is refused, naming both counts.
     pub fn resume(path: &Path, columns: &[&str], lines: usize) -> std::io::Result<Self> {
+        let text = std::fs::read(path)?;
+        let whole = text.iter().filter(|&&b| b == b'\n').count();
+        let invalid = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, m);
+        if whole < lines {
+            return Err(invalid(format!(
+                "{whole} whole lines where the checkpoint counts {lines}: the file was cut short (a full disk, a copy \
+                 cut off) and rows are lost; put the whole file back, or start the run again"
+            )));
+        }
+        let header = columns.join(",");
+        if !String::from_utf8_lossy(&text).lines().take(2).any(|l| l == header) {
+            return Err(invalid(format!(
+                "its header is not this run's ({header}): put this run's file back, or start the run again"
+            )));
+        }
         truncate_lines(path, lines)?;
         let file = OpenOptions::new().append(true).open(path)?;
         Ok(Self { path: path.to_path_buf(), file, columns: columns.iter().map(|c| c.to_string()).collect(), lines })

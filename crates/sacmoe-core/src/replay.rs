@@ -63,6 +63,18 @@ pub struct ReplayBuffer {
     truncated: Vec<bool>,
 }
 
+/// The checksum a replay file written by [`ReplayBuffer::save`] ends with (its last 4 bytes).
+pub fn file_checksum(path: &Path) -> Result<u32, ReplayError> {
+    use std::io::{Seek, SeekFrom};
+    let name = path.display().to_string();
+    let read = |err| ReplayError::Read { path: name.clone(), err };
+    let mut f = std::fs::File::open(path).map_err(read)?;
+    f.seek(SeekFrom::End(-4)).map_err(read)?;
+    let mut b = [0u8; 4];
+    f.read_exact(&mut b).map_err(read)?;
+    Ok(u32::from_le_bytes(b))
+}
+
 impl ReplayBuffer {
     /// Allocates the whole capacity up front (zeroed pages, so memory is committed as it fills).
     pub fn new(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
@@ -179,8 +191,9 @@ impl ReplayBuffer {
         Ok(out)
     }
 
-    /// Writes the buffer to `path` atomically (a temporary file, then a rename).
-    pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
+    /// Writes the buffer to `path` atomically (a temporary file, then a rename); returns the
+    /// file's checksum (what [`file_checksum`] reads back).
+    pub fn save(&self, path: &Path) -> Result<u32, ReplayError> {
         let io = |err| ReplayError::Write { path: path.display().to_string(), err };
         let mut bytes = Vec::with_capacity(64 + self.len * (2 * self.obs_dim + self.act_dim + 2) * 4);
         bytes.extend_from_slice(MAGIC);
@@ -197,7 +210,8 @@ impl ReplayBuffer {
         }
         let crc = crc32fast::hash(&bytes);
         bytes.extend_from_slice(&crc.to_le_bytes());
-        crate::logs::write_atomic(path, &bytes).map_err(io)
+        crate::logs::write_atomic(path, &bytes).map_err(io)?;
+        Ok(crc)
     }
 
     /// Reads a buffer written by [`ReplayBuffer::save`]; a truncated or altered file is an error.
