@@ -19,6 +19,7 @@ use std::io::{BufRead, Write};
 use std::path::PathBuf;
 
 use anyhow::{Context as _, Result};
+use serde::Deserialize;
 use serde_json::{json, Value};
 
 use sacmoe_agent::eval::episode_reset;
@@ -57,23 +58,64 @@ pub fn cmd_serve_env(a: ServeEnvArgs) -> Result<()> {
     let cfg = crate::load_config(a.config.as_deref(), &sets)?;
     let mut env = sacmoe_envs::make_env(&cfg.env)?;
     let eval_set = a.eval_contexts.as_deref().map(|spec| sacmoe_envs::resolve_contexts(&cfg.env, spec)).transpose()?;
-    let stdin = std::io::stdin();
+    let mut stdin = std::io::stdin().lock();
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
-    for line in stdin.lock().lines() {
-        let line = line.context("reading a request")?;
-        if line.trim().is_empty() {
-            continue;
+    let mut bytes = Vec::new();
+    loop {
+        bytes.clear();
+        if stdin.read_until(b'\n', &mut bytes).context("reading a request")? == 0 {
+            break;
         }
-        let reply = match handle(&mut *env, eval_set.as_ref(), &line) {
-            Ok(Some(v)) => v,
-            Ok(None) => break,
-            Err(e) => json!({ "error": format!("{e:#}") }),
+        // A line that is not UTF-8 is an error reply like any bad request, not the end.
+        let reply = match std::str::from_utf8(&bytes) {
+            Ok(line) if line.trim().is_empty() => continue,
+            Ok(line) => match handle(&mut *env, eval_set.as_ref(), line) {
+                Ok(Some(v)) => v,
+                Ok(None) => break,
+                Err(e) => json!({ "error": format!("{e:#}") }),
+            },
+            Err(e) => json!({ "error": format!("the request is not UTF-8 text ({e})") }),
         };
         serde_json::to_writer(&mut out, &reply)?;
         out.write_all(b"\n")?;
         out.flush()?;
     }
     Ok(())
+}
+
+/// A `reset` request: the seed is a whole number (0 to 2^64 - 1) or null, and no other key.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Reset {
+    #[allow(dead_code)]
+    cmd: String,
+    #[serde(default)]
+    seed: Option<u64>,
+}
+
+/// An `eval_reset` request: the evaluation seed (null: 0) and the episode index.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvalReset {
+    #[allow(dead_code)]
+    cmd: String,
+    #[serde(default)]
+    seed: Option<u64>,
+    episode: u64,
+}
+
+/// A `step` request.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Step {
+    #[allow(dead_code)]
+    cmd: String,
+    action: Vec<f32>,
+}
+
+/// Request `req` read as `T`, or an error naming the command and what is wrong with it.
+fn typed<T: serde::de::DeserializeOwned>(req: Value, cmd: &str, expected: &str) -> Result<T> {
+    serde_json::from_value(req).with_context(|| format!("{cmd} takes {expected}"))
 }
 
 /// One request; `None` for `close`.
@@ -83,28 +125,31 @@ fn handle(
     line: &str,
 ) -> Result<Option<Value>> {
     let req: Value = serde_json::from_str(line).context("not a JSON request")?;
-    let reply = match req["cmd"].as_str().unwrap_or("") {
+    let cmd = req["cmd"].as_str().unwrap_or("").to_string();
+    let reply = match cmd.as_str() {
         "spaces" => json!({
             "obs_low": env.observation_space().low(), "obs_high": env.observation_space().high(),
             "act_low": env.action_space().low(), "act_high": env.action_space().high(),
             "reward_terms": env.reward_terms(),
         }),
         "reset" => {
-            let (obs, info) = env.reset(req["seed"].as_u64(), &ResetOptions::default())?;
+            let r: Reset = typed(req, "reset", "\"seed\": a whole number from 0 to 2^64 - 1, or null")?;
+            let (obs, info) = env.reset(r.seed, &ResetOptions::default())?;
             json!({ "obs": obs, "info": info_json(env, &info) })
         }
         "eval_reset" => {
             let set = eval_set.context("eval_reset needs --eval-contexts")?;
-            let base = eval_seed_base(req["seed"].as_u64().unwrap_or(0));
-            let i = req["episode"].as_u64().context("eval_reset needs an episode index")? as usize;
+            let expected = "\"seed\" (a whole number or null) and \"episode\" (a whole number)";
+            let r: EvalReset = typed(req, "eval_reset", expected)?;
+            let base = eval_seed_base(r.seed.unwrap_or(0));
+            let i = usize::try_from(r.episode).context("eval_reset: episode index too large")?;
             let (seed, options) = episode_reset(Some(set), base, i);
             let (obs, info) = env.reset(Some(seed), &options)?;
             json!({ "obs": obs, "info": info_json(env, &info) })
         }
         "step" => {
-            let action: Vec<f32> =
-                serde_json::from_value(req["action"].clone()).context("step needs an action array")?;
-            let s = env.step(&action)?;
+            let r: Step = typed(req, "step", "\"action\": an array of numbers")?;
+            let s = env.step(&r.action)?;
             json!({
                 "obs": s.obs, "reward": s.reward, "terminated": s.terminated, "truncated": s.truncated,
                 "info": info_json(env, &s.info),

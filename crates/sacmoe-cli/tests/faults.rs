@@ -677,3 +677,38 @@ fn bf16_on_a_cpu_without_bf16_instructions_is_refused_before_the_run_folder_exis
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("possible values: f32, bf16"), "{}", stderr(&o));
 }
+
+/// `serve-env` answers a bad request with an error reply and goes on: reset seeds that are not
+/// whole numbers from 0 to 2^64 - 1 (or null), misspelt keys, and a line that is not UTF-8;
+/// none of them becomes a reset with seed 0 or ends the server.
+#[test]
+fn serve_env_answers_bad_requests_with_an_error_and_goes_on() {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(["serve-env", "--env", "racetrack-track1", "--set", "env.racetrack.observation=\"state\""])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let bad = [r#"{"cmd": "reset", "seed": -1}"#, r#"{"cmd": "reset", "seed": 1.5}"#, r#"{"cmd": "reset", "seed": "x"}"#];
+    let bad = [&bad[..], &[r#"{"cmd": "reset", "seed": 1e30}"#, r#"{"cmd": "reset", "sed": 3}"#]].concat();
+    for req in &bad {
+        writeln!(stdin, "{req}").unwrap();
+    }
+    stdin.write_all(b"\xff\xfe{}\n").unwrap();
+    writeln!(stdin, r#"{{"cmd": "reset", "seed": 0}}"#).unwrap();
+    writeln!(stdin, r#"{{"cmd": "close"}}"#).unwrap();
+    drop(stdin);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success());
+    let replies: Vec<serde_json::Value> =
+        String::from_utf8(o.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(replies.len(), bad.len() + 2, "{replies:?}");
+    for (req, reply) in bad.iter().zip(&replies) {
+        let e = reply["error"].as_str().unwrap_or_else(|| panic!("{req} got {reply}"));
+        assert!(e.contains("reset takes \"seed\": a whole number"), "{req}: {e}");
+    }
+    assert!(replies[bad.len()]["error"].as_str().unwrap().contains("not UTF-8"));
+    assert!(replies[bad.len() + 1]["obs"].is_array(), "the server goes on after them");
+}
