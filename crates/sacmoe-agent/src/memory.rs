@@ -140,16 +140,20 @@ pub fn check(cfg: &RawConfig, obs: usize, act: usize, available: f64, on_gpu: bo
         (key, format!("networks with their gradients and Adam moments ({})", human(need.networks)))
     } else {
         // The batch's activations grow with its size and with the widest layer: name the larger.
-        let widest = [
-            ("sac.actor_hidden", &s.actor_hidden),
-            ("sac.critic_hidden", &s.critic_hidden),
-            ("moe.encoder_hidden", &cfg.moe.encoder_hidden),
-        ]
-        .into_iter()
-        .filter(|(k, _)| cfg.algo.is_moe() || *k != "moe.encoder_hidden")
-        .map(|(k, w)| (k, w.iter().copied().max().unwrap_or(0)))
-        .max_by_key(|&(_, w)| w)
-        .unwrap_or(("sac.critic_hidden", 0));
+        let max = |w: &[usize]| w.iter().copied().max().unwrap_or(0);
+        let m = &cfg.moe;
+        let mut layers = vec![("sac.critic_hidden", max(&s.critic_hidden))];
+        if cfg.algo.is_moe() {
+            // The MoE actor's widest activations: the encoder, and the tokens through the
+            // router and the chosen experts.
+            layers.push(("moe.encoder_hidden", max(&m.encoder_hidden)));
+            let tokens =
+                m.tokens.saturating_mul(m.token_dim.max(m.top_k.saturating_mul(m.expert_hidden)).max(m.experts));
+            layers.push(("moe.tokens / moe.token_dim / moe.expert_hidden / moe.experts", tokens));
+        } else {
+            layers.push(("sac.actor_hidden", max(&s.actor_hidden)));
+        }
+        let widest = layers.into_iter().max_by_key(|&(_, w)| w).unwrap_or(("sac.critic_hidden", 0));
         let what = format!(
             "the activations of a batch of {} through layers up to {} wide ({})",
             s.batch_size,
@@ -199,6 +203,12 @@ mod tests {
         let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
         assert!(err.contains("lower sac.batch_size"), "{err}");
         assert!(check(&RawConfig::default(), 294, 2, 16e9, false).is_ok());
+        // An oversized MoE actor names its own keys, not the batch.
+        let mut cfg = RawConfig::default();
+        cfg.algo = sacmoe_core::config::Algo::SacMoe;
+        cfg.moe.tokens = 10_000_000;
+        let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
+        assert!(err.contains("lower moe.tokens"), "{err}");
         // The final evaluation keeps every episode: a huge count is refused before training.
         let mut cfg = RawConfig::default();
         cfg.train.eval_episodes = 1_000_000_000;

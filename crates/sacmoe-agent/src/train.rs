@@ -102,7 +102,10 @@ pub fn train_contexts(cfg: &RawConfig) -> Result<Option<TrainContexts>, TrainErr
         return Err(TrainError::Config(ConfigError::Invalid {
             key: key.into(),
             value: bad.to_string(),
-            message: format!("{} has contexts 0..{n}", set.name()),
+            message: match n {
+                0 => format!("{} has no contexts", set.name()),
+                n => format!("{} has contexts 0 to {}", set.name(), n - 1),
+            },
         }));
     }
     let mut ids: Vec<usize> = if chosen.is_empty() { (0..n).collect() } else { chosen.to_vec() };
@@ -620,6 +623,15 @@ pub fn resume(
     })?;
     let replay_path = out.join(&replay_name);
     let saved = ReplayBuffer::load(&replay_path)?;
+    if (saved.obs_dim(), saved.act_dim()) != (obs_dim, act_dim) {
+        return Err(TrainError::Resume(format!(
+            "{} holds transitions of obs {}, act {}; the run's environment has obs {obs_dim}, act {act_dim}: it is \
+             another run's file; put this run's {replay_name} back, or start a new run",
+            replay_path.display(),
+            saved.obs_dim(),
+            saved.act_dim()
+        )));
+    }
     if let Some(expected) = st.replay_crc {
         let found = sacmoe_core::replay::file_checksum(&replay_path)?;
         if found != expected {

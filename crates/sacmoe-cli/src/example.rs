@@ -68,8 +68,13 @@ struct Evaluated {
 
 pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> Result<()> {
     let path = spec_path("examples", name);
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("--example {name}: cannot read {} (examples: switching)", path.display()))?;
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(_) if !name.ends_with(".toml") => {
+            bail!("--example {name}: no such example (switching, or an example file: configs/examples/*.toml)")
+        }
+        Err(e) => return Err(e).with_context(|| format!("--example {name}: cannot read {}", path.display())),
+    };
     let spec: ExampleSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
     let preset = pick_preset(&spec.preset, &a.preset, &path)?;
     if preset.cells.is_some() {

@@ -150,10 +150,14 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
         }
     };
     let who = match a.plan {
-        PlanArg::Fixed => format!("reference driver assuming mu {}", a.assumed_mu),
+        PlanArg::Fixed => format!("reference driver assuming mu {}", short(a.assumed_mu)),
         PlanArg::Oracle => "reference driver knowing the friction everywhere (oracle)".to_string(),
         PlanArg::Sensing => {
-            format!("reference driver feeling its friction, {} m ahead, assuming mu {} beyond", a.horizon, a.worst_mu)
+            format!(
+                "reference driver feeling its friction, {} m ahead, assuming mu {} beyond",
+                short(a.horizon),
+                short(a.worst_mu)
+            )
         }
     };
     // The evaluation episodes of `eval`: the same contexts and starts for every policy.
@@ -282,7 +286,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
         let env = racetrack(&a.env, &RacetrackOptions::default(), a.context.as_deref())?;
         let mut driver = Driver::new(&env, mu);
         let act = move |e: &Racetrack, _: &[f32]| driver.act(e);
-        actors.push((env, Box::new(act), format!("driver assuming mu {mu}")));
+        actors.push((env, Box::new(act), format!("driver assuming mu {}", short(mu))));
     }
     let set = actors[0].0.contexts().clone();
     let base = eval_seed_base(a.seed);
@@ -481,4 +485,14 @@ pub fn cmd_bench_env(a: BenchEnvArgs) -> Result<()> {
         println!("{}", json!({ "env": a.env, "ours": ours, key: peer, "peak_rss_mib": peak_rss_mib() }));
     }
     Ok(())
+}
+
+/// A number for a label: as given where it is of an everyday size, else in scientific form
+/// (`1e-300`, not three hundred digits).
+fn short(x: f64) -> String {
+    if x == 0.0 || (1e-4..1e6).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
 }

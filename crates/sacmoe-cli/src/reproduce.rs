@@ -223,9 +223,13 @@ impl Table {
     fn load(table: &str, a: &ReproduceArgs) -> Result<Self> {
         let name = if table.ends_with(".toml") { table.to_string() } else { format!("table{table}") };
         let path = spec_path("tables", &name);
-        let text = std::fs::read_to_string(&path).with_context(|| {
-            format!("--table {table}: cannot read {} (tables: 1, 2, 3, or a .toml path)", path.display())
-        })?;
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            Err(_) if !table.ends_with(".toml") => {
+                bail!("--table {table}: no such table (1, 2, 3, or a table file: configs/tables/*.toml)")
+            }
+            Err(e) => return Err(e).with_context(|| format!("--table {table}: cannot read {}", path.display())),
+        };
         let mut spec: TableSpec = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
         let preset = pick_preset(&spec.preset, &a.preset, &path)?;
         let groups = preset_cells(&mut spec.cell, &preset, &a.preset, &path)?;

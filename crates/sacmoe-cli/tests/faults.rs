@@ -691,7 +691,8 @@ fn serve_env_answers_bad_requests_with_an_error_and_goes_on() {
         .spawn()
         .unwrap();
     let mut stdin = child.stdin.take().unwrap();
-    let bad = [r#"{"cmd": "reset", "seed": -1}"#, r#"{"cmd": "reset", "seed": 1.5}"#, r#"{"cmd": "reset", "seed": "x"}"#];
+    let bad =
+        [r#"{"cmd": "reset", "seed": -1}"#, r#"{"cmd": "reset", "seed": 1.5}"#, r#"{"cmd": "reset", "seed": "x"}"#];
     let bad = [&bad[..], &[r#"{"cmd": "reset", "seed": 1e30}"#, r#"{"cmd": "reset", "sed": 3}"#]].concat();
     for req in &bad {
         writeln!(stdin, "{req}").unwrap();
@@ -711,4 +712,46 @@ fn serve_env_answers_bad_requests_with_an_error_and_goes_on() {
     }
     assert!(replies[bad.len()]["error"].as_str().unwrap().contains("not UTF-8"));
     assert!(replies[bad.len() + 1]["obs"].is_array(), "the server goes on after them");
+}
+
+/// Messages name the file and give the right advice: a resume without progress.csv names that
+/// file; another environment's replay file names it and its sizes; an oversized MoE names the
+/// moe.* keys; a context id out of range gives the ids there are; a number too large for TOML
+/// says so; an unknown table names no build path; a tiny friction prints in scientific form.
+#[test]
+fn messages_name_the_file_and_give_the_right_advice() {
+    let d = tempfile::tempdir().unwrap();
+    let (p, r) = (d.path().join("pendulum"), d.path().join("racetrack"));
+    assert!(small_train(&p, &[]).status.success());
+    assert!(racetrack_train(&r, "sac", "300", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]).status.success());
+    let resume = |dir: &Path| sacmoe(&["train", "--resume", dir.to_str().unwrap(), "--steps", "400"]);
+
+    let c = d.path().join("no-progress");
+    copy_run(&p, &c);
+    std::fs::remove_file(c.join("progress.csv")).unwrap();
+    assert_clean_error(&resume(&c), &[&format!("{}: No such file", c.join("progress.csv").display())]);
+
+    let c = d.path().join("other-env-replay");
+    copy_run(&p, &c);
+    std::fs::copy(r.join("replay-300.bin"), c.join("replay-300.bin")).unwrap();
+    assert_clean_error(&resume(&c), &[&format!("{} holds transitions of obs", c.join("replay-300.bin").display())]);
+
+    let out = d.path().join("new");
+    let o = out.to_str().unwrap();
+    let moe = ["train", "--env", "racetrack-track1", "--algo", "sac-moe", "--out", o, "--set", "moe.tokens=100000"];
+    assert_clean_error(&sacmoe(&moe), &["lower moe.tokens"]);
+    let ids = ["train", "--env", "racetrack-track1", "--out", o, "--set", "env.racetrack.context_ids=[9]"];
+    assert_clean_error(&sacmoe(&ids), &["track1-train has contexts 0 to 8"]);
+    let big = ["train", "--env", "pendulum", "--out", o, "--set", "sac.batch_size=99999999999999999999"];
+    assert_clean_error(&sacmoe(&big), &["sac.batch_size: 99999999999999999999 is too large for a whole number"]);
+    assert!(!out.exists());
+    let o = sacmoe(&["reproduce", "--table", "9", "--out", o]);
+    assert_clean_error(&o, &["--table 9: no such table (1, 2, 3"]);
+    assert!(!stderr(&o).contains(env!("CARGO_MANIFEST_DIR")), "{}", stderr(&o));
+    let o = sacmoe(&["drive", "--env", "racetrack-track1", "--assumed-mu", "1e-300", "--episodes", "1"]);
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success() && text.contains("assuming mu 1e-300,") && text.lines().all(|l| l.len() < 200),
+        "{text}"
+    );
 }

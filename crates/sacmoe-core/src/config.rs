@@ -437,10 +437,16 @@ impl RawConfig {
             let (key, value) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax { arg: arg.clone() })?;
             let key = key.trim();
             let value = value.trim();
-            let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
-                .ok()
-                .and_then(|mut t| t.remove("v"))
-                .unwrap_or_else(|| toml::Value::String(value.to_string()));
+            let parsed = toml::from_str::<toml::Table>(&format!("v = {value}")).ok().and_then(|mut t| t.remove("v"));
+            // A whole number TOML cannot hold is that, not a string.
+            let digits = value.strip_prefix(['-', '+']).unwrap_or(value).replace('_', "");
+            if parsed.is_none() && !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(ConfigError::SetKey {
+                    key: key.into(),
+                    message: format!("{value} is too large for a whole number (at most {})", i64::MAX),
+                });
+            }
+            let parsed = parsed.unwrap_or_else(|| toml::Value::String(value.to_string()));
             set_path(&mut table, key, parsed)?;
             // Deserialise after each override so that the error names the key just set.
             Self::deserialize(table.clone())
