@@ -381,7 +381,7 @@ struct Trainer {
     /// The step of the folder's checkpoint (none before a fresh run's first).
     checkpoint_step: Option<usize>,
     /// Held for the run's life: no second writer in the folder.
-    _lock: RunLock,
+    lock: RunLock,
 }
 
 /// The three log files of a run.
@@ -748,7 +748,7 @@ impl Trainer {
         Self {
             last_checkpoint: (Instant::now(), 0.0),
             checkpoint_step: (steps_at_start > 0).then_some(steps_at_start),
-            _lock: lock,
+            lock,
             contexts,
             cfg,
             opts,
@@ -921,7 +921,16 @@ impl Trainer {
         TrainError::Diverged { step: self.st.steps, what, kept }
     }
 
+    /// Before a write: the folder's lock file is still ours ([`RunLock::verify`]).
+    fn verify_lock(&mut self) -> Result<(), TrainError> {
+        if let Some(warning) = self.lock.verify()? {
+            eprintln!("sacmoe: warning: {warning}");
+        }
+        Ok(())
+    }
+
     fn log_progress(&mut self) -> Result<(), TrainError> {
+        self.verify_lock()?;
         self.fetch_losses()?;
         let elapsed = self.started.elapsed().as_secs_f64();
         let fps = (self.st.steps - self.steps_at_start) as f64 / elapsed.max(1e-9);
@@ -1020,6 +1029,7 @@ impl Trainer {
     fn save_checkpoint(&mut self) -> Result<(), TrainError> {
         // A diverged run keeps its last good checkpoint: its losses are checked before anything
         // is written, its weights and optimiser state before the checkpoint replaces the old one.
+        self.verify_lock()?;
         self.fetch_losses()?;
         let t = Instant::now();
         let out = self.opts.out.clone();

@@ -755,3 +755,37 @@ fn messages_name_the_file_and_give_the_right_advice() {
         "{text}"
     );
 }
+
+/// Deleting `.sacmoe.lock` while a training runs does not let a second writer in unnoticed:
+/// with nobody else there the training locks the folder again and says so; once another
+/// process has locked a new file, the first stops without writing more (exit 2, named), and
+/// the run resumes from its checkpoint.
+#[test]
+fn a_deleted_lock_file_is_taken_again_or_the_first_writer_stops() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    let mut first = spawn(&pendulum_args(&out, LONG, &["--set", "train.checkpoint_every=500"]));
+    wait_for_rows(&out, 2, &mut first);
+    let lock = out.join(".sacmoe.lock");
+    std::fs::remove_file(&lock).unwrap();
+    wait_for_rows(&out, 4, &mut first);
+    assert!(lock.exists(), "the training took its lock again");
+    // A second holder (this test) locks a new file; the training may lock one first, so retry.
+    let held = loop {
+        std::fs::remove_file(&lock).unwrap();
+        let f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).open(&lock).unwrap();
+        if f.try_lock().is_ok() {
+            break f;
+        }
+    };
+    let (status, err) = finish(first);
+    assert_eq!(status, Some(2), "{err}");
+    assert!(err.contains("was deleted or replaced while this process wrote the folder; locked again"), "{err}");
+    assert!(err.contains("has locked it since: stopped without writing more"), "{err}");
+    drop(held);
+    let mut again = spawn(&["train".into(), "--resume".into(), out.to_str().unwrap().into()]);
+    wait_for_rows(&out, 5, &mut again);
+    signal(&again, libc::SIGINT);
+    let (status, err) = finish(again);
+    assert_eq!(status, Some(130), "{err}");
+}

@@ -24,12 +24,19 @@ pub enum LockError {
     InUse { dir: String, holder: Holder },
     #[error("cannot lock run folder {dir}: {err}")]
     Io { dir: String, err: std::io::Error },
+    /// The lock file was deleted or replaced while this process held it, and another process
+    /// has locked the new one: both may write the folder, so this one stops writing.
+    #[error(
+        "{dir}/{LOCK_FILE} was deleted or replaced while this process wrote the folder, and {holder} has locked it \
+         since: stopped without writing more; let one of them finish, then resume"
+    )]
+    Lost { dir: String, holder: Holder },
 }
 
 /// An exclusive lock on a folder; dropping it releases the lock.
 #[derive(Debug)]
 pub struct RunLock {
-    _file: File,
+    file: File,
     dir: PathBuf,
 }
 
@@ -46,7 +53,44 @@ impl RunLock {
         );
         file.set_len(0).and_then(|()| file.seek(SeekFrom::Start(0))).map_err(io)?;
         file.write_all(record.as_bytes()).and_then(|()| file.flush()).map_err(io)?;
-        Ok(Self { _file: file, dir: dir.to_path_buf() })
+        Ok(Self { file, dir: dir.to_path_buf() })
+    }
+
+    /// Checks that the lock file in the folder is still the one this lock holds (a user may
+    /// delete it; a second writer would then lock a new one). Deleted, or replaced by a file
+    /// nobody holds: it is locked again, and the message for a warning is returned. Replaced
+    /// by one another process holds: [`LockError::Lost`]. Call it before each write.
+    pub fn verify(&mut self) -> Result<Option<String>, LockError> {
+        if self.is_current() {
+            return Ok(None);
+        }
+        match Self::acquire(&self.dir) {
+            Ok(lock) => {
+                *self = lock;
+                Ok(Some(format!(
+                    "{}/{LOCK_FILE} was deleted or replaced while this process wrote the folder; locked again",
+                    self.dir.display()
+                )))
+            }
+            Err(LockError::InUse { dir, holder }) => Err(LockError::Lost { dir, holder }),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Whether the folder's lock file is the file this lock holds (same device and inode).
+    fn is_current(&self) -> bool {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::MetadataExt;
+            let (Ok(held), Ok(there)) = (self.file.metadata(), std::fs::metadata(self.dir.join(LOCK_FILE))) else {
+                return false;
+            };
+            (held.dev(), held.ino()) == (there.dev(), there.ino())
+        }
+        #[cfg(not(unix))]
+        {
+            self.dir.join(LOCK_FILE).exists()
+        }
     }
 
     /// The lock file of `dir`, locked by this process, or who holds it.
@@ -147,6 +191,23 @@ mod tests {
         drop(first);
         let again = RunLock::acquire(dir.path()).unwrap();
         assert_eq!(again.dir(), dir.path());
+    }
+
+    #[test]
+    fn a_deleted_lock_file_is_taken_again_or_lost_to_its_new_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut first = RunLock::acquire(dir.path()).unwrap();
+        assert_eq!(first.verify().unwrap(), None);
+        std::fs::remove_file(dir.path().join(LOCK_FILE)).unwrap();
+        assert!(first.verify().unwrap().unwrap().contains("locked again"));
+        // The folder is held again: a second writer is refused.
+        assert!(matches!(RunLock::acquire(dir.path()), Err(LockError::InUse { .. })));
+        std::fs::remove_file(dir.path().join(LOCK_FILE)).unwrap();
+        let second = RunLock::acquire(dir.path()).unwrap();
+        let err = first.verify().unwrap_err();
+        assert!(matches!(err, LockError::Lost { .. }), "{err}");
+        assert!(err.to_string().contains("stopped without writing more"), "{err}");
+        drop(second);
     }
 
     #[test]
