@@ -3,6 +3,8 @@
 
 mod analyze;
 mod bench;
+#[cfg(test)]
+mod docs_tests;
 mod example;
 mod limits;
 mod plot;
