@@ -4,7 +4,7 @@
   python benches/sb3_bench.py train --threads 1 --n 1000
 
 Prints one JSON object. `updates`: gradient steps/s of SAC.train() at [256, 256], batch 256, on a
-replay buffer filled with random transitions; with --moe the actor is SPEC §3's MoE actor written
+replay buffer filled with random transitions; with --moe the actor is design §3's MoE actor written
 in PyTorch (as the paper's stack would have it). `train`: SAC.learn() on Pendulum-v1 (env step
 plus one gradient step per step), timed after learning_starts and a warm-up.
 """
@@ -22,7 +22,7 @@ from torch import nn
 
 
 class MoeActor(Actor):
-    """SPEC §3's actor: encoder -> T tokens of d -> noisy top-k router over E experts -> head.
+    """design §3's actor: encoder -> T tokens of d -> noisy top-k router over E experts -> head.
 
     SB3's SAC.train has no hook for an auxiliary loss, so the load loss is computed in the
     training forward pass and joined to the graph as lambda * (L - L.detach()): the same
@@ -142,7 +142,7 @@ def peer_args(moe=True):
     p.add_argument("--n", type=int, default=200)
     p.add_argument("--device", default="cpu", help="cpu or cuda (SB3 only)")
     if moe:
-        p.add_argument("--moe", action="store_true", help="SPEC §3's MoE actor instead of SB3's MLP actor")
+        p.add_argument("--moe", action="store_true", help="design §3's MoE actor instead of SB3's MLP actor")
     return p.parse_args()
 
 

@@ -1,4 +1,4 @@
-//! The tanh-squashed diagonal Gaussian of SAC (SPEC §2, SB3's `SquashedDiagGaussianDistribution`):
+//! The tanh-squashed diagonal Gaussian of SAC (design §2, SB3's `SquashedDiagGaussianDistribution`):
 //! `u = mean + std * eps`, `a = tanh(u)`,
 //! `log pi(a) = sum_i log N(u_i; mean_i, std_i) - sum_i log(1 - a_i^2 + 1e-6)`.
 

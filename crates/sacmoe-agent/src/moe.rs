@@ -1,4 +1,4 @@
-//! The Mixture-of-Experts actor of SAC-MoE (SPEC §3):
+//! The Mixture-of-Experts actor of SAC-MoE (design §3):
 //!
 //! ```text
 //! obs -> encoder -> T tokens of d -> per token: router logits z (d -> E), + eps/E in updates,
@@ -304,7 +304,7 @@ impl MoeActor {
         MoeOut { mean, log_std, routing }
     }
 
-    /// The load-balancing loss of SPEC §3 (Shazeer et al.'s estimator):
+    /// The load-balancing loss of design §3 (Shazeer et al.'s estimator):
     /// `p_e(b) = Phi((z_be - thr_be) E)`, `load_e = sum_b p_e(b)`,
     /// `L = var_pop(load) / (mean(load)^2 + 1e-10)`, with the thresholds of [`Self::load_thresholds`].
     pub fn load_loss(&self, r: &Routing) -> Tensor {

@@ -1,4 +1,4 @@
-//! SAC-Sw (SPEC §5): one SAC policy per single-mode training context, and at deployment the
+//! SAC-Sw (design §5): one SAC policy per single-mode training context, and at deployment the
 //! policy whose training friction is closest to the oracle's (the active mode in the info;
 //! ties go to the earlier member). A SAC-Sw run folder holds its config, `sw.json` (the
 //! members) and one ordinary SAC run folder per member (`mode-<context id>/`).

@@ -1,4 +1,4 @@
-//! One SAC gradient step, read top to bottom (SPEC §2; stable-baselines3's `SAC.train`). The
+//! One SAC gradient step, read top to bottom (design §2; stable-baselines3's `SAC.train`). The
 //! losses are separate functions so that tests can check their gradients numerically.
 
 use std::time::Instant;

@@ -137,7 +137,7 @@ fn load_loss_by_hand() {
     let r = m.route(&t64(&flat(&z), &[3, 4]), Some(&t64(&flat(&eps), &[3, 4])));
     let got = m.load_loss(&r).double_value(&[]);
 
-    // The formula of SPEC §3, in f64.
+    // The formula of design §3, in f64.
     let mut load = [0.0f64; 4];
     for b in 0..3 {
         let noisy: Vec<f64> = (0..4).map(|e| z[b][e] + eps[b][e] / 4.0).collect();

@@ -1,5 +1,5 @@
 //! `sacmoe analyze --run DIR --contexts SET --out FIGDIR`: the router analysis of a SAC-MoE
-//! racetrack or Walker2d run (SPEC §7, P3). Rolls the policy out over the context set (deterministic
+//! racetrack or Walker2d run (design §7, P3). Rolls the policy out over the context set (deterministic
 //! actions, the evaluation episodes every policy meets) and writes, with the numbers behind
 //! each figure as CSV: (a) the fraction of token activations per expert for each friction
 //! value under the car (`expert_activation.png/.csv`, fractions sum to 1 per friction), (b) a

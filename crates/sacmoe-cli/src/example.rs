@@ -1,4 +1,4 @@
-//! `sacmoe reproduce --example switching`: the paper's Example 2 (SPEC §6.3). Trains pi_1 and
+//! `sacmoe reproduce --example switching`: the paper's Example 2 (design §6.3). Trains pi_1 and
 //! pi_2 on the single-mode workspaces of the perturbed bicycle and pi_opt in the mixed one
 //! (`configs/examples/switching.toml`), composes pi_sw from pi_1 and pi_2 with the oracle mode
 //! (the component trained on the mode closest to the one under the vehicle), evaluates all

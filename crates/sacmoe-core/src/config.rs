@@ -22,18 +22,18 @@ pub enum ConfigError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
-    /// SAC with the MLP actor (SPEC §2).
+    /// SAC with the MLP actor (design §2).
     Sac,
-    /// SAC with the Mixture-of-Experts actor (SPEC §3).
+    /// SAC with the Mixture-of-Experts actor (design §3).
     SacMoe,
     /// SAC whose observation is extended by the active mode's value (the true friction under
-    /// the vehicle), in training and evaluation (SPEC §5).
+    /// the vehicle), in training and evaluation (design §5).
     #[serde(rename = "sac-uptrue")]
     SacUptrue,
-    /// SAC trained only on the single-mode contexts of the training set (SPEC §5).
+    /// SAC trained only on the single-mode contexts of the training set (design §5).
     SacSm,
     /// One SAC per single-mode context; deployed, the policy of the mode closest to the oracle
-    /// friction acts (SPEC §5).
+    /// friction acts (design §5).
     SacSw,
 }
 
@@ -56,7 +56,7 @@ impl Algo {
     }
 }
 
-/// The number format of the networks' matrix products (SPEC §2 [ours]). Parameters, Adam
+/// The number format of the networks' matrix products (design §2 [ours]). Parameters, Adam
 /// moments, losses, log-probabilities, the router and the entropy coefficient stay in f32
 /// either way, and checkpoints hold f32.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -110,7 +110,7 @@ pub enum RouterInput {
     Observation,
 }
 
-/// The MoE actor of SPEC §3 (used when `algo = "sac-moe"`).
+/// The MoE actor of design §3 (used when `algo = "sac-moe"`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MoeConfig {
@@ -230,11 +230,11 @@ pub enum Walker2dFloor {
     /// Gymnasium's plane (friction 0.7 against the feet's 1.9: MuJoCo takes the larger);
     /// contexts have no effect. For the equivalence check with Gymnasium.
     Stock,
-    /// Box tiles along x with `priority = 1`, so each tile's friction is the contact's (SPEC §6.2).
+    /// Box tiles along x with `priority = 1`, so each tile's friction is the contact's (design §6.2).
     Tiles,
 }
 
-/// The Walker2d environment's options; the defaults are SPEC §6.2's.
+/// The Walker2d environment's options; the defaults are design §6.2's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Walker2dOptions {
@@ -268,11 +268,11 @@ impl Default for Walker2dOptions {
     }
 }
 
-/// What the racetrack's policy observes (SPEC §6.1).
+/// What the racetrack's policy observes (design §6.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RacetrackObservation {
-    /// The (2, 12, 12) ego-aligned occupancy grid, then the ego state (SPEC §6.1).
+    /// The (2, 12, 12) ego-aligned occupancy grid, then the ego state (design §6.1).
     GridState,
     /// The occupancy grid alone (the paper's observation).
     Grid,
@@ -281,7 +281,7 @@ pub enum RacetrackObservation {
     State,
 }
 
-/// The racetrack's options; the defaults are SPEC §6.1's.
+/// The racetrack's options; the defaults are design §6.1's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RacetrackOptions {
@@ -321,7 +321,7 @@ impl Default for RacetrackOptions {
     }
 }
 
-/// SAC's hyper-parameters; defaults are stable-baselines3 2.x's (SPEC §2).
+/// SAC's hyper-parameters; defaults are stable-baselines3 2.x's (design §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SacConfig {
@@ -391,7 +391,7 @@ pub struct TrainConfig {
     /// Save the replay buffer beside the checkpoint (needed for an exact resume).
     pub save_replay: bool,
     /// How episodes pick their context from a finite context set (the racetrack's
-    /// `env.racetrack.contexts`): "A" uniform, "B" step balancing, "C" performance aware (SPEC §4).
+    /// `env.racetrack.contexts`): "A" uniform, "B" step balancing, "C" performance aware (design §4).
     pub curriculum: crate::curriculum::CurriculumKind,
 }
 

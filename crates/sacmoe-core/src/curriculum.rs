@@ -1,4 +1,4 @@
-//! The curriculum of SPEC §4 (the paper's Algorithm 1): a scheduler over a finite set of
+//! The curriculum of design §4 (the paper's Algorithm 1): a scheduler over a finite set of
 //! contexts. Per episode it samples a context, the episode runs, its outcome updates the
 //! context's statistic G, and the sampling distribution follows from G:
 //!

@@ -110,7 +110,7 @@ impl<E: Env> Env for OrderEnforcing<E> {
 }
 
 /// Appends the active mode's value from the info (the true friction) to every observation:
-/// the observation of SAC-UPTrue (SPEC §5). Errors if the environment reports no mode.
+/// the observation of SAC-UPTrue (design §5). Errors if the environment reports no mode.
 pub struct ModeObservation<E> {
     env: E,
     space: BoxSpace,

@@ -1,4 +1,4 @@
-//! The perturbed kinematic bicycle of the paper's Example 2 (SPEC §6.3): goal seeking in a
+//! The perturbed kinematic bicycle of the paper's Example 2 (design §6.3): goal seeking in a
 //! 10 m x 10 m workspace whose areas carry a latent mode mu in {0, 6},
 //!
 //! ```text

@@ -1,6 +1,6 @@
 //! Friction contexts along a one-dimensional coordinate (arc length along a lap, x along a
 //! floor): a lap cut into regions, each with a friction value or a surface type to draw one
-//! from (SPEC §6.1). A [`ContextSet`] is what trainers and evaluators name: a finite list of
+//! from (design §6.1). A [`ContextSet`] is what trainers and evaluators name: a finite list of
 //! templates (the training sets; a curriculum picks among them) or a surface-set sampler
 //! (the evaluation sets: every region draws a surface type from the set, each type at least
 //! once, then a value from the type's range). Sets are built in ([`crate::racetrack::regions`])
@@ -21,7 +21,7 @@ pub enum ContextError {
     Layout { source_name: String, message: String },
 }
 
-/// Surface types of the evaluation sets and their friction ranges (SPEC §6.1).
+/// Surface types of the evaluation sets and their friction ranges (design §6.1).
 /// Ordered from low to high friction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Deserialize)]
 pub enum Surface {
@@ -111,7 +111,7 @@ pub enum ContextSet {
     Templates { name: String, templates: Vec<Vec<(Region, Friction)>> },
     /// Every region draws a surface type from `surfaces` (each at least once), then a value.
     Surfaces { name: String, regions: Vec<Region>, surfaces: Vec<Surface> },
-    /// Stretches along a floor (Walker2d, SPEC §6.2): context `k` gives `contexts[k]`'s values in
+    /// Stretches along a floor (Walker2d, design §6.2): context `k` gives `contexts[k]`'s values in
     /// turn to consecutive stretches of random length in `stretch`, covering `extent`, starting
     /// with a random one of them; a single value covers the whole floor.
     Stretches { name: String, contexts: Vec<Vec<f64>>, extent: (f64, f64), stretch: (f64, f64) },
@@ -317,7 +317,7 @@ pub fn check_context(c: &Context) -> Result<(), sacmoe_core::EnvError> {
     Ok(())
 }
 
-/// The Walker2d training set's name: all 1.0, all 0.1, alternating 1.0 / 0.1 (SPEC §6.2).
+/// The Walker2d training set's name: all 1.0, all 0.1, alternating 1.0 / 0.1 (design §6.2).
 pub const WALKER_TRAIN: &str = "walker-train";
 const WALKER_EVAL: &str = "walker-eval:";
 

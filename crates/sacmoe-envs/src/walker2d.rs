@@ -1,4 +1,4 @@
-//! Walker2d-v5 on MuJoCo with friction tiles (SPEC §6.2).
+//! Walker2d-v5 on MuJoCo with friction tiles (design §6.2).
 //!
 //! Gymnasium's semantics: the 17-d observation (qpos without the x position, then qvel clipped
 //! to +-10), six torques in [-1, 1] (gear 100), four 2 ms RK4 steps per action, reward =

@@ -26,7 +26,7 @@ pub fn init_fonts() {
     });
 }
 
-/// Friction to colour, one hue per surface type of SPEC §6.1: low (0.25-0.35) blue, medium
+/// Friction to colour, one hue per surface type of design §6.1: low (0.25-0.35) blue, medium
 /// (0.45-0.60) orange, high (0.80-1.00) asphalt grey, darker as the friction grows.
 pub fn friction_color(mu: f64) -> RGBColor {
     let stops = [

@@ -1,4 +1,4 @@
-//! The racetrack environment (SPEC §6.1): the vehicle on Track 1 or 2, friction from the
+//! The racetrack environment (design §6.1): the vehicle on Track 1 or 2, friction from the
 //! context's regions under the car at every sub-step, the occupancy-grid / ego-state
 //! observation, reward terms in the info, a crash when a body corner leaves the road, laps
 //! counted from the start position.
@@ -21,7 +21,7 @@ use crate::racetrack::regions;
 use crate::racetrack::track::{track1, track2, wrap_to_pi, Track};
 use crate::racetrack::vehicle::{VehicleParams, VehicleState};
 
-/// Policy step (s): 5 Hz (SPEC §6.1).
+/// Policy step (s): 5 Hz (design §6.1).
 pub const DT: f64 = 0.2;
 /// Speed at the start (m/s).
 pub const START_SPEED: f64 = 10.0;
@@ -53,7 +53,7 @@ impl TrackId {
         }
     }
 
-    /// Episode length: 250 steps on Track 1, 400 on Track 2 (SPEC §6.1).
+    /// Episode length: 250 steps on Track 1, 400 on Track 2 (design §6.1).
     pub fn episode_steps(self) -> usize {
         match self {
             TrackId::Track1 => 250,

@@ -1,4 +1,4 @@
-//! The ego-aligned occupancy grid of SPEC §6.1: (2, 12, 12) cells of 3 m over [-18, 18] m
+//! The ego-aligned occupancy grid of design §6.1: (2, 12, 12) cells of 3 m over [-18, 18] m
 //! around the car, x along its heading, y to its left. Channel 0 holds the vehicles (here only
 //! the ego, in the centre cell, as highway-env draws it); channel 1 the drivable road, sampled
 //! along every lane's centre line and both its edges every [`SAMPLE_STEP`] metres (highway-env

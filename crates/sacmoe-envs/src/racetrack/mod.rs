@@ -1,4 +1,4 @@
-//! The racetrack HcMDP (SPEC §6.1): the road geometry ([`track`]), the vehicle ([`vehicle`]),
+//! The racetrack HcMDP (design §6.1): the road geometry ([`track`]), the vehicle ([`vehicle`]),
 //! the named friction contexts ([`regions`]), the occupancy grid ([`grid`]), the environment
 //! ([`env`]) and the reference driver ([`driver`]).
 

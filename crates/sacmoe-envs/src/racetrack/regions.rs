@@ -1,4 +1,4 @@
-//! The racetrack's named context sets (SPEC §6.1), as arc-length regions of lane 0 read off
+//! The racetrack's named context sets (design §6.1), as arc-length regions of lane 0 read off
 //! the paper's `train_eval_tracks.png`: Track 1's five corner patches for training (A), its
 //! eight evaluation regions (B) and Track 2's ten (C). A car in another lane is projected onto
 //! lane 0, so a region spans the whole width of the road.

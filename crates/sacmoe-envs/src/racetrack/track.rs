@@ -1,6 +1,6 @@
 //! Road geometry: lanes made of straight and circular pieces, with local coordinates (arc
 //! length `s`, lateral offset `l`) and their inverse, after highway-env's `StraightLane` and
-//! `CircularLane` conventions (SPEC §6.1). highway-env's tracks have small gaps at some joints;
+//! `CircularLane` conventions (design §6.1). highway-env's tracks have small gaps at some joints;
 //! [`Lane::closed`] closes them: straights are re-anchored to the ends of their neighbours and a
 //! gap between two arcs gets a short connecting straight, so every lane is continuous.
 
@@ -365,7 +365,7 @@ mod tests {
         for lane in &t.lanes {
             assert!(lane.max_gap() < 0.01, "joint gap {} m", lane.max_gap());
         }
-        // The SPEC's 348.2 m / 381.9 m are the sums of highway-env's piece lengths, which
+        // The design's 348.2 m / 381.9 m are the sums of highway-env's piece lengths, which
         // overlap at four joints (a-b starts 1.2 m behind where i-a ends, d-e overshoots e-f's
         // start by 1 degree, ...): the continuous lap a car drives is shorter.
         let [raw0, raw1] = track1_pieces();

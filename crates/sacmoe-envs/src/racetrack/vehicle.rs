@@ -1,4 +1,4 @@
-//! The vehicle of SPEC §6.1 [ours]: a dynamic single-track (bicycle) model whose tyre forces
+//! The vehicle of design §6.1 [ours]: a dynamic single-track (bicycle) model whose tyre forces
 //! saturate at the local friction. Lateral force per axle from a simplified Pacejka curve
 //! `F_y = mu F_z D sin(C atan(B alpha))`, longitudinal force limited so that the combined force
 //! stays inside the friction circle `mu F_z` (an ideal ABS / traction control), load transfer
@@ -142,7 +142,7 @@ impl VehicleParams {
         let fy_f = lateral(alpha_f, fz_f, 0);
         let fy_r = lateral(alpha_r, fz_r, 1);
         // Longitudinal force: rear drive; braking split by load; each axle limited to what the
-        // friction circle mu F_z leaves beside its lateral force (SPEC §6.1).
+        // friction circle mu F_z leaves beside its lateral force (design §6.1).
         let fx = m * accel;
         let (fx_f, fx_r) = if fx >= 0.0 { (0.0, fx) } else { (fx * fz_f / (fz_f + fz_r), fx * fz_r / (fz_f + fz_r)) };
         let room = |fz: f64, fy: f64| ((mu * fz).powi(2) - fy * fy).max(0.0).sqrt();
