@@ -1,6 +1,7 @@
-//! The docs kept honest: every relative link and image in README.md and docs/ resolves to a
-//! file, and every `sacmoe` command line they show (in a code block or a code span) parses
-//! with this build's command line: its subcommand and flags exist and take what is given.
+//! The docs kept honest: every relative link and image in README.md, CHANGELOG.md and docs/
+//! resolves to a file, and every `sacmoe` command line they show (in a code block or a code
+//! span) parses with this build's command line: its subcommand and flags exist and take what
+//! is given.
 
 #![allow(clippy::unwrap_used)]
 
@@ -14,7 +15,7 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
 }
 
-/// README.md and every Markdown file under docs/.
+/// README.md, CHANGELOG.md and every Markdown file under docs/.
 fn pages() -> Vec<PathBuf> {
     fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
         for e in std::fs::read_dir(dir).unwrap() {
@@ -26,7 +27,7 @@ fn pages() -> Vec<PathBuf> {
             }
         }
     }
-    let mut out = vec![root().join("README.md")];
+    let mut out = vec![root().join("README.md"), root().join("CHANGELOG.md")];
     walk(&root().join("docs"), &mut out);
     out.sort();
     out

@@ -1,8 +1,9 @@
-//! Bounds on the counts a user gives, checked before any work starts (README, "What happens
-//! when"): episodes against the memory their outcomes take, thread and job counts against the
-//! CPUs this process may use, a table's runs against the memory their bookkeeping takes and
-//! the disk their folders take. A count past its bound is an error naming the option and what
-//! the machine has, never an allocation that aborts or a machine that stops answering.
+//! Bounds on the counts a user gives, checked before any work starts (docs/usage.md, "What
+//! happens when"): episodes against the memory their outcomes take, thread and job counts
+//! against the CPUs this process may use, a table's runs against the memory their bookkeeping
+//! takes and the disk their folders take. A count past its bound is an error naming the
+//! option and what the machine has, never an allocation that aborts or a machine that stops
+//! answering.
 
 use std::path::Path;
 
