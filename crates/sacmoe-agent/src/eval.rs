@@ -3,11 +3,14 @@
 
 use std::collections::BTreeMap;
 
+use rand::Rng as _;
 use serde::Serialize;
 
-use sacmoe_core::interrupt::{requested, signal_name};
+use crate::error::{EvalError, EvalInterrupted};
+use sacmoe_core::interrupt::requested;
+use sacmoe_core::seed::{self, streams};
 use sacmoe_core::stats::MeanCi;
-use sacmoe_core::{Env, EnvError, Info, ResetOptions};
+use sacmoe_core::{Env, Info, ResetOptions};
 use sacmoe_envs::contexts::ContextSet;
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -30,26 +33,6 @@ impl EvalResult {
     }
 }
 
-/// An evaluation stopped by a signal (SIGINT, SIGTERM, SIGUSR1) at the end of an episode: the
-/// episode that was running when it came is finished, no further one starts, and nothing of
-/// the evaluation is kept.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("evaluation interrupted by {} after {done} of {total} episodes", signal_name(*signal))]
-pub struct EvalInterrupted {
-    pub signal: i32,
-    pub done: usize,
-    pub total: usize,
-}
-
-/// Why an evaluation returned no result.
-#[derive(Debug, thiserror::Error)]
-pub enum EvalError {
-    #[error(transparent)]
-    Env(#[from] EnvError),
-    #[error(transparent)]
-    Interrupted(#[from] EvalInterrupted),
-}
-
 /// Stops an evaluation loop between episodes when a signal asked for a stop: `done` of `total`
 /// episodes have run.
 pub fn stop_between_episodes(done: usize, total: usize) -> Result<(), EvalInterrupted> {
@@ -70,6 +53,11 @@ pub fn evaluate(
 ) -> Result<EvalResult, EvalError> {
     let eps = run_episodes(env, &mut |obs, _| policy(obs), 0..episodes, seed_base, &|_| options.clone())?;
     Ok(EvalResult::from_episodes(eps.iter().map(|e| e.ret).collect(), eps.iter().map(|e| e.len).collect()))
+}
+
+/// Seed of the first evaluation episode; evaluation episode `i` uses `base + i`.
+pub fn eval_seed_base(seed: u64) -> u64 {
+    seed::stream(seed, streams::EVAL).random()
 }
 
 /// One evaluation episode: its context, return, length and the environment's metrics.
@@ -212,14 +200,14 @@ pub type LoadedPolicy = (sacmoe_core::config::Config, Box<InfoPolicy>, (usize, u
 
 /// The deterministic policy of the run in `run` (a SAC, SAC-MoE, SAC-UPTrue, SAC-SM or SAC-Sw
 /// run folder), its config and its (observation, action) sizes.
-pub fn load_policy(run: &std::path::Path, device: tch::Device) -> Result<LoadedPolicy, crate::train::TrainError> {
+pub fn load_policy(run: &std::path::Path, device: tch::Device) -> Result<LoadedPolicy, crate::error::TrainError> {
     use crate::switching::{is_sw_run, SwPolicy};
     Ok(if is_sw_run(run) {
         let (cfg, sw) = SwPolicy::load(run, device)?;
         let dims = sw.dims();
         (cfg, Box::new(move |obs: &[f32], info: &Info| sw.act(obs, info)), dims)
     } else {
-        let (cfg, sac, _) = crate::train::load_agent(run, device)?;
+        let (cfg, sac, _) = crate::run_folder::load_agent(run, device)?;
         let dims = (sac.obs_dim, sac.act_dim);
         (cfg, Box::new(move |obs: &[f32], _: &Info| sac.act(obs, None)), dims)
     })
@@ -236,15 +224,15 @@ pub fn eval_run(
     episodes: usize,
     seed: u64,
     device: tch::Device,
-) -> Result<EvalSummary, crate::train::TrainError> {
+) -> Result<EvalSummary, crate::error::TrainError> {
     let (mut cfg, mut policy, dims) = load_policy(run, device)?;
     let trained_on = cfg.env.name.clone();
     if let Some(name) = env {
         cfg.raw.env.name = name.to_string();
     }
     let set = contexts.map(|spec| sacmoe_envs::resolve_contexts(&cfg.env, spec)).transpose()?;
-    let mut e = crate::train::make_env(&cfg)?;
-    crate::train::check_policy_fits(run, &trained_on, dims, &cfg.env.name, &*e)?;
-    let eps = evaluate_episodes(&mut *e, &mut *policy, episodes, crate::train::eval_seed_base(seed), set.as_ref())?;
+    let mut e = crate::run_folder::make_env(&cfg)?;
+    crate::run_folder::check_policy_fits(run, &trained_on, dims, &cfg.env.name, &*e)?;
+    let eps = evaluate_episodes(&mut *e, &mut *policy, episodes, eval_seed_base(seed), set.as_ref())?;
     Ok(EvalSummary::new(set.map(|s| s.name().to_string()), eps))
 }

@@ -5,6 +5,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod device;
+pub mod error;
 pub mod eval;
 pub mod gaussian;
 mod host;
@@ -13,6 +14,7 @@ pub mod moe;
 pub mod nets;
 pub mod params;
 pub mod policy;
+pub mod run_folder;
 pub mod sac;
 pub mod specialisation;
 pub mod switching;

@@ -7,8 +7,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::run_folder::{self, load_agent};
 use crate::sac::Sac;
-use crate::train::{self, load_agent, train_contexts, Progress, RunOptions, TrainError, TrainSummary};
+use crate::train::{self, train_contexts, Progress, RunOptions, TrainError, TrainSummary};
 use sacmoe_core::config::{Algo, Config, RawConfig};
 use sacmoe_core::runlock::RunLock;
 use sacmoe_core::Info;
@@ -53,7 +54,7 @@ pub fn train_sw(
         return Err(TrainError::RunExists(out.display().to_string()));
     }
     members(&cfg)?;
-    train::make_env(&cfg)?;
+    run_folder::make_env(&cfg)?;
     let _lock = match early_lock {
         Some(lock) => lock,
         None => {
@@ -94,7 +95,7 @@ pub fn resume_sw(
     if let Some(steps) = total_steps {
         cfg.raw.train.steps = steps;
     }
-    train_members(&cfg, &RunOptions { seed: train::run_seed(out)?, ..opts.clone() }, on_progress)
+    train_members(&cfg, &RunOptions { seed: run_folder::run_seed(out)?, ..opts.clone() }, on_progress)
 }
 
 /// The members of a SAC-Sw config: one per single-mode training context.
@@ -125,7 +126,7 @@ fn train_members(
         let sub_opts = RunOptions { out: out.join(&m.dir), ..opts.clone() };
         let report = &mut |p: Progress| on_progress(i, n, p);
         // A member killed before its first checkpoint restarts from step 0.
-        let summary = if train::has_checkpoint(&sub_opts.out) || train::restartable(&sub_opts.out) {
+        let summary = if run_folder::has_checkpoint(&sub_opts.out) || run_folder::restartable(&sub_opts.out) {
             match train::resume(sub_opts, Some(cfg.train.steps), report) {
                 Err(TrainError::Resume(msg)) if msg.contains("already at step") => continue,
                 other => other?,

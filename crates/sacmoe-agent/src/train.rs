@@ -1,8 +1,5 @@
-//! The training loop and the run folder.
-//!
-//! A run folder holds `config.toml` (the resolved config), `command.txt`, `meta.json` (version,
-//! seed, threads, device), `progress.csv`, `monitor.csv`, `eval.csv`, `checkpoint.ckpt` and the
-//! replay buffer the checkpoint names. Resuming restores everything the loop depends on (agent,
+//! The training loop: starting a run in its folder ([`crate::run_folder`]), the steps, the
+//! updates, the logs, the evaluations and the checkpoints, and resuming. Resuming restores everything the loop depends on (agent,
 //! optimisers, buffer, every RNG stream, the environment mid-episode, the log files cut back to
 //! the checkpoint), so a resumed run writes the same rows as an uninterrupted one.
 
@@ -10,21 +7,24 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use rand::Rng as _;
-use serde::{Deserialize, Serialize};
-use thiserror::Error;
-
-use crate::checkpoint::{Checkpoint, CheckpointError};
-use crate::eval::{evaluate, EvalResult};
+use crate::checkpoint::Checkpoint;
+use crate::error::io;
+pub use crate::error::TrainError;
+use crate::eval::{eval_seed_base, evaluate, EvalResult};
+use crate::run_folder::{
+    check_machine, clean_run_folder, holds_run, make_env, repair_meta, restartable, run_seed, unix_now, CHECKPOINT_FILE,
+};
 use crate::sac::Sac;
 use crate::update::{DeviceBatch, UpdateStats, UpdateValues};
+use rand::Rng as _;
 use sacmoe_core::config::{Algo, Config, ConfigError, RawConfig};
 use sacmoe_core::curriculum::Curriculum;
 use sacmoe_core::logs::CsvLog;
-use sacmoe_core::replay::{Batch, ReplayBuffer, ReplayError};
-use sacmoe_core::runlock::{LockError, RunLock};
+use sacmoe_core::replay::{Batch, ReplayBuffer};
+use sacmoe_core::runlock::RunLock;
 use sacmoe_core::seed::{self, streams, Rng};
 use sacmoe_core::{Env, EnvError, ResetOptions};
+use serde::{Deserialize, Serialize};
 
 /// The columns of progress.csv every run has; MoE runs add [`moe_columns`].
 pub const PROGRESS_COLUMNS: &[&str] = &[
@@ -128,134 +128,10 @@ pub const EVAL_COLUMNS: &[&str] =
     &["time/total_timesteps", "eval/mean_reward", "eval/std_reward", "eval/mean_ep_length"];
 pub const MONITOR_COLUMNS: &[&str] = &["r", "l", "t"];
 
-pub const CHECKPOINT_FILE: &str = "checkpoint.ckpt";
-
 /// Checkpoints by wall time: at most every `train.checkpoint_minutes`, and never more often
 /// than this many times the last checkpoint's own duration (so writing a large replay buffer
 /// costs under 2% of the run).
 const CHECKPOINT_COST_FACTOR: f64 = 50.0;
-
-/// Whether `dir` holds a run (`train` refuses to start in it).
-fn holds_run(dir: &Path) -> bool {
-    has_checkpoint(dir) || dir.join("progress.csv").exists()
-}
-
-/// The seed recorded in a run folder's `meta.json`.
-pub(crate) fn run_seed(dir: &Path) -> Result<u64, TrainError> {
-    let meta = dir.join("meta.json");
-    let text = std::fs::read_to_string(&meta).map_err(io(&meta))?;
-    serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v["seed"].as_u64()).ok_or_else(|| {
-        TrainError::Resume(format!("{}: no seed in it; start a new run with `sacmoe train --out`", meta.display()))
-    })
-}
-
-/// Whether `dir` holds a run that has written its first checkpoint.
-pub fn has_checkpoint(dir: &Path) -> bool {
-    dir.join(CHECKPOINT_FILE).exists()
-}
-
-/// Whether `dir` holds a run started by `train` that has no checkpoint yet (killed before its
-/// first one): `resume` restarts it from step 0 with its own config and seed.
-pub fn restartable(dir: &Path) -> bool {
-    !has_checkpoint(dir) && dir.join("config.toml").exists() && dir.join("meta.json").exists()
-}
-
-/// Removes what killed or failed writers left in a run folder: temporary files of atomic
-/// writes, and replay files the checkpoint does not name (`keep`). Call it holding the lock.
-fn clean_run_folder(dir: &Path, keep: Option<&str>) -> Result<(), TrainError> {
-    sacmoe_core::logs::remove_stale_temporaries(dir).map_err(io(dir))?;
-    for entry in std::fs::read_dir(dir).map_err(io(dir))? {
-        let name = entry.map_err(io(dir))?.file_name().to_string_lossy().into_owned();
-        let replay = name.starts_with("replay-") && name.ends_with(".bin");
-        if replay && Some(name.as_str()) != keep {
-            std::fs::remove_file(dir.join(&name)).map_err(io(dir))?;
-        }
-    }
-    Ok(())
-}
-
-/// Refuses a run this machine cannot make: bf16 products on a CPU without bf16 instructions,
-/// or more memory than it has (naming the key to lower).
-fn check_machine(cfg: &RawConfig, obs: usize, act: usize, device: tch::Device) -> Result<(), TrainError> {
-    crate::device::check_precision(cfg.sac.precision, device)?;
-    match crate::memory::available_bytes() {
-        Some(avail) => {
-            crate::memory::check(cfg, obs, act, avail, device != tch::Device::Cpu).map_err(TrainError::Memory)
-        }
-        None => Ok(()),
-    }
-}
-
-/// Refuses to run a policy on an environment whose observation or action size it does not
-/// have (it would fail inside the first forward pass).
-pub fn check_policy_fits(
-    run: &Path,
-    trained_on: &str,
-    policy_dims: (usize, usize),
-    env_name: &str,
-    env: &dyn Env,
-) -> Result<(), TrainError> {
-    let (o, a) = (env.observation_space().dim(), env.action_space().dim());
-    if (o, a) == policy_dims {
-        return Ok(());
-    }
-    Err(TrainError::Resume(format!(
-        "run {} was trained on {} (obs {}, act {}); {env_name} has obs {o}, act {a}: evaluate it on an environment of the same sizes",
-        run.display(),
-        trained_on,
-        policy_dims.0,
-        policy_dims.1
-    )))
-}
-
-#[derive(Debug, Error)]
-pub enum TrainError {
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error(transparent)]
-    Replay(#[from] ReplayError),
-    #[error("environment: {0}")]
-    Env(#[from] EnvError),
-    #[error(transparent)]
-    Make(#[from] sacmoe_envs::MakeError),
-    #[error("{path}: {err}")]
-    Io { path: String, err: std::io::Error },
-    #[error("run folder {0} already holds a run; continue it with `sacmoe train --resume {0}` or pick another --out")]
-    RunExists(String),
-    #[error("{0}")]
-    Resume(String),
-    #[error(transparent)]
-    Lock(#[from] LockError),
-    /// A stop was asked for (SIGINT, SIGTERM, SIGUSR1); the checkpoint is written.
-    #[error("interrupted by {} at step {step} of {total}; checkpoint written in {dir}", sacmoe_core::interrupt::signal_name(*.signal))]
-    Interrupted { signal: i32, step: usize, total: usize, dir: String },
-    /// The networks stopped being finite: a NaN or infinite loss or action. No checkpoint is
-    /// written from then on, so the folder keeps the last good one.
-    #[error("training diverged at step {step}: {what}; {kept}; try a lower sac.learning_rate or another seed")]
-    Diverged { step: usize, what: String, kept: String },
-    #[error("{0}")]
-    Memory(String),
-    #[error(transparent)]
-    Device(#[from] crate::device::DeviceError),
-    /// An evaluation outside a training (`eval`) stopped by a signal: nothing of it is kept.
-    #[error("{0}; nothing of it is written")]
-    EvalInterrupted(#[from] crate::eval::EvalInterrupted),
-}
-
-impl From<crate::eval::EvalError> for TrainError {
-    fn from(e: crate::eval::EvalError) -> Self {
-        match e {
-            crate::eval::EvalError::Env(e) => TrainError::Env(e),
-            crate::eval::EvalError::Interrupted(i) => TrainError::EvalInterrupted(i),
-        }
-    }
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |err| TrainError::Io { path: path.display().to_string(), err }
-}
 
 /// How to run, beside the config: where, with which seed, on what.
 #[derive(Debug, Clone)]
@@ -350,17 +226,6 @@ pub struct TrainSummary {
     pub elapsed_s: f64,
 }
 
-/// Builds the environment of a config (for `sac-uptrue`, observing the active mode too).
-pub fn make_env(cfg: &RawConfig) -> Result<Box<dyn Env>, TrainError> {
-    let env = sacmoe_envs::make_env(&cfg.env)?;
-    Ok(if cfg.algo == Algo::SacUptrue { Box::new(sacmoe_core::wrappers::ModeObservation::new(env)) } else { env })
-}
-
-/// Seed of the first evaluation episode; evaluation episode `i` uses `base + i`.
-pub fn eval_seed_base(seed: u64) -> u64 {
-    seed::stream(seed, streams::EVAL).random()
-}
-
 struct Trainer {
     cfg: Config,
     opts: RunOptions,
@@ -423,10 +288,6 @@ impl Logs {
             eval: open("eval.csv", EVAL_COLUMNS, st.eval_lines)?,
         })
     }
-}
-
-fn unix_now() -> f64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
 /// Trains from scratch into `opts.out` (which must not hold a run yet).
@@ -672,41 +533,6 @@ pub fn resume(
     st.env = serde_json::Value::Null;
     let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, unix_now(), lock);
     trainer.run(on_progress)
-}
-
-/// Makes `meta.json` say what the checkpoint says (the seed, the algorithm, the environment),
-/// the checkpoint being the record the run continues from: a file that is missing, unreadable
-/// or edited is rewritten, with a warning naming what changed. Its other entries are kept.
-fn repair_meta(out: &Path, cfg: &Config, seed: u64) -> Result<(), TrainError> {
-    let path = out.join("meta.json");
-    let text = std::fs::read_to_string(&path).unwrap_or_default();
-    let mut meta = match serde_json::from_str::<serde_json::Value>(&text) {
-        Ok(serde_json::Value::Object(m)) => m,
-        _ => serde_json::Map::new(),
-    };
-    let truth =
-        [("seed", serde_json::json!(seed)), ("algo", cfg.algo.name().into()), ("env", cfg.env.name.clone().into())];
-    let mut changed = Vec::new();
-    for (key, value) in truth {
-        match meta.get(key) {
-            Some(v) if *v == value => {}
-            old => {
-                let was = old.map_or_else(|| "nothing".to_string(), |v| v.to_string());
-                changed.push(format!("{key} {value} (it said {was})"));
-                meta.insert(key.to_string(), value);
-            }
-        }
-    }
-    if changed.is_empty() {
-        return Ok(());
-    }
-    eprintln!(
-        "sacmoe: warning: {} did not match the checkpoint the run continues from; rewritten with {}",
-        path.display(),
-        changed.join(", ")
-    );
-    let text = serde_json::to_string_pretty(&serde_json::Value::Object(meta)).unwrap_or_default();
-    sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
 }
 
 fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
@@ -1077,29 +903,4 @@ impl Trainer {
 /// SB3's Monitor rounds r and t to 6 decimals.
 fn round6(x: f64) -> f64 {
     (x * 1e6).round() / 1e6
-}
-
-/// Loads the agent of a finished (or checkpointed) run for evaluation.
-/// The agent of a run's config as its seed initialises it, before any training (the
-/// baseline of `sacmoe analyze`).
-pub fn initial_agent(cfg: &Config, seed: u64, dims: (usize, usize), device: tch::Device) -> Sac {
-    Sac::from_config(dims.0, dims.1, cfg, &mut seed::stream(seed, streams::INIT), device)
-}
-
-pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64), TrainError> {
-    let path = run.join(CHECKPOINT_FILE);
-    if !path.exists() {
-        return Err(TrainError::Resume(format!(
-            "{} has no {CHECKPOINT_FILE}: is it a run folder written by `sacmoe train`?",
-            run.display()
-        )));
-    }
-    let ckpt = Checkpoint::load(&path)?;
-    let cfg = RawConfig::from_toml(&ckpt.header.config, &path.display().to_string())?.validate()?;
-    let env = make_env(&cfg)?;
-    let (o, a) = (env.observation_space().dim(), env.action_space().dim());
-    let seed = ckpt.header.trainer.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
-    let mut sac = Sac::from_config(o, a, &cfg, &mut seed::stream(seed, streams::INIT), device);
-    ckpt.restore_agent(&mut sac, &path)?;
-    Ok((cfg, sac, seed))
 }

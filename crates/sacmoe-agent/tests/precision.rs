@@ -12,10 +12,12 @@ use tch::{Device, Kind, Tensor};
 
 use sacmoe_agent::checkpoint::Checkpoint;
 use sacmoe_agent::device::cpu_has_bf16;
+use sacmoe_agent::eval::eval_seed_base;
 use sacmoe_agent::eval::evaluate;
 use sacmoe_agent::params::tensor_to_vec;
 use sacmoe_agent::policy::Policy;
-use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env};
+use sacmoe_agent::run_folder::{load_agent, make_env};
+use sacmoe_agent::train;
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
 use sacmoe_core::config::{Precision, RawConfig};

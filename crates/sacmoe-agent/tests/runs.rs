@@ -9,8 +9,11 @@ mod common;
 use common::{opts, progress, small, small_algo};
 
 use sacmoe_agent::checkpoint::Checkpoint;
+use sacmoe_agent::eval::eval_seed_base;
 use sacmoe_agent::eval::evaluate;
-use sacmoe_agent::train::{self, eval_seed_base, load_agent, make_env};
+use sacmoe_agent::run_folder;
+use sacmoe_agent::run_folder::{load_agent, make_env};
+use sacmoe_agent::train;
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
 use sacmoe_core::config::{Config, RawConfig, SacConfig};
@@ -260,8 +263,8 @@ fn sac_sm_trains_on_single_mode_contexts_only_and_uptrue_observes_the_friction()
     let ctx = cols.iter().position(|c| c == "curriculum/context").unwrap();
     assert!(rows.iter().all(|r| r[ctx].is_some_and(|c| c < 3.0)));
     let cfg = racetrack(10, "sac-uptrue", "A");
-    let mut env = train::make_env(&cfg).unwrap();
-    let base = train::make_env(&racetrack(10, "sac", "A")).unwrap();
+    let mut env = run_folder::make_env(&cfg).unwrap();
+    let base = run_folder::make_env(&racetrack(10, "sac", "A")).unwrap();
     assert_eq!(env.observation_space().dim(), base.observation_space().dim() + 1);
     let (obs, info) = env.reset(Some(0), &Default::default()).unwrap();
     assert_eq!(f64::from(*obs.last().unwrap()), info.mode.unwrap() as f32 as f64);

@@ -17,8 +17,9 @@ use plotters::prelude::*;
 
 use crate::probe::ProbeScore;
 use sacmoe_agent::device::set_threads;
+use sacmoe_agent::eval::eval_seed_base;
+use sacmoe_agent::run_folder::load_agent;
 use sacmoe_agent::specialisation::{mode_dependence, state_mixes, token_mixes, within_groups, Count, ModeTable};
-use sacmoe_agent::train::{eval_seed_base, load_agent};
 use sacmoe_core::stats::{js_divergence_bits, mutual_information_bits, MeanCi};
 use sacmoe_core::Env;
 use sacmoe_envs::racetrack::driver::run_episode;
@@ -107,7 +108,7 @@ fn walker_rollouts(
         let mut opts = cfg.env.walker2d.clone();
         opts.contexts = name.clone();
         let mut env = sacmoe_envs::walker2d::Walker2d::new(&opts)?;
-        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
+        sacmoe_agent::run_folder::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), "walker2d", &env)?;
         let set = env.contexts().clone();
         names.push(set.name().to_string());
         let space = env.action_space().clone();
@@ -182,7 +183,7 @@ fn racetrack_rollouts(
         if a.contexts.is_empty() { own.to_vec() } else { a.contexts.iter().map(|c| Some(c.as_str())).collect() };
     for (k, contexts) in sets.into_iter().enumerate() {
         let mut env = crate::race::racetrack(env_name, &cfg.env.racetrack, contexts)?;
-        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
+        sacmoe_agent::run_folder::check_policy_fits(run, &cfg.env.name, (sac.obs_dim, sac.act_dim), env_name, &env)?;
         let set = env.contexts().clone();
         names.push(set.name().to_string());
         let space = env.action_space().clone();
@@ -398,7 +399,7 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
     // same network at its initialisation (what the states alone make of any count).
     let experts = sac.actor.experts();
     let trained = route_visits(&sac, &visits)?;
-    let fresh = sacmoe_agent::train::initial_agent(&cfg, seed, (sac.obs_dim, sac.act_dim), tch::Device::Cpu);
+    let fresh = sacmoe_agent::run_folder::initial_agent(&cfg, seed, (sac.obs_dim, sac.act_dim), tch::Device::Cpu);
     let initial = route_visits(&fresh, &visits)?;
     let dominant: Vec<usize> =
         trained.mixes[&Count::StateTop1].iter().map(|m| m.iter().position(|&x| x == 1.0).unwrap_or(0)).collect();

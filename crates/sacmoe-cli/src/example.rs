@@ -14,10 +14,11 @@ use anyhow::{bail, Context as _, Result};
 use plotters::prelude::*;
 use serde::Deserialize;
 
+use sacmoe_agent::eval::eval_seed_base;
 use sacmoe_agent::eval::evaluate_episodes;
+use sacmoe_agent::run_folder;
 use sacmoe_agent::sac::Sac;
 use sacmoe_agent::switching::closest_mode;
-use sacmoe_agent::train;
 use sacmoe_core::config::Config;
 use sacmoe_core::logs::write_atomic;
 use sacmoe_core::stats::MeanCi;
@@ -102,13 +103,13 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
             ];
             sets.extend(preset.set.iter().cloned());
             let cfg = base.with_overrides(&sets).with_context(|| format!("policy {}", p.name))?.validate()?;
-            train::make_env(&cfg).with_context(|| format!("policy {}", p.name))?;
+            run_folder::make_env(&cfg).with_context(|| format!("policy {}", p.name))?;
             Ok(cfg)
         })
         .collect::<Result<_>>()?;
     let mut eval_cfg = configs[0].raw.clone();
     eval_cfg.env.name = spec.eval_env.clone();
-    train::make_env(&eval_cfg).with_context(|| format!("eval_env {}", spec.eval_env))?;
+    run_folder::make_env(&eval_cfg).with_context(|| format!("eval_env {}", spec.eval_env))?;
     let run_dir = |p: usize, seed: u64| a.out.join("runs").join(&spec.policy[p].name).join(format!("seed_{seed}"));
     let title = format!("--example {name} --preset {} --seeds {}", a.preset, a.seeds);
     let plan = || -> Result<Plan> {
@@ -174,11 +175,11 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
     let mut results: Vec<Vec<Evaluated>> = Vec::new(); // [seed][policy]
     for seed in 0..a.seeds {
         let agents: Vec<Sac> = (0..spec.policy.len())
-            .map(|p| train::load_agent(&run_dir(p, seed), device).map(|(_, sac, _)| sac))
+            .map(|p| run_folder::load_agent(&run_dir(p, seed), device).map(|(_, sac, _)| sac))
             .collect::<Result<_, _>>()?;
         let mut row = Vec::new();
         for p in 0..=agents.len() {
-            let mut env = train::make_env(&eval_cfg)?;
+            let mut env = run_folder::make_env(&eval_cfg)?;
             let mut steps: Vec<([f64; 2], usize)> = Vec::new();
             let mut policy = |obs: &[f32], info: &Info| {
                 let pos = [f64::from(obs[0]) * SIZE, f64::from(obs[1]) * SIZE];
@@ -191,13 +192,7 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
                 steps.push((pos, component));
                 agents[agent].act(obs, None)
             };
-            let eps = evaluate_episodes(
-                &mut *env,
-                &mut policy,
-                preset.eval_episodes,
-                train::eval_seed_base(EVAL_SEED),
-                None,
-            )?;
+            let eps = evaluate_episodes(&mut *env, &mut policy, preset.eval_episodes, eval_seed_base(EVAL_SEED), None)?;
             let mut paths = Vec::new();
             let mut at = 0;
             for e in &eps {

@@ -27,6 +27,7 @@ use sacmoe_render as render;
 
 use sacmoe_agent::device::{parse_device, set_threads};
 use sacmoe_agent::eval::eval_run;
+use sacmoe_agent::run_folder;
 use sacmoe_agent::switching;
 use sacmoe_agent::train::{self, Progress, RunOptions};
 use sacmoe_core::check::{all_passed, check_env, Outcome};
@@ -305,7 +306,7 @@ fn train_with_bar(args: TrainArgs, device: tch::Device, bar_cell: &BarCell) -> R
         let resumed = if switching::sw_config(&run).is_some() {
             switching::resume_sw(opts, args.steps, &mut sw_progress)
         } else {
-            if train::restartable(&run) && sacmoe_core::runlock::RunLock::holder(&run).is_none() {
+            if run_folder::restartable(&run) && sacmoe_core::runlock::RunLock::holder(&run).is_none() {
                 eprintln!(
                     "sacmoe: {} was stopped before its first checkpoint: restarting it from step 0 with its own config and seed",
                     run.display()

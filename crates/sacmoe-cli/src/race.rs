@@ -12,8 +12,8 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use sacmoe_agent::device::set_threads;
+use sacmoe_agent::eval::eval_seed_base;
 use sacmoe_agent::eval::{EpisodeOutcome, EvalSummary};
-use sacmoe_agent::train::eval_seed_base;
 use sacmoe_core::config::{EnvConfig, RacetrackObservation, RacetrackOptions};
 use sacmoe_core::stats::MeanCi;
 use sacmoe_core::Env;
@@ -272,7 +272,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
     for run in &a.policy {
         let (cfg, mut policy, dims) = sacmoe_agent::eval::load_policy(run, tch::Device::Cpu)?;
         let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
-        sacmoe_agent::train::check_policy_fits(run, &cfg.env.name, dims, &a.env, &env)?;
+        sacmoe_agent::run_folder::check_policy_fits(run, &cfg.env.name, dims, &a.env, &env)?;
         let space = env.action_space().clone();
         // The info a policy may read: the friction under the car (SAC-Sw's oracle switch).
         let act = move |e: &Racetrack, obs: &[f32]| {

@@ -16,6 +16,7 @@ use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 
 use sacmoe_agent::eval::{eval_run, EvalSummary};
+use sacmoe_agent::run_folder;
 use sacmoe_agent::train;
 use sacmoe_core::config::{Config, RawConfig};
 use sacmoe_core::logs::{csv_number as num, csv_text, write_atomic};
@@ -249,7 +250,7 @@ impl Table {
         // Every cell's config, checked before anything runs.
         let configs: Vec<Config> = spec.cell.iter().map(|c| cell_config(&base, c, &preset)).collect::<Result<_>>()?;
         for (cfg, cell) in configs.iter().zip(&spec.cell) {
-            train::make_env(cfg).with_context(|| format!("cell {}", cell.name))?;
+            run_folder::make_env(cfg).with_context(|| format!("cell {}", cell.name))?;
             train::train_contexts(cfg).with_context(|| format!("cell {}", cell.name))?;
         }
         let mut eval_cfg = configs[0].raw.clone();
@@ -656,7 +657,7 @@ fn checkpoints_digest(run: &Path) -> Result<String> {
     use sha2::Digest as _;
     let mut hasher = sha2::Sha256::new();
     let mut any = false;
-    for f in &run_files(run, train::CHECKPOINT_FILE) {
+    for f in &run_files(run, run_folder::CHECKPOINT_FILE) {
         let bytes = std::fs::read(f).with_context(|| format!("reading {}", f.display()))?;
         hasher.update((bytes.len() as u64).to_le_bytes());
         hasher.update(&bytes);

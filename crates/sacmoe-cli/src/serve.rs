@@ -23,7 +23,7 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 
 use sacmoe_agent::eval::episode_reset;
-use sacmoe_agent::train::eval_seed_base;
+use sacmoe_agent::eval::eval_seed_base;
 use sacmoe_core::{Env, Info, ResetOptions};
 
 #[derive(clap::Args)]

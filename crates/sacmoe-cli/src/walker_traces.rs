@@ -7,8 +7,9 @@
 use anyhow::{bail, Context as _, Result};
 use plotters::prelude::*;
 
+use sacmoe_agent::eval::eval_seed_base;
 use sacmoe_agent::eval::{evaluate_episode, load_policy};
-use sacmoe_agent::train::{check_policy_fits, eval_seed_base, make_env};
+use sacmoe_agent::run_folder::{check_policy_fits, make_env};
 use sacmoe_core::env::Info;
 
 use crate::race::{run_label, RenderArgs};

@@ -15,6 +15,7 @@ use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 
 use sacmoe_agent::device::parse_device;
+use sacmoe_agent::run_folder;
 use sacmoe_agent::switching;
 use sacmoe_agent::train::{self, Progress, RunOptions, TrainError};
 use sacmoe_core::config::{Algo, Config, RawConfig};
@@ -301,7 +302,7 @@ pub(crate) fn run_train(
         } else {
             switching::train_sw(cfg, opts, &mut sw)?;
         }
-    } else if train::has_checkpoint(dir) || train::restartable(dir) {
+    } else if run_folder::has_checkpoint(dir) || run_folder::restartable(dir) {
         // A run killed before its first checkpoint restarts from step 0 (its own seed and config).
         match train::resume(opts, Some(steps), report) {
             Ok(_) => {}
@@ -366,7 +367,7 @@ pub(crate) fn training_tasks<'a>(
             continue;
         }
         if !disk_each.contains_key(&i) {
-            let env = train::make_env(&configs[i])?;
+            let env = run_folder::make_env(&configs[i])?;
             let (obs, act) = (env.observation_space().dim(), env.action_space().dim());
             // A SAC-Sw run holds one training per mode.
             let members = (train_steps(&configs[i]) / configs[i].train.steps.max(1)).max(1) as f64;
@@ -568,7 +569,7 @@ pub(crate) struct Stop<'a> {
 
 /// The stop by a signal that `e` reports, if it is one.
 pub(crate) fn stop_of(e: &anyhow::Error) -> Option<Stop<'_>> {
-    use sacmoe_agent::eval::{EvalError, EvalInterrupted};
+    use sacmoe_agent::error::{EvalError, EvalInterrupted};
     let between = |signal: i32| Some(Stop { signal, step: None, dir: None });
     e.chain().find_map(|c| match c.downcast_ref::<TrainError>() {
         Some(TrainError::Interrupted { signal, step, dir, .. }) => {
