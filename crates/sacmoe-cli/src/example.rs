@@ -26,7 +26,7 @@ use sacmoe_core::Info;
 use sacmoe_envs::bicycle::{GOAL, GOAL_RADIUS, MODE2_BAND, SIZE};
 
 use crate::render::{draw_error, init_fonts, series_legend};
-use crate::reproduce::ReproduceArgs;
+use crate::runner::ReproduceArgs;
 use crate::runner::{
     finished, lock_out, pick_preset, read_base, run_order, run_tasks, run_train, slurm, spec_path, task_args,
     task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, Todo,

@@ -13,6 +13,7 @@ mod race;
 mod reproduce;
 mod runner;
 mod serve;
+mod shared;
 #[cfg(feature = "mujoco")]
 mod walker_traces;
 
@@ -31,8 +32,9 @@ use sacmoe_agent::run_folder;
 use sacmoe_agent::switching;
 use sacmoe_agent::train::{self, Progress, RunOptions};
 use sacmoe_core::check::{all_passed, check_env, Outcome};
-use sacmoe_core::config::{Algo, RawConfig};
+use sacmoe_core::config::Algo;
 use sacmoe_core::ResetOptions;
+use shared::{command_line, error_message, load_config};
 
 #[derive(Parser)]
 #[command(name = "sacmoe", version, about = "SAC and SAC-MoE for hybrid dynamical systems with latent modes")]
@@ -75,7 +77,7 @@ enum Command {
     /// Draw a racetrack, its friction regions and one episode's trajectory (PNG, and a GIF
     /// with --gif), driven by the reference driver or trained policies; or, with --env
     /// walker2d, policies' torso-angle traces over an episode.
-    Render(race::RenderArgs),
+    Render(shared::RenderArgs),
     /// Environment steps per second of the racetrack in each observation mode, or of walker2d
     /// (and, with --peers, highway-env's racetrack-v0 or Gymnasium's Walker2d-v5 in the same run).
     BenchEnv(race::BenchEnvArgs),
@@ -84,7 +86,7 @@ enum Command {
     /// examples (--example switching: Figure 3),
     /// here or as a Slurm job array (--slurm, then --status); rerun the same command to
     /// continue after an interruption.
-    Reproduce(reproduce::ReproduceArgs),
+    Reproduce(runner::ReproduceArgs),
     /// Learning curves of runs (mean and 95% CI over seed_* folders) from progress.csv or
     /// eval.csv, as PNG and CSV.
     Plot(plot::PlotArgs),
@@ -210,23 +212,6 @@ fn main() -> ExitCode {
     }
 }
 
-/// The error and its causes joined by ": ", each cause once: a cause whose text the message
-/// already holds (an error that prints its source) is not repeated.
-pub(crate) fn error_message(e: &anyhow::Error) -> String {
-    let mut message = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if message.contains(&text) {
-            continue;
-        }
-        if !message.is_empty() {
-            message.push_str(": ");
-        }
-        message.push_str(&text);
-    }
-    message
-}
-
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo { steps, seed, out, episodes } => cmd_demo(steps, seed, out, episodes),
@@ -242,10 +227,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Analyze(args) => analyze::cmd_analyze(args).map(|()| ExitCode::SUCCESS),
         Command::ServeEnv(args) => serve::cmd_serve_env(args).map(|()| ExitCode::SUCCESS),
     }
-}
-
-fn command_line() -> String {
-    std::env::args().map(|a| if a.contains(' ') { format!("{a:?}") } else { a }).collect::<Vec<_>>().join(" ")
 }
 
 fn progress_bar(total: usize) -> ProgressBar {
@@ -351,18 +332,6 @@ fn build_config(args: &TrainArgs) -> Result<sacmoe_core::config::Config> {
     load_config(args.config.as_deref(), &sets)
 }
 
-/// A config file (or the defaults) with `key=value` overrides on top, validated.
-pub(crate) fn load_config(file: Option<&std::path::Path>, sets: &[String]) -> Result<sacmoe_core::config::Config> {
-    let raw = match file {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-            RawConfig::from_toml(&text, &p.display().to_string())?
-        }
-        None => RawConfig::default(),
-    };
-    Ok(raw.with_overrides(sets)?.validate()?)
-}
-
 fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> Result<ExitCode> {
     limits::episodes("--episodes", episodes)?;
     let out = out.unwrap_or_else(|| {
@@ -405,7 +374,7 @@ fn cmd_demo(steps: usize, seed: u64, out: Option<PathBuf>, episodes: usize) -> R
         device: "cpu".into(),
     })?;
     let png = out.join("track1-eval-LMH.png");
-    race::cmd_render(race::RenderArgs {
+    race::cmd_render(shared::RenderArgs {
         env: "racetrack-track1".into(),
         context: Some(unseen.into()),
         policy: vec![out.clone()],

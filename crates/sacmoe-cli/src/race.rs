@@ -2,7 +2,7 @@
 //! of the track, its friction and a driven trajectory; a GIF of the episode) and `bench-env`
 //! (environment steps per second, with highway-env's in the same run under `--peers`).
 
-use std::path::PathBuf;
+use crate::shared::{run_label, RenderArgs};
 use std::process::Command;
 use std::time::Instant;
 
@@ -208,48 +208,7 @@ pub fn cmd_drive(a: DriveArgs) -> Result<()> {
     Ok(())
 }
 
-#[derive(clap::Args)]
-pub struct RenderArgs {
-    /// racetrack-track1 or racetrack-track2; or walker2d: the torso angle of each --policy over
-    /// the episode, the friction under the torso and its switches marked (the paper's Figure 5;
-    /// a CSV beside the PNG).
-    #[arg(long, default_value = "racetrack-track1")]
-    pub(crate) env: String,
-    /// Context set to draw the episode's context from (see `drive --help`; walker2d:
-    /// walker-eval:MU or walker-eval:MU1,MU2).
-    #[arg(long = "contexts", visible_alias = "context")]
-    pub(crate) context: Option<String>,
-    /// A run folder (SAC-Sw's too): drive with its policy (deterministic actions); repeat to
-    /// draw several policies on the same episode (the same context and start).
-    #[arg(long)]
-    pub(crate) policy: Vec<PathBuf>,
-    /// Also (or, without --policy, instead: default 1.0) drive with the reference driver
-    /// assuming this friction; repeat for several trajectories in one picture.
-    #[arg(long)]
-    pub(crate) assumed_mu: Vec<f64>,
-    /// Evaluation seed and episode index: the same episode (context, start) as `drive`'s / `eval`'s.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) seed: u64,
-    #[arg(long, default_value_t = 0)]
-    pub(crate) episode: usize,
-    /// PNG to write.
-    #[arg(long)]
-    pub(crate) out: PathBuf,
-    /// Also write the first trajectory's episode as an animated GIF here.
-    #[arg(long)]
-    pub(crate) gif: Option<PathBuf>,
-}
-
 type Actor = Box<dyn FnMut(&Racetrack, &[f32]) -> [f32; 2]>;
-
-/// A run folder's name in figures: `cell/seed_N` for a run of `reproduce`, else the folder's.
-pub(crate) fn run_label(run: &std::path::Path) -> String {
-    let name = run.file_name().map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into_owned());
-    match run.parent().and_then(|p| p.file_name()) {
-        Some(cell) if name.starts_with("seed_") => format!("{}/{name}", cell.to_string_lossy()),
-        _ => name,
-    }
-}
 
 pub fn cmd_render(a: RenderArgs) -> Result<()> {
     if a.env.starts_with("walker2d") {

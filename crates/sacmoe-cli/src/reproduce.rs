@@ -22,45 +22,14 @@ use sacmoe_core::config::{Config, RawConfig};
 use sacmoe_core::logs::{csv_number as num, csv_text, write_atomic};
 use sacmoe_core::stats::MeanCi;
 
+use crate::runner::ReproduceArgs;
 use crate::runner::{
     finished, lock_out, pick_preset, read_base, run_files, run_order, run_tasks, run_train, slurm, spec_path,
-    task_args, task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, RunnerArgs, Task,
-    Todo, Work,
+    task_args, task_unit, train_steps, training_tasks, wall_s, Machine, Mode, Plan, Preset, Run, Task, Todo, Work,
 };
 
 /// The evaluation seed: every policy of every cell meets the same contexts and starts.
 const EVAL_SEED: u64 = 0;
-
-#[derive(clap::Args)]
-pub struct ReproduceArgs {
-    /// Table number (1, 2, 3) or a table file (configs/tables/*.toml). Table 3 (Walker2d) needs
-    /// MuJoCo (./sacmoe sets it up).
-    #[arg(long, required_unless_present = "example", conflicts_with = "example")]
-    table: Option<String>,
-    /// An example of the paper instead of a table: `switching` (Example 2, Figure 3: pi_1,
-    /// pi_2, pi_opt and the switching policy pi_sw on the perturbed bicycle), or a file
-    /// (configs/examples/*.toml).
-    #[arg(long)]
-    example: Option<String>,
-    /// Budget: smoke (minutes), quick (about 100 minutes on 2 cores for Table 1 with 3 seeds and --jobs 2),
-    /// medium (where the agents have learned: Track 1 60k steps, Walker2d 300k, the cells the
-    /// paper's claims rest on first), paper.
-    #[arg(long, default_value = "quick")]
-    pub preset: String,
-    /// Seeds per cell (0..N).
-    #[arg(long, default_value_t = 3)]
-    pub seeds: u64,
-    /// Output folder (runs, evaluations, tables, figures); rerun the same command to continue.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Keep runs in OUT made with other settings than their cell now gives (a warning names the
-    /// difference), instead of refusing them: for a table file edited on purpose after its
-    /// runs were made.
-    #[arg(long)]
-    pub keep_changed_runs: bool,
-    #[command(flatten)]
-    pub runner: RunnerArgs,
-}
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -55,7 +55,7 @@ fn info_json(env: &dyn Env, info: &Info) -> Value {
 pub fn cmd_serve_env(a: ServeEnvArgs) -> Result<()> {
     let mut sets = vec![format!("env.name={:?}", a.env)];
     sets.extend(a.sets.iter().cloned());
-    let cfg = crate::load_config(a.config.as_deref(), &sets)?;
+    let cfg = crate::shared::load_config(a.config.as_deref(), &sets)?;
     let mut env = sacmoe_envs::make_env(&cfg.env)?;
     let eval_set = a.eval_contexts.as_deref().map(|spec| sacmoe_envs::resolve_contexts(&cfg.env, spec)).transpose()?;
     let mut stdin = std::io::stdin().lock();

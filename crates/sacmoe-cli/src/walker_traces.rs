@@ -12,8 +12,8 @@ use sacmoe_agent::eval::{evaluate_episode, load_policy};
 use sacmoe_agent::run_folder::{check_policy_fits, make_env};
 use sacmoe_core::env::Info;
 
-use crate::race::{run_label, RenderArgs};
 use crate::render::{draw_error, friction_color, init_fonts};
+use crate::shared::{run_label, RenderArgs};
 
 /// Walker2d-v5's observation: `qpos[1..]` then `qvel`, so the torso angle `qpos[2]` is entry 1
 /// and the forward velocity `qvel[0]` entry 8 (SAC-UPTrue appends the friction after them).

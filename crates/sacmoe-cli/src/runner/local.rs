@@ -94,7 +94,7 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usiz
                             let mut first = lock(&failure);
                             if first.is_some() {
                                 let kind = if stop { "" } else { "error: " };
-                                multi.suspend(|| eprintln!("sacmoe: {kind}{}", crate::error_message(&e)));
+                                multi.suspend(|| eprintln!("sacmoe: {kind}{}", crate::shared::error_message(&e)));
                                 continue;
                             }
                             let running = *lock(&started) - n;
@@ -103,7 +103,7 @@ pub(crate) fn run_tasks(tasks: VecDeque<Task<'_>>, workers: usize, threads: usiz
                                     eprintln!(
                                         "sacmoe: error: {}\nsacmoe: waiting for the {running} running task(s) to \
                                          finish (Ctrl-C stops them, each with a checkpoint)",
-                                        crate::error_message(&e)
+                                        crate::shared::error_message(&e)
                                     )
                                 });
                             }

@@ -23,6 +23,38 @@ use sacmoe_core::logs::{read_csv, write_atomic};
 
 pub(crate) use local::run_tasks;
 
+/// The arguments of `reproduce` (a table, or an example with `--example`).
+#[derive(clap::Args)]
+pub struct ReproduceArgs {
+    /// Table number (1, 2, 3) or a table file (configs/tables/*.toml). Table 3 (Walker2d) needs
+    /// MuJoCo (./sacmoe sets it up).
+    #[arg(long, required_unless_present = "example", conflicts_with = "example")]
+    pub table: Option<String>,
+    /// An example of the paper instead of a table: `switching` (Example 2, Figure 3: pi_1,
+    /// pi_2, pi_opt and the switching policy pi_sw on the perturbed bicycle), or a file
+    /// (configs/examples/*.toml).
+    #[arg(long)]
+    pub example: Option<String>,
+    /// Budget: smoke (minutes), quick (about 100 minutes on 2 cores for Table 1 with 3 seeds and --jobs 2),
+    /// medium (where the agents have learned: Track 1 60k steps, Walker2d 300k, the cells the
+    /// paper's claims rest on first), paper.
+    #[arg(long, default_value = "quick")]
+    pub preset: String,
+    /// Seeds per cell (0..N).
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// Output folder (runs, evaluations, tables, figures); rerun the same command to continue.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Keep runs in OUT made with other settings than their cell now gives (a warning names the
+    /// difference), instead of refusing them: for a table file edited on purpose after its
+    /// runs were made.
+    #[arg(long)]
+    pub keep_changed_runs: bool,
+    #[command(flatten)]
+    pub runner: RunnerArgs,
+}
+
 /// Where and how the runs of `reproduce` are done.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunnerArgs {

@@ -400,7 +400,7 @@ pub(crate) fn run_task(dir: &Path, work: super::Work<'_>) -> Result<()> {
             None => {
                 end.state = State::Failed;
                 end.exit_code = Some(2);
-                end.message = Some(crate::error_message(e));
+                end.message = Some(crate::shared::error_message(e));
             }
         },
     }
