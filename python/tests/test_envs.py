@@ -179,14 +179,14 @@ def test_bad_input_raises_with_a_clear_message(tmp_path):
         vec.step(np.zeros((3, 2), dtype=np.float32))
 
 
-def test_the_readme_example_runs_as_printed():
+def test_the_python_guide_example_runs_as_printed():
     import torch
 
     torch.set_num_threads(1)
-    text = (ROOT / "README.md").read_text()
-    section = text[text.index("## From Python") :]
-    code = section[section.index("```python") + len("```python") : section.index("```", section.index("```python") + 9)]
-    exec(compile(code, "README.md (From Python)", "exec"), {})
+    text = (ROOT / "docs" / "python.md").read_text()
+    start = text.index("```python") + len("```python")
+    code = text[start : text.index("```", start)]
+    exec(compile(code, "docs/python.md", "exec"), {})
 
 
 def test_rgb_array_renders_the_track_the_car_and_its_trail(tmp_path):
