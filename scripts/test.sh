@@ -11,6 +11,8 @@ cd "$root"
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
 cargo fmt --all -- --check
+# No circle among any crate's modules (lower modules do not reach up).
+python3 scripts/module_arrows.py
 # sacmoe-py is a Python extension module: its tests are the Python ones below.
 cargo test --release --workspace --exclude sacmoe-py --features "$SACMOE_FEATURES" "$@"
 slurm_tests=$(grep -c '^#\[ignore = "needs a local Slurm' crates/sacmoe-cli/tests/slurm.rs)

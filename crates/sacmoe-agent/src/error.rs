@@ -28,6 +28,9 @@ pub enum TrainError {
     RunExists(String),
     #[error("{0}")]
     Resume(String),
+    /// `--resume` to a step count the run has reached already.
+    #[error("the run in {dir} is already at step {step}; pass --steps above that to train further")]
+    AlreadyAt { dir: String, step: usize },
     #[error(transparent)]
     Lock(#[from] LockError),
     /// A stop was asked for (SIGINT, SIGTERM, SIGUSR1); the checkpoint is written.

@@ -14,6 +14,7 @@ pub mod moe;
 pub mod nets;
 pub mod params;
 pub mod policy;
+pub mod run_eval;
 pub mod run_folder;
 pub mod sac;
 pub mod specialisation;

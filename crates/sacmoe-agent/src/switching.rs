@@ -128,7 +128,7 @@ fn train_members(
         // A member killed before its first checkpoint restarts from step 0.
         let summary = if run_folder::has_checkpoint(&sub_opts.out) || run_folder::restartable(&sub_opts.out) {
             match train::resume(sub_opts, Some(cfg.train.steps), report) {
-                Err(TrainError::Resume(msg)) if msg.contains("already at step") => continue,
+                Err(TrainError::AlreadyAt { .. }) => continue,
                 other => other?,
             }
         } else {

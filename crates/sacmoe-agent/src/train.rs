@@ -452,11 +452,7 @@ pub fn resume(
     let complete_lines = |p: &Path| std::fs::read(p).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count());
     let final_eval_left = st.eval_pending && complete_lines(&out.join("eval.csv")) <= st.eval_lines;
     if cfg.train.steps < st.steps || (cfg.train.steps == st.steps && !final_eval_left) {
-        return Err(TrainError::Resume(format!(
-            "the run in {} is already at step {}; pass --steps above that to train further",
-            out.display(),
-            st.steps
-        )));
+        return Err(TrainError::AlreadyAt { dir: out.display().to_string(), step: st.steps });
     }
     crate::device::set_threads(opts.threads);
     repair_meta(&out, &cfg, st.seed)?;

@@ -27,7 +27,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sacmoe_render as render;
 
 use sacmoe_agent::device::{parse_device, set_threads};
-use sacmoe_agent::eval::eval_run;
+use sacmoe_agent::run_eval::eval_run;
 use sacmoe_agent::run_folder;
 use sacmoe_agent::switching;
 use sacmoe_agent::train::{self, Progress, RunOptions};

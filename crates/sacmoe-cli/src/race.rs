@@ -229,7 +229,7 @@ pub fn cmd_render(a: RenderArgs) -> Result<()> {
     set_threads(1);
     let mut actors: Vec<(Racetrack, Actor, String)> = Vec::new();
     for run in &a.policy {
-        let (cfg, mut policy, dims) = sacmoe_agent::eval::load_policy(run, tch::Device::Cpu)?;
+        let (cfg, mut policy, dims) = sacmoe_agent::run_eval::load_policy(run, tch::Device::Cpu)?;
         let env = racetrack(&a.env, &cfg.env.racetrack, a.context.as_deref())?;
         sacmoe_agent::run_folder::check_policy_fits(run, &cfg.env.name, dims, &a.env, &env)?;
         let space = env.action_space().clone();

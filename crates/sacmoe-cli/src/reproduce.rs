@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 
-use sacmoe_agent::eval::{eval_run, EvalSummary};
+use sacmoe_agent::eval::EvalSummary;
+use sacmoe_agent::run_eval::eval_run;
 use sacmoe_agent::run_folder;
 use sacmoe_agent::train;
 use sacmoe_core::config::{Config, RawConfig};

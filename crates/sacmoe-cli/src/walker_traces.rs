@@ -8,7 +8,8 @@ use anyhow::{bail, Context as _, Result};
 use plotters::prelude::*;
 
 use sacmoe_agent::eval::eval_seed_base;
-use sacmoe_agent::eval::{evaluate_episode, load_policy};
+use sacmoe_agent::eval::evaluate_episode;
+use sacmoe_agent::run_eval::load_policy;
 use sacmoe_agent::run_folder::{check_policy_fits, make_env};
 use sacmoe_core::env::Info;
 

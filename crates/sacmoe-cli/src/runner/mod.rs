@@ -338,7 +338,7 @@ pub(crate) fn run_train(
         // A run killed before its first checkpoint restarts from step 0 (its own seed and config).
         match train::resume(opts, Some(steps), report) {
             Ok(_) => {}
-            Err(TrainError::Resume(m)) if m.contains("already at step") => {}
+            Err(TrainError::AlreadyAt { .. }) => {}
             Err(e) => return Err(e.into()),
         }
     } else {
