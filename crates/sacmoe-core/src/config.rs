@@ -423,6 +423,11 @@ impl std::ops::Deref for Config {
     }
 }
 
+/// The error for `key` set to `value`, with what it must be.
+fn bad<T>(key: &str, value: &dyn std::fmt::Display, message: &str) -> Result<T, ConfigError> {
+    Err(ConfigError::Invalid { key: key.into(), value: value.to_string(), message: message.into() })
+}
+
 impl RawConfig {
     /// Parses TOML text; `source_name` names it in errors (a path, or "defaults").
     pub fn from_toml(text: &str, source_name: &str) -> Result<Self, ConfigError> {
@@ -461,9 +466,16 @@ impl RawConfig {
 
     /// Checks every value once; the error names the key and says what is allowed.
     pub fn validate(self) -> Result<Config, ConfigError> {
-        let bad = |key: &str, value: &dyn std::fmt::Display, message: &str| {
-            Err(ConfigError::Invalid { key: key.into(), value: value.to_string(), message: message.into() })
-        };
+        self.check_sac()?;
+        self.check_widths()?;
+        self.check_moe()?;
+        self.check_env()?;
+        self.check_train()?;
+        Ok(Config { raw: self })
+    }
+
+    /// `[sac]`: rates, sizes and ranges.
+    fn check_sac(&self) -> Result<(), ConfigError> {
         let s = &self.sac;
         if !(s.learning_rate > 0.0 && s.learning_rate.is_finite()) {
             return bad("sac.learning_rate", &s.learning_rate, "must be a positive number");
@@ -504,9 +516,14 @@ impl RawConfig {
         if s.log_std_min.partial_cmp(&s.log_std_max) != Some(std::cmp::Ordering::Less) {
             return bad("sac.log_std_min", &s.log_std_min, "must be below sac.log_std_max");
         }
+        Ok(())
+    }
+
+    /// The hidden layers of the actor, the critics and the MoE encoder.
+    fn check_widths(&self) -> Result<(), ConfigError> {
         for (key, widths) in [
-            ("sac.actor_hidden", &s.actor_hidden),
-            ("sac.critic_hidden", &s.critic_hidden),
+            ("sac.actor_hidden", &self.sac.actor_hidden),
+            ("sac.critic_hidden", &self.sac.critic_hidden),
             ("moe.encoder_hidden", &self.moe.encoder_hidden),
         ] {
             if widths.contains(&0) {
@@ -516,6 +533,11 @@ impl RawConfig {
                 return bad(key, &format!("{widths:?}"), &format!("layer widths must be at most {MAX_WIDTH}"));
             }
         }
+        Ok(())
+    }
+
+    /// `[moe]`: the token, expert and router sizes, the load-loss weight.
+    fn check_moe(&self) -> Result<(), ConfigError> {
         let m = &self.moe;
         for (key, v) in [
             ("moe.tokens", m.tokens),
@@ -544,6 +566,11 @@ impl RawConfig {
         if !(m.lambda_load >= 0.0 && m.lambda_load.is_finite()) {
             return bad("moe.lambda_load", &m.lambda_load, "must be a non-negative number");
         }
+        Ok(())
+    }
+
+    /// `[env]`: a name, and the racetrack's and Walker2d's options.
+    fn check_env(&self) -> Result<(), ConfigError> {
         if self.env.name.trim().is_empty() {
             return bad("env.name", &"\"\"", "must name an environment");
         }
@@ -579,6 +606,11 @@ impl RawConfig {
         if !(w.healthy_angle > 0.0 && w.healthy_angle.is_finite()) {
             return bad("env.walker2d.healthy_angle", &w.healthy_angle, "must be a positive angle in rad");
         }
+        Ok(())
+    }
+
+    /// `[train]`: steps, logging, checkpoints, evaluation.
+    fn check_train(&self) -> Result<(), ConfigError> {
         let t = &self.train;
         if t.steps == 0 {
             return bad("train.steps", &t.steps, "must be at least 1");
@@ -596,7 +628,7 @@ impl RawConfig {
         if t.eval_episodes == 0 {
             return bad("train.eval_episodes", &t.eval_episodes, "must be at least 1");
         }
-        Ok(Config { raw: self })
+        Ok(())
     }
 }
 
