@@ -420,37 +420,7 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
     activation_png(&out.join("expert_activation.png"), &panels, experts, &set, signals.axes[0])?;
 
     // Probes: the friction class from the observation, the tokens, a short history.
-    let class: Vec<i64> = visits.iter().map(|v| friction_key(v.mu, on_track)).collect();
-    let episode: Vec<usize> = visits.iter().map(|v| v.episode).collect();
-    let history: Vec<Vec<f32>> = (0..visits.len())
-        .map(|i| {
-            let mut row = visits[i].obs.clone();
-            for back in 1..=PROBE_HISTORY {
-                let past = i.checked_sub(back).map(|j| &visits[j]).filter(|p| p.episode == visits[i].episode);
-                let (dim_o, dim_a) = (visits[i].obs.len(), visits[i].act.len());
-                match past {
-                    Some(p) => row.extend(p.obs.iter().chain(&p.act).copied().chain([1.0])),
-                    None => row.extend(std::iter::repeat_n(0.0, dim_o + dim_a + 1)),
-                }
-            }
-            row
-        })
-        .collect();
-    let features = [
-        ("observation", visits.iter().map(|v| v.obs.clone()).collect::<Vec<_>>()),
-        ("tokens", tokens_of),
-        ("history", history),
-    ];
-    let mut probes = Vec::new();
-    let classes: std::collections::BTreeSet<i64> = class.iter().copied().collect();
-    if visits.last().is_some_and(|v| v.episode >= 3) && classes.len() >= 2 {
-        for (name, rows) in features {
-            let data = crate::probe::ProbeData { rows, class: class.clone(), episode: episode.clone() };
-            probes.push((name, crate::probe::probe(&data, PROBE_MAX_TRAIN)?));
-        }
-    } else {
-        println!("no probes: they need 4 episodes or more (one in four is held out) and two friction classes");
-    }
+    let probes = run_probes(&visits, tokens_of, on_track)?;
 
     // (c) traces.
     let mut tr = format!("episode,step,friction,{},{},dominant_expert\n", signals.columns[0], signals.columns[1]);
@@ -461,44 +431,18 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
     traces_png(&out.join("traces.png"), &visits, &signals, a.trace_episodes, &set)?;
 
     // (b) t-SNE of the visited observations.
-    let picked: Vec<usize> = spread(visits.len(), a.tsne_points);
-    let obs: Vec<&[f32]> = picked.iter().map(|&i| visits[i].obs.as_slice()).collect();
-    let embedding = tsne(&obs, a.seed)?;
-    let mut ts = String::from("episode,step,friction,dominant_expert,tsne_x,tsne_y\n");
-    let mut points = Vec::new();
-    for (k, &i) in picked.iter().enumerate() {
-        let (v, [x, y]) = (&visits[i], embedding[k]);
-        ts.push_str(&format!("{},{},{},{},{x},{y}\n", v.episode, v.step, v.mu, dominant[i]));
-        points.push((x, y, v.mu, dominant[i]));
-    }
-    sacmoe_core::logs::write_atomic(&out.join("tsne.csv"), ts.as_bytes())?;
-    tsne_png(&out.join("tsne.png"), &points, experts, &set)?;
+    write_tsne(out, &visits, &dominant, a, experts, &set)?;
 
     // (d) on the racetrack, the first episode coloured by the dominant expert: one trace per expert.
     if let Some((env, ctx)) = racetrack {
-        let paths: Vec<Vec<[f64; 2]>> = (0..experts)
-            .map(|e| {
-                visits.iter().zip(&dominant).filter(|(v, d)| v.episode == 0 && **d == e).map(|(v, _)| v.pos).collect()
-            })
-            .collect();
-        let traces: Vec<Trace<'_>> = paths
-            .iter()
-            .enumerate()
-            .filter(|(_, p)| !p.is_empty())
-            .map(|(e, p)| Trace {
-                path: p,
-                color: expert_color(e),
-                label: format!("expert {e} dominant"),
-                crashed: false,
-                dots: true,
-            })
-            .collect();
-        track_png(
-            &out.join("trajectory_experts.png"),
-            env.track(),
-            &ctx.segments,
+        write_trajectory(
+            out,
+            &env,
+            &ctx,
+            &visits,
+            &dominant,
+            experts,
             &format!("{} · {} · episode 0 by dominant expert", env_name, set),
-            &traces,
         )?;
     }
     let top = specs.iter().find(|s| s.count == Count::StateTop1 && s.router == Router::Trained).expect("every count");
@@ -897,5 +841,95 @@ fn traces_png(out: &std::path::Path, visits: &[Visit], signals: &Signals, episod
         series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
     root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Held-out linear probes of the friction class from the observation, the tokens and the
+/// observation with a short history (skipped, with a note, without 4 episodes and 2 classes).
+fn run_probes(visits: &[Visit], tokens_of: Vec<Vec<f32>>, on_track: bool) -> Result<RunProbes> {
+    let class: Vec<i64> = visits.iter().map(|v| friction_key(v.mu, on_track)).collect();
+    let episode: Vec<usize> = visits.iter().map(|v| v.episode).collect();
+    let history: Vec<Vec<f32>> = (0..visits.len())
+        .map(|i| {
+            let mut row = visits[i].obs.clone();
+            for back in 1..=PROBE_HISTORY {
+                let past = i.checked_sub(back).map(|j| &visits[j]).filter(|p| p.episode == visits[i].episode);
+                let (dim_o, dim_a) = (visits[i].obs.len(), visits[i].act.len());
+                match past {
+                    Some(p) => row.extend(p.obs.iter().chain(&p.act).copied().chain([1.0])),
+                    None => row.extend(std::iter::repeat_n(0.0, dim_o + dim_a + 1)),
+                }
+            }
+            row
+        })
+        .collect();
+    let features = [
+        ("observation", visits.iter().map(|v| v.obs.clone()).collect::<Vec<_>>()),
+        ("tokens", tokens_of),
+        ("history", history),
+    ];
+    let mut probes = Vec::new();
+    let classes: std::collections::BTreeSet<i64> = class.iter().copied().collect();
+    if visits.last().is_some_and(|v| v.episode >= 3) && classes.len() >= 2 {
+        for (name, rows) in features {
+            let data = crate::probe::ProbeData { rows, class: class.clone(), episode: episode.clone() };
+            probes.push((name, crate::probe::probe(&data, PROBE_MAX_TRAIN)?));
+        }
+    } else {
+        println!("no probes: they need 4 episodes or more (one in four is held out) and two friction classes");
+    }
+    Ok(probes)
+}
+
+/// The t-SNE of (up to `a.tsne_points` of) the visited observations, as tsne.csv and tsne.png.
+fn write_tsne(
+    out: &Path,
+    visits: &[Visit],
+    dominant: &[usize],
+    a: &AnalyzeArgs,
+    experts: usize,
+    set: &str,
+) -> Result<()> {
+    let picked: Vec<usize> = spread(visits.len(), a.tsne_points);
+    let obs: Vec<&[f32]> = picked.iter().map(|&i| visits[i].obs.as_slice()).collect();
+    let embedding = tsne(&obs, a.seed)?;
+    let mut ts = String::from("episode,step,friction,dominant_expert,tsne_x,tsne_y\n");
+    let mut points = Vec::new();
+    for (k, &i) in picked.iter().enumerate() {
+        let (v, [x, y]) = (&visits[i], embedding[k]);
+        ts.push_str(&format!("{},{},{},{},{x},{y}\n", v.episode, v.step, v.mu, dominant[i]));
+        points.push((x, y, v.mu, dominant[i]));
+    }
+    sacmoe_core::logs::write_atomic(&out.join("tsne.csv"), ts.as_bytes())?;
+    tsne_png(&out.join("tsne.png"), &points, experts, &set)?;
+    Ok(())
+}
+
+/// The first racetrack episode coloured by each state's dominant expert (one trace per expert).
+fn write_trajectory(
+    out: &Path,
+    env: &Racetrack,
+    ctx: &sacmoe_core::env::Context,
+    visits: &[Visit],
+    dominant: &[usize],
+    experts: usize,
+    title: &str,
+) -> Result<()> {
+    let paths: Vec<Vec<[f64; 2]>> = (0..experts)
+        .map(|e| visits.iter().zip(dominant).filter(|(v, d)| v.episode == 0 && **d == e).map(|(v, _)| v.pos).collect())
+        .collect();
+    let traces: Vec<Trace<'_>> = paths
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| !p.is_empty())
+        .map(|(e, p)| Trace {
+            path: p,
+            color: expert_color(e),
+            label: format!("expert {e} dominant"),
+            crashed: false,
+            dots: true,
+        })
+        .collect();
+    track_png(&out.join("trajectory_experts.png"), env.track(), &ctx.segments, title, &traces)?;
     Ok(())
 }
