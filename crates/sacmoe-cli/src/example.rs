@@ -177,41 +177,74 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
         let agents: Vec<Sac> = (0..spec.policy.len())
             .map(|p| run_folder::load_agent(&run_dir(p, seed), device).map(|(_, sac, _)| sac))
             .collect::<Result<_, _>>()?;
-        let mut row = Vec::new();
-        for p in 0..=agents.len() {
-            let mut env = run_folder::make_env(&eval_cfg)?;
-            let mut steps: Vec<([f64; 2], usize)> = Vec::new();
-            let mut policy = |obs: &[f32], info: &Info| {
-                let pos = [f64::from(obs[0]) * SIZE, f64::from(obs[1]) * SIZE];
-                let (agent, component) = if p < agents.len() {
-                    (p, 0)
-                } else {
-                    let c = closest_mode(components.iter().map(|c| c.1), info.mode.unwrap_or(f64::NAN));
-                    (components[c].0, c)
-                };
-                steps.push((pos, component));
-                agents[agent].act(obs, None)
-            };
-            let eps = evaluate_episodes(&mut *env, &mut policy, preset.eval_episodes, eval_seed_base(EVAL_SEED), None)?;
-            let mut paths = Vec::new();
-            let mut at = 0;
-            for e in &eps {
-                paths.push(steps[at..at + e.len].to_vec());
-                at += e.len;
-            }
-            row.push(Evaluated {
-                returns: eps.iter().map(|e| e.ret).collect(),
-                lengths: eps.iter().map(|e| e.len).collect(),
-                reached: eps.iter().map(|e| e.metrics.iter().any(|(k, v)| k == "reached" && *v > 0.5)).collect(),
-                paths,
-            });
-        }
-        results.push(row);
+        results.push(evaluate_in_workspace(&agents, &eval_cfg, &components, preset.eval_episodes)?);
     }
 
-    let out = &a.out;
+    let md = write_outputs(&a.out, &spec, &names, &results, &walls, &preset, a.seeds, &components)?;
+    println!("{md}");
+    eprintln!(
+        "wrote {} (switching.md, returns.csv/png, trajectories.csv/png, switching_trace.csv/png)",
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Every policy of `agents`, then pi_sw over `components` ((policy, mode) pairs: the policy
+/// trained on the mode nearest the oracle's), in the mixed workspace of `eval_cfg`: the same
+/// `episodes` starts for all, each episode's returns, lengths, goals and paths.
+fn evaluate_in_workspace(
+    agents: &[Sac],
+    eval_cfg: &sacmoe_core::config::RawConfig,
+    components: &[(usize, f64)],
+    episodes: usize,
+) -> Result<Vec<Evaluated>> {
+    let mut row = Vec::new();
+    for p in 0..=agents.len() {
+        let mut env = run_folder::make_env(&eval_cfg)?;
+        let mut steps: Vec<([f64; 2], usize)> = Vec::new();
+        let mut policy = |obs: &[f32], info: &Info| {
+            let pos = [f64::from(obs[0]) * SIZE, f64::from(obs[1]) * SIZE];
+            let (agent, component) = if p < agents.len() {
+                (p, 0)
+            } else {
+                let c = closest_mode(components.iter().map(|c| c.1), info.mode.unwrap_or(f64::NAN));
+                (components[c].0, c)
+            };
+            steps.push((pos, component));
+            agents[agent].act(obs, None)
+        };
+        let eps = evaluate_episodes(&mut *env, &mut policy, episodes, eval_seed_base(EVAL_SEED), None)?;
+        let mut paths = Vec::new();
+        let mut at = 0;
+        for e in &eps {
+            paths.push(steps[at..at + e.len].to_vec());
+            at += e.len;
+        }
+        row.push(Evaluated {
+            returns: eps.iter().map(|e| e.ret).collect(),
+            lengths: eps.iter().map(|e| e.len).collect(),
+            reached: eps.iter().map(|e| e.metrics.iter().any(|(k, v)| k == "reached" && *v > 0.5)).collect(),
+            paths,
+        });
+    }
+    Ok(row)
+}
+
+/// The example's files in `out`: returns.csv / .png, switching.md (returned), the
+/// trajectories of pi_sw and pi_opt, and pi_sw's worst run of seed 0 with its switches.
+#[allow(clippy::too_many_arguments)]
+fn write_outputs(
+    out: &Path,
+    spec: &ExampleSpec,
+    names: &[String],
+    results: &[Vec<Evaluated>],
+    walls: &BTreeMap<(usize, u64), f64>,
+    preset: &Preset,
+    seeds: u64,
+    components: &[(usize, f64)],
+) -> Result<String> {
     write_returns_csv(&out.join("returns.csv"), &names, &results)?;
-    let md = summary(&spec.title, &names, &spec.policy, &results, &walls, &preset, a.seeds);
+    let md = summary(&spec.title, &names, &spec.policy, &results, &walls, &preset, seeds);
     write_atomic(&out.join("switching.md"), md.as_bytes())?;
     box_plot(&out.join("returns.png"), &names, &results)?;
     let sw = names.len() - 1;
@@ -229,9 +262,7 @@ pub fn cmd_example(name: &str, a: &ReproduceArgs, mode: &Mode, on: Machine) -> R
         worst,
         results[0][sw].returns[worst],
     )?;
-    println!("{md}");
-    eprintln!("wrote {} (switching.md, returns.csv/png, trajectories.csv/png, switching_trace.csv/png)", out.display());
-    Ok(())
+    Ok(md)
 }
 
 fn all_returns(results: &[Vec<Evaluated>], p: usize) -> Vec<f64> {
