@@ -9,7 +9,9 @@
 //! Top-k breaks ties towards the lower expert index (a stable sort, made on the host). The
 //! selection itself is not differentiated; gradients reach the router through the renormalised
 //! weights (the softmax over the chosen logits, which equals softmax(z~) renormalised over the
-//! top-k), and experts outside a token's top-k get exactly zero weight and zero gradient.
+//! top-k), and experts outside a token's top-k get exactly zero weight and zero gradient. With
+//! `moe.gate = "softmax"` [ours] the chosen experts keep the softmax's own weights instead (not
+//! renormalised, Switch Transformers' form), so that with k = 1 the router still learns.
 //!
 //! At the default sizes each libtorch op costs more in dispatch and autograd bookkeeping than
 //! in arithmetic, so the routing and the gathered dispatch are written to issue few of them:
@@ -19,7 +21,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::nets::Mlp;
 use crate::params::{ParamBuilder, ParamId, ParamStore};
-use sacmoe_core::config::{Dispatch, MoeConfig, RouterInput};
+use sacmoe_core::config::{Dispatch, Gate, MoeConfig, RouterInput};
 use sacmoe_core::seed::Rng;
 
 /// The routing of a batch of tokens (`N = B * T`). The router computes its logits as `[E, N]`
@@ -233,9 +235,12 @@ impl MoeActor {
             None => logits.shallow_clone(),
         };
         let Selected { topk, mask, thresholds, served, served_weights, counts } = Selected::of(&noisy, k);
-        // probs / (sum of the chosen probs) on the chosen experts is the softmax over the chosen
-        // logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
-        let weights = (&noisy + mask.log()).softmax(0, kind);
+        let weights = match self.cfg.gate {
+            // probs / (sum of the chosen probs) on the chosen experts is the softmax over the
+            // chosen logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
+            Gate::Renormalised => (&noisy + mask.log()).softmax(0, kind),
+            Gate::Softmax => noisy.softmax(0, kind) * &mask,
+        };
         Routing {
             logits: logits.tr(),
             noisy: noisy.tr(),

@@ -13,7 +13,7 @@ use sacmoe_agent::params::tensor_to_vec;
 use sacmoe_agent::policy::Policy;
 use sacmoe_agent::update::DeviceBatch;
 use sacmoe_agent::Sac;
-use sacmoe_core::config::{Algo, Dispatch, MoeConfig, RawConfig, RouterInput};
+use sacmoe_core::config::{Algo, Dispatch, Gate, MoeConfig, RawConfig, RouterInput};
 use sacmoe_core::replay::Batch;
 use sacmoe_core::seed::stream;
 
@@ -400,4 +400,43 @@ fn an_observation_router_routes_every_token_of_a_state_alike_and_its_gradient_ch
     };
     let g = common::gradient(sac.actor.params(), &loss());
     common::check_gradient(sac.actor.params(), &g, &|| tch::no_grad(|| loss().double_value(&[])), "actor loss");
+}
+
+/// With k = 1 the paper's renormalised weight is 1 whatever the logits, so the actor loss gives
+/// the router no gradient at all; the softmax gate [ours] keeps softmax(z~) on the chosen
+/// expert, its weights are that by hand, the router gets a gradient, and it checks against
+/// finite differences.
+#[test]
+fn with_one_expert_per_token_only_the_softmax_gate_trains_the_router() {
+    let mut grads = Vec::new();
+    for gate in [Gate::Renormalised, Gate::Softmax] {
+        let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
+        raw.sac.critic_hidden = vec![6];
+        raw.moe =
+            MoeConfig { top_k: 1, gate, lambda_load: 0.0, ..moe_of(&tiny_moe(Dispatch::Gathered, 0.0)).cfg.clone() };
+        let sac = Sac::from_config_with_kind(3, 2, &raw, &mut stream(1, "init"), Device::Cpu, Kind::Double);
+        let b = batch(&sac, 5);
+        let m = moe_of(&sac);
+        let r = m.route(&m.router_input(&b.obs, &m.tokens(&b.obs)), None);
+        let by_hand = match gate {
+            Gate::Renormalised => r.mask.shallow_clone(),
+            Gate::Softmax => r.logits.softmax(-1, Kind::Double) * &r.mask,
+        };
+        assert!(f64::try_from((&r.weights - by_hand).abs().max()).unwrap() < 1e-12, "{gate:?} weights by hand");
+        let eps = sac.draw_noise(5, &mut stream(3, "update"));
+        let alpha = Tensor::from_slice(&[0.3f64]);
+        let loss = || {
+            let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
+            sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref()).0
+        };
+        let router = Tensor::run_backward(&[loss()], &m.router_params(), false, false);
+        let size = |g: &Tensor| if g.defined() { g.abs().sum(Kind::Double).double_value(&[]) } else { 0.0 };
+        grads.push(router.iter().map(size).sum::<f64>());
+        if gate == Gate::Softmax {
+            let g = common::gradient(sac.actor.params(), &loss());
+            common::check_gradient(sac.actor.params(), &g, &|| tch::no_grad(|| loss().double_value(&[])), "actor loss");
+        }
+    }
+    assert_eq!(grads[0], 0.0, "renormalised top-1: the router's gradient");
+    assert!(grads[1] > 1e-6, "softmax gate: the router's gradient {}", grads[1]);
 }

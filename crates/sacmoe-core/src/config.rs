@@ -110,6 +110,18 @@ pub enum RouterInput {
     Observation,
 }
 
+/// How the MoE actor weighs a token's chosen experts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Gate {
+    /// The paper's: the softmax renormalised over the k chosen experts (weights sum to 1). With
+    /// k = 1 the weight is 1 whatever the logits, so the actor loss gives the router no gradient.
+    Renormalised,
+    /// [ours] The softmax over all experts, kept on the chosen ones (Switch Transformers' form):
+    /// weights sum to less than 1, and with k = 1 the router learns from the actor loss.
+    Softmax,
+}
+
 /// The MoE actor of design §3 (used when `algo = "sac-moe"`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -133,6 +145,8 @@ pub struct MoeConfig {
     pub dispatch: Dispatch,
     /// What the router reads: `tokens` (the paper's) or `observation` [ours].
     pub router_input: RouterInput,
+    /// How the chosen experts are weighed: `renormalised` (the paper's) or `softmax` [ours].
+    pub gate: Gate,
 }
 
 impl Default for MoeConfig {
@@ -148,6 +162,7 @@ impl Default for MoeConfig {
             routing_noise: true,
             dispatch: Dispatch::Gathered,
             router_input: RouterInput::Tokens,
+            gate: Gate::Renormalised,
         }
     }
 }
