@@ -127,7 +127,7 @@ pub fn check(cfg: &RawConfig, obs: usize, act: usize, available: f64, on_gpu: bo
             "train.eval_episodes",
             format!("the outcomes of {} evaluation episodes ({})", cfg.train.eval_episodes, human(need.eval)),
         )
-    } else if need.replay >= need.networks.max(need.batch) || on_gpu {
+    } else if need.replay >= largest {
         (
             "sac.buffer_size",
             format!(

@@ -155,7 +155,7 @@ pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64),
     let env = make_env(&cfg)?;
     let (o, a) = (env.observation_space().dim(), env.action_space().dim());
     let seed = ckpt.header.trainer.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
-    let mut sac = Sac::from_config(o, a, &cfg, &mut seed::stream(seed, streams::INIT), device);
+    let mut sac = initial_agent(&cfg, seed, (o, a), device);
     ckpt.restore_agent(&mut sac, &path)?;
     Ok((cfg, sac, seed))
 }

@@ -12,7 +12,8 @@ use crate::error::io;
 pub use crate::error::TrainError;
 use crate::eval::{eval_seed_base, evaluate, EvalResult};
 use crate::run_folder::{
-    check_machine, clean_run_folder, holds_run, make_env, repair_meta, restartable, run_seed, unix_now, CHECKPOINT_FILE,
+    check_machine, clean_run_folder, holds_run, initial_agent, make_env, repair_meta, restartable, run_seed, unix_now,
+    CHECKPOINT_FILE,
 };
 use crate::sac::Sac;
 use crate::update::{DeviceBatch, UpdateStats, UpdateValues};
@@ -360,7 +361,7 @@ fn start(
     tch::manual_seed(opts.seed as i64);
     let Setup { contexts, env, eval_env, schedule, obs } = setup;
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
-    let sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(opts.seed, streams::INIT), opts.device);
+    let sac = initial_agent(&cfg, opts.seed, (obs_dim, act_dim), opts.device);
     let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
 
     write_run_files(&cfg, &opts)?;
@@ -449,8 +450,8 @@ pub fn resume(
         .map_err(|e| TrainError::Resume(format!("{}: trainer state unreadable: {e}", ckpt_path.display())))?;
     // A run stopped in its final evaluation resumes to run that evaluation alone; one whose
     // final evaluation's row is in eval.csv (whole lines past the checkpoint's) is finished.
-    let complete_lines = |p: &Path| std::fs::read(p).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count());
-    let final_eval_left = st.eval_pending && complete_lines(&out.join("eval.csv")) <= st.eval_lines;
+    let eval_rows = std::fs::read(out.join("eval.csv")).map_or(0, |b| sacmoe_core::logs::whole_lines(&b));
+    let final_eval_left = st.eval_pending && eval_rows <= st.eval_lines;
     if cfg.train.steps < st.steps || (cfg.train.steps == st.steps && !final_eval_left) {
         return Err(TrainError::AlreadyAt { dir: out.display().to_string(), step: st.steps });
     }
@@ -469,7 +470,7 @@ pub fn resume(
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
     check_machine(&cfg, obs_dim, act_dim, opts.device)?;
     clean_run_folder(&out, st.replay_file.as_deref())?;
-    let mut sac = Sac::from_config(obs_dim, act_dim, &cfg, &mut seed::stream(st.seed, streams::INIT), opts.device);
+    let mut sac = initial_agent(&cfg, st.seed, (obs_dim, act_dim), opts.device);
     ckpt.restore_agent(&mut sac, &ckpt_path)?;
 
     let replay_name = st.replay_file.clone().ok_or_else(|| {

@@ -113,7 +113,10 @@ fn walker_rollouts(
         names.push(set.name().to_string());
         let space = env.action_space().clone();
         let limit = env.max_episode_steps().unwrap_or(usize::MAX);
-        check_states(episodes * sets.len(), limit, cfg, sac)?;
+        if k == 0 {
+            // Every set's episodes, before the first is rolled out (the sets share the limit).
+            check_states(episodes * sets.len(), limit, cfg, sac)?;
+        }
         for ep in 0..episodes {
             sacmoe_agent::eval::stop_between_episodes(k * episodes + ep, episodes * sets.len())?;
             let ctx = set.episode_context(base, ep);
@@ -188,7 +191,10 @@ fn racetrack_rollouts(
         names.push(set.name().to_string());
         let space = env.action_space().clone();
         let mut first_ctx = None;
-        check_states(a.episodes * a.contexts.len().max(1), env.max_episode_steps().unwrap_or(usize::MAX), cfg, sac)?;
+        if k == 0 {
+            let limit = env.max_episode_steps().unwrap_or(usize::MAX);
+            check_states(a.episodes * a.contexts.len().max(1), limit, cfg, sac)?;
+        }
         for ep in 0..a.episodes {
             sacmoe_agent::eval::stop_between_episodes(k * a.episodes + ep, a.episodes * a.contexts.len().max(1))?;
             let ctx = set.episode_context(base, ep);

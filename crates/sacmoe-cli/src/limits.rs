@@ -57,8 +57,9 @@ pub(crate) fn run_disk_bytes(cfg: &Config, obs: usize, act: usize) -> f64 {
 /// Free bytes on the file system that holds `path` (or its nearest existing ancestor);
 /// `None` where unknown.
 pub(crate) fn free_disk_bytes(path: &Path) -> Option<f64> {
-    let existing = path.ancestors().find(|p| p.exists())?;
-    let dir = if existing.as_os_str().is_empty() { Path::new(".") } else { existing };
+    // A relative path's last ancestor is "": the current folder.
+    let dir =
+        path.ancestors().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).find(|p| p.exists())?;
     let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()).ok()?;
     // SAFETY: statvfs writes into the zeroed struct we own; `c` is a NUL-terminated path.
     let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
@@ -107,6 +108,8 @@ mod tests {
     fn free_disk_is_read_from_the_nearest_existing_folder() {
         let dir = tempfile::tempdir().unwrap();
         let free = free_disk_bytes(&dir.path().join("not/yet/made")).unwrap();
+        // A relative folder that does not exist yet is on the current folder's disk.
+        assert!(free_disk_bytes(Path::new("not/yet/made/here")).is_some());
         assert!(free > 0.0);
         assert!(disk(dir.path(), 3, 1.0).is_ok());
         let err = disk(&dir.path().join("out"), 3, free * 10.0 + 1e12).unwrap_err().to_string();

@@ -87,8 +87,6 @@ pub fn cmd_serve_env(a: ServeEnvArgs) -> Result<()> {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Reset {
-    #[allow(dead_code)]
-    cmd: String,
     #[serde(default)]
     seed: Option<u64>,
 }
@@ -97,8 +95,6 @@ struct Reset {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct EvalReset {
-    #[allow(dead_code)]
-    cmd: String,
     #[serde(default)]
     seed: Option<u64>,
     episode: u64,
@@ -108,13 +104,15 @@ struct EvalReset {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Step {
-    #[allow(dead_code)]
-    cmd: String,
     action: Vec<f32>,
 }
 
-/// Request `req` read as `T`, or an error naming the command and what is wrong with it.
-fn typed<T: serde::de::DeserializeOwned>(req: Value, cmd: &str, expected: &str) -> Result<T> {
+/// Request `req` read as `T` (its `cmd` aside), or an error naming the command and what is wrong
+/// with it.
+fn typed<T: serde::de::DeserializeOwned>(mut req: Value, cmd: &str, expected: &str) -> Result<T> {
+    if let Some(fields) = req.as_object_mut() {
+        fields.remove("cmd");
+    }
     serde_json::from_value(req).with_context(|| format!("{cmd} takes {expected}"))
 }
 

@@ -4,7 +4,7 @@
 //! back to a known row count when a run resumes from a checkpoint.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, fsync, rename.
@@ -67,22 +67,10 @@ fn injected_write_failure(name: &str) -> bool {
     COUNT.fetch_add(1, Ordering::SeqCst) + 1 == n.parse::<usize>().unwrap_or(0)
 }
 
-/// Keeps the first `lines` lines of a text file (used when resuming: rows written after the
-/// checkpoint was taken are dropped, so a resumed run's logs equal an uninterrupted run's).
-pub fn truncate_lines(path: &Path, lines: usize) -> std::io::Result<()> {
-    let f = File::open(path)?;
-    let mut keep = 0u64;
-    let mut reader = BufReader::new(f);
-    let mut buf = String::new();
-    for _ in 0..lines {
-        buf.clear();
-        let n = reader.read_line(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        keep += n as u64;
-    }
-    OpenOptions::new().write(true).open(path)?.set_len(keep)
+/// The whole (newline-ended) lines of `bytes`: a row cut short by a kill or a full disk is not
+/// one.
+pub fn whole_lines(bytes: &[u8]) -> usize {
+    bytes.iter().filter(|&&b| b == b'\n').count()
 }
 
 /// A CSV file with a fixed header, appended row by row.
@@ -115,7 +103,7 @@ impl CsvLog {
     /// would glue the next row onto it) or with another header is refused, naming both counts.
     pub fn resume(path: &Path, columns: &[&str], lines: usize) -> std::io::Result<Self> {
         let text = std::fs::read(path)?;
-        let whole = text.iter().filter(|&&b| b == b'\n').count();
+        let whole = whole_lines(&text);
         let invalid = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, m);
         if whole < lines {
             return Err(invalid(format!(
@@ -129,8 +117,14 @@ impl CsvLog {
                 "its header is not this run's ({header}): put this run's file back, or start the run again"
             )));
         }
-        truncate_lines(path, lines)?;
+        // Rows written after the checkpoint was taken are dropped, so that a resumed run's
+        // logs equal an uninterrupted run's: keep the bytes up to the `lines`-th newline.
+        let keep = match lines {
+            0 => 0,
+            n => text.iter().enumerate().filter(|&(_, &b)| b == b'\n').nth(n - 1).map_or(0, |(i, _)| i + 1),
+        };
         let file = OpenOptions::new().append(true).open(path)?;
+        file.set_len(keep as u64)?;
         Ok(Self { path: path.to_path_buf(), file, columns: columns.iter().map(|c| c.to_string()).collect(), lines })
     }
 
