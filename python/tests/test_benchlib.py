@@ -1,4 +1,4 @@
-"""benches/benchlib.py and the bench scripts built on it: intervals by hand, clear errors."""
+"""experiments/benchlib.py and the bench scripts built on it: intervals by hand, clear errors."""
 
 import json
 import math

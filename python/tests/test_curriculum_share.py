@@ -1,4 +1,4 @@
-"""benches/curriculum_share.py: the curriculum's shares from a run's checkpoint and progress.csv."""
+"""experiments/curriculum_share.py: the curriculum's shares from a run's checkpoint and progress.csv."""
 
 import json
 import struct

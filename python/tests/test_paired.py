@@ -1,4 +1,4 @@
-"""benches/paired.py: two cells of a reproduced table compared seed by seed."""
+"""experiments/paired.py: two cells of a reproduced table compared seed by seed."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""benches/router_health.py: the router's health at given steps from progress.csv."""
+"""experiments/router_health.py: the router's health at given steps from progress.csv."""
 
 from bench_scripts import run_bench
 

@@ -302,7 +302,7 @@ pub(crate) fn ensure_python_packages(py: &PathBuf, modules: &str, pins: &[&str])
     Ok(())
 }
 
-/// The peer whose script `benches/<name>_bench.py` measures it.
+/// The peer whose script `experiments/<name>_bench.py` measures it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Peer {
     Sb3,
@@ -312,8 +312,8 @@ enum Peer {
 impl Peer {
     fn script(self) -> &'static str {
         match self {
-            Peer::Sb3 => concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/sb3_bench.py"),
-            Peer::Sbx => concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/sbx_bench.py"),
+            Peer::Sb3 => concat!(env!("CARGO_MANIFEST_DIR"), "/../../experiments/sb3_bench.py"),
+            Peer::Sbx => concat!(env!("CARGO_MANIFEST_DIR"), "/../../experiments/sbx_bench.py"),
         }
     }
 }
@@ -350,6 +350,223 @@ fn torch_device_name(device: Device) -> String {
     }
 }
 
+/// The peers measured beside us: the venv's Python when `--peers`, and whether SBX runs (its
+/// JAX is pinned to the CPU, so on a GPU only SB3 runs beside us).
+struct Peers {
+    py: Option<PathBuf>,
+    sbx: bool,
+}
+
+impl Peers {
+    /// Installs the pinned peers into the project's venv on first use.
+    fn set_up(wanted: bool, gpu: bool) -> Result<Self> {
+        if !wanted {
+            return Ok(Self { py: None, sbx: false });
+        }
+        let py = python()?;
+        ensure_sb3(&py)?;
+        if !gpu {
+            ensure_python_packages(&py, "sbx, jax", SBX_PIN)?;
+        }
+        Ok(Self { py: Some(py), sbx: !gpu })
+    }
+
+    /// "; SB3 x, ratio y; SBX ..." for a figure of ours `u` against the peers' `sb3` and `sbx`.
+    fn ratios(&self, u: f64, sb3: f64, sbx: f64) -> String {
+        let mut s = String::new();
+        if self.py.is_some() {
+            s.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x", u / sb3));
+        }
+        if self.sbx {
+            s.push_str(&format!("; SBX {sbx:.1}, ratio {:.2}x", u / sbx));
+        }
+        s
+    }
+}
+
+/// What `bench` prints: the JSON object and the table's lines, built side by side.
+#[derive(Default)]
+struct Report {
+    json: serde_json::Map<String, Value>,
+    lines: Vec<String>,
+}
+
+impl Report {
+    fn insert(&mut self, key: String, v: f64) {
+        self.json.insert(key, json!(v));
+    }
+
+    /// A headline key keeps the first value reported (the first thread count measured).
+    fn headline(&mut self, key: &str, v: f64) {
+        self.json.entry(key.to_string()).or_insert(json!(v));
+    }
+}
+
+/// The key suffix of a number format: f32 keeps the keys of earlier reports; bf16 adds one.
+fn suffix(precision: Precision) -> String {
+    if precision == Precision::F32 {
+        String::new()
+    } else {
+        format!("_{}", precision.name())
+    }
+}
+
+/// The samples, one per round, of one workload's update rates.
+#[derive(Default, Clone)]
+struct UpdateSamples {
+    /// SAC's updates/s and GFLOP/s, and SAC-MoE's (gathered experts) updates/s and time
+    /// ratio to SAC's, per precision in the order of `--precision`.
+    sac: Vec<Vec<f64>>,
+    gflops: Vec<Vec<f64>>,
+    moe: Vec<Vec<f64>>,
+    moe_ratio: Vec<Vec<f64>>,
+    /// SAC-MoE with dense experts, f32 only.
+    dense: Vec<f64>,
+    dense_ratio: Vec<f64>,
+    sb3: Vec<f64>,
+    sbx: Vec<f64>,
+    sb3_moe: Vec<f64>,
+}
+
+/// Each round measures SAC, SAC-MoE with both expert dispatches and the peers back to back, so
+/// the MoE / SAC time ratio is taken within a round (this VM's speed drifts between rounds) and
+/// its median over rounds reported.
+fn measure_updates(args: &BenchArgs, peers: &Peers, at: impl Fn(Precision) -> Workload) -> Result<UpdateSamples> {
+    let np = args.precision.len();
+    let mut s = UpdateSamples {
+        sac: vec![vec![]; np],
+        gflops: vec![vec![]; np],
+        moe: vec![vec![]; np],
+        moe_ratio: vec![vec![]; np],
+        ..Default::default()
+    };
+    for _ in 0..args.rounds {
+        for (i, &precision) in args.precision.iter().enumerate() {
+            let (u, g) = our_updates(at(precision), args.updates, None);
+            let m = our_updates(at(precision), args.updates, Some(Dispatch::Gathered)).0;
+            s.sac[i].push(u);
+            s.gflops[i].push(g);
+            s.moe[i].push(m);
+            s.moe_ratio[i].push(u / m);
+            if precision == Precision::F32 {
+                let d = our_updates(at(precision), args.updates, Some(Dispatch::Dense)).0;
+                s.dense.push(d);
+                s.dense_ratio.push(u / d);
+            }
+        }
+        if let Some(py) = &peers.py {
+            let w = at(Precision::F32);
+            s.sb3.push(peer_updates(Peer::Sb3, py, w, args.updates, false)?);
+            s.sb3_moe.push(peer_updates(Peer::Sb3, py, w, args.updates, true)?);
+            if peers.sbx {
+                s.sbx.push(peer_updates(Peer::Sbx, py, w, args.updates, false)?);
+            }
+        }
+    }
+    Ok(s)
+}
+
+/// The update rates of one workload (`obs`, `act`, `threads`) into the report, against the
+/// matmul `peak`.
+fn report_updates(r: &mut Report, args: &BenchArgs, peers: &Peers, w: Workload, peak: f64, s: UpdateSamples) {
+    let (obs, act, threads) = (w.obs, w.act, w.threads);
+    let key = format!("obs{obs}_act{act}_{threads}t");
+    let (sb3, sbx, sb3_moe) = (median(s.sb3), median(s.sbx), median(s.sb3_moe));
+    for (i, &precision) in args.precision.iter().enumerate() {
+        let sfx = suffix(precision);
+        let (u, g) = (median(s.sac[i].clone()), median(s.gflops[i].clone()));
+        r.insert(format!("sac_updates_per_s_{key}{sfx}"), u);
+        r.insert(format!("update_gflops_{key}{sfx}"), g);
+        r.insert(format!("update_peak_fraction_{key}{sfx}"), g / peak);
+        // What no implementation on these products can pass: the update's products alone, run
+        // at the f32 peak (`peak / (GFLOP per update)`).
+        let bound = peak * u / g;
+        r.insert(format!("f32_products_bound_updates_per_s_{key}"), bound);
+        r.headline(&format!("sac_updates_per_s{sfx}"), u);
+        r.headline(&format!("update_gflops{sfx}"), g);
+        r.lines.push(format!(
+            "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s), {}: {u:.1} ({g:.1} GFLOP/s, {:.0}% of the f32 peak; its products alone at that peak: {bound:.0}/s){}",
+            precision.name(),
+            100.0 * g / peak,
+            peers.ratios(u, sb3, sbx)
+        ));
+        let (m, ratio) = (median(s.moe[i].clone()), median(s.moe_ratio[i].clone()));
+        r.insert(format!("sac_moe_gathered_updates_per_s_{key}{sfx}"), m);
+        r.insert(format!("sac_moe_gathered_time_ratio_{key}{sfx}"), ratio);
+        r.headline(&format!("sac_moe_updates_per_s{sfx}"), m);
+        let vs_sb3 = if peers.py.is_some() {
+            format!("; SB3 with the same MoE actor in PyTorch {sb3_moe:.1}, ratio {:.2}x", m / sb3_moe)
+        } else {
+            String::new()
+        };
+        r.lines.push(format!(
+            "SAC-MoE updates/s (gathered experts), obs {obs} act {act}, {threads} thread(s), {}: {m:.1} ({ratio:.2}x the SAC update's time, median over rounds){vs_sb3}",
+            precision.name()
+        ));
+    }
+    if !s.dense.is_empty() {
+        let (d, ratio) = (median(s.dense), median(s.dense_ratio));
+        r.insert(format!("sac_moe_dense_updates_per_s_{key}"), d);
+        r.insert(format!("sac_moe_dense_time_ratio_{key}"), ratio);
+        r.lines.push(format!(
+            "SAC-MoE updates/s (dense experts), obs {obs} act {act}, {threads} thread(s), f32: {d:.1} ({ratio:.2}x the SAC update's time)"
+        ));
+    }
+    if peers.py.is_some() {
+        r.insert(format!("sb3_updates_per_s_{key}"), sb3);
+        r.headline("sb3_updates_per_s", sb3);
+        if peers.sbx {
+            // The headline keys: the first thread count measured (1 by default).
+            r.headline(&format!("sbx_updates_per_s_obs{obs}"), sbx);
+            r.insert(format!("sbx_updates_per_s_{key}"), sbx);
+        }
+        r.insert(format!("sb3_moe_updates_per_s_{key}"), sb3_moe);
+        r.headline("sb3_moe_updates_per_s", sb3_moe);
+    }
+}
+
+/// Training steps/s on Pendulum, ours in each precision and the peers', median over rounds,
+/// into the report.
+fn bench_training(r: &mut Report, args: &BenchArgs, peers: &Peers, threads: usize, device: Device) -> Result<()> {
+    let np = args.precision.len();
+    let (mut ours, mut theirs, mut sbx) = (vec![vec![]; np], vec![], vec![]);
+    for _ in 0..args.rounds {
+        for (i, &precision) in args.precision.iter().enumerate() {
+            ours[i].push(our_train(threads, args.train_steps, precision, device)?);
+        }
+        if let Some(py) = &peers.py {
+            let a =
+                ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()].map(String::from);
+            let on = [&a[..], &["--device".to_string(), torch_device_name(device)]].concat();
+            theirs.push(peer(Peer::Sb3, py, &on)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+            if peers.sbx {
+                sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
+            }
+        }
+    }
+    let (sb3, sbx) = (median(theirs), median(sbx));
+    if peers.py.is_some() {
+        r.insert(format!("sb3_train_steps_per_s_{threads}t"), sb3);
+        r.headline("sb3_train_steps_per_s", sb3);
+    }
+    if peers.sbx {
+        r.insert(format!("sbx_train_steps_per_s_{threads}t"), sbx);
+        r.headline("sbx_train_steps_per_s", sbx);
+    }
+    for (i, &precision) in args.precision.iter().enumerate() {
+        let sfx = suffix(precision);
+        let u = median(ours[i].clone());
+        r.insert(format!("sac_train_steps_per_s_{threads}t{sfx}"), u);
+        r.headline(&format!("sac_train_steps_per_s{sfx}"), u);
+        r.lines.push(format!(
+            "SAC training steps/s on Pendulum (env step + update), {threads} thread(s), {}: {u:.1}{}",
+            precision.name(),
+            peers.ratios(u, sb3, sbx)
+        ));
+    }
+    Ok(())
+}
+
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
     let device = parse_device(&args.device)?;
     for &precision in &args.precision {
@@ -365,180 +582,30 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         return breakdown(&args);
     }
     let gpu = device != Device::Cpu;
-    let py = if args.peers {
-        let py = python()?;
-        ensure_sb3(&py)?;
-        if !gpu {
-            ensure_python_packages(&py, "sbx, jax", SBX_PIN)?;
-        }
-        Some(py)
-    } else {
-        None
-    };
-    // SBX's JAX is pinned to the CPU, so on a GPU only SB3 runs beside us.
-    let sbx_runs = py.is_some() && !gpu;
-    let mut report = serde_json::Map::new();
-    report.insert("device".into(), json!(torch_device_name(device)));
-    let mut lines = Vec::new();
-    let headline = |k: &str, v: f64, report: &mut serde_json::Map<String, Value>| {
-        report.entry(k.to_string()).or_insert(json!(v));
-    };
+    let peers = Peers::set_up(args.peers, gpu)?;
+    let mut r = Report::default();
+    r.json.insert("device".into(), json!(torch_device_name(device)));
     for &threads in &args.threads {
         let peak = matmul_peak(threads, device);
-        report.insert(format!("matmul_peak_gflops_{threads}t"), json!(peak));
-        headline("matmul_peak_gflops", peak, &mut report);
+        r.insert(format!("matmul_peak_gflops_{threads}t"), peak);
+        r.headline("matmul_peak_gflops", peak);
         let on = if gpu { format!(" on {}", torch_device_name(device)) } else { String::new() };
-        lines.push(format!("f32 matmul peak{on}, {threads} thread(s): {peak:.1} GFLOP/s"));
+        r.lines.push(format!("f32 matmul peak{on}, {threads} thread(s): {peak:.1} GFLOP/s"));
         for &(obs, act) in SIZES {
             let at = |precision| Workload { obs, act, threads, precision, device };
-            // Each round measures SAC, SAC-MoE with both expert dispatches and the peers back to
-            // back, so the MoE / SAC time ratio is taken within a round (this VM's speed drifts
-            // between rounds) and its median over rounds reported.
-            // ours[i]: SAC in args.precision[i]; moe[i]: SAC-MoE (gathered) in it; dense: f32.
-            let np = args.precision.len();
-            let (mut ours, mut gf, mut moe, mut moe_ratio) =
-                (vec![vec![]; np], vec![vec![]; np], vec![vec![]; np], vec![vec![]; np]);
-            let (mut dense, mut dense_ratio, mut theirs, mut sbx, mut sb3_moe) =
-                (vec![], vec![], vec![], vec![], vec![]);
-            for _ in 0..args.rounds {
-                for (i, &precision) in args.precision.iter().enumerate() {
-                    let (u, g) = our_updates(at(precision), args.updates, None);
-                    let m = our_updates(at(precision), args.updates, Some(Dispatch::Gathered)).0;
-                    ours[i].push(u);
-                    gf[i].push(g);
-                    moe[i].push(m);
-                    moe_ratio[i].push(u / m);
-                    if precision == Precision::F32 {
-                        let d = our_updates(at(precision), args.updates, Some(Dispatch::Dense)).0;
-                        dense.push(d);
-                        dense_ratio.push(u / d);
-                    }
-                }
-                if let Some(py) = &py {
-                    let w = at(Precision::F32);
-                    theirs.push(peer_updates(Peer::Sb3, py, w, args.updates, false)?);
-                    sb3_moe.push(peer_updates(Peer::Sb3, py, w, args.updates, true)?);
-                    if sbx_runs {
-                        sbx.push(peer_updates(Peer::Sbx, py, w, args.updates, false)?);
-                    }
-                }
-            }
-            let key = format!("obs{obs}_act{act}_{threads}t");
-            let (sb3, sbx, sb3_moe) = (median(theirs), median(sbx), median(sb3_moe));
-            let peers_line = |u: f64| {
-                let mut s = String::new();
-                if py.is_some() {
-                    s.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x", u / sb3));
-                }
-                if sbx_runs {
-                    s.push_str(&format!("; SBX {sbx:.1}, ratio {:.2}x", u / sbx));
-                }
-                s
-            };
-            for (i, &precision) in args.precision.iter().enumerate() {
-                // f32 keeps the keys of earlier reports; bf16 adds a suffix.
-                let sfx = if precision == Precision::F32 { String::new() } else { format!("_{}", precision.name()) };
-                let (u, g) = (median(ours[i].clone()), median(gf[i].clone()));
-                report.insert(format!("sac_updates_per_s_{key}{sfx}"), json!(u));
-                report.insert(format!("update_gflops_{key}{sfx}"), json!(g));
-                report.insert(format!("update_peak_fraction_{key}{sfx}"), json!(g / peak));
-                // What no implementation on these products can pass: the update's products
-                // alone, run at the f32 peak (`peak / (GFLOP per update)`).
-                let bound = peak * u / g;
-                report.insert(format!("f32_products_bound_updates_per_s_{key}"), json!(bound));
-                headline(&format!("sac_updates_per_s{sfx}"), u, &mut report);
-                headline(&format!("update_gflops{sfx}"), g, &mut report);
-                lines.push(format!(
-                    "SAC updates/s, obs {obs} act {act} [256, 256] batch 256, {threads} thread(s), {}: {u:.1} ({g:.1} GFLOP/s, {:.0}% of the f32 peak; its products alone at that peak: {bound:.0}/s){}",
-                    precision.name(),
-                    100.0 * g / peak,
-                    peers_line(u)
-                ));
-                let (m, r) = (median(moe[i].clone()), median(moe_ratio[i].clone()));
-                report.insert(format!("sac_moe_gathered_updates_per_s_{key}{sfx}"), json!(m));
-                report.insert(format!("sac_moe_gathered_time_ratio_{key}{sfx}"), json!(r));
-                headline(&format!("sac_moe_updates_per_s{sfx}"), m, &mut report);
-                let vs_sb3 = if py.is_some() {
-                    format!("; SB3 with the same MoE actor in PyTorch {sb3_moe:.1}, ratio {:.2}x", m / sb3_moe)
-                } else {
-                    String::new()
-                };
-                lines.push(format!(
-                    "SAC-MoE updates/s (gathered experts), obs {obs} act {act}, {threads} thread(s), {}: {m:.1} ({r:.2}x the SAC update's time, median over rounds){vs_sb3}",
-                    precision.name()
-                ));
-            }
-            if !dense.is_empty() {
-                let (d, r) = (median(dense), median(dense_ratio));
-                report.insert(format!("sac_moe_dense_updates_per_s_{key}"), json!(d));
-                report.insert(format!("sac_moe_dense_time_ratio_{key}"), json!(r));
-                lines.push(format!(
-                    "SAC-MoE updates/s (dense experts), obs {obs} act {act}, {threads} thread(s), f32: {d:.1} ({r:.2}x the SAC update's time)"
-                ));
-            }
-            if py.is_some() {
-                report.insert(format!("sb3_updates_per_s_{key}"), json!(sb3));
-                headline("sb3_updates_per_s", sb3, &mut report);
-                if sbx_runs {
-                    // The headline keys: the first thread count measured (1 by default).
-                    headline(&format!("sbx_updates_per_s_obs{obs}"), sbx, &mut report);
-                    report.insert(format!("sbx_updates_per_s_{key}"), json!(sbx));
-                }
-                report.insert(format!("sb3_moe_updates_per_s_{key}"), json!(sb3_moe));
-                headline("sb3_moe_updates_per_s", sb3_moe, &mut report);
-            }
+            let samples = measure_updates(&args, &peers, at)?;
+            report_updates(&mut r, &args, &peers, at(Precision::F32), peak, samples);
         }
-        let np = args.precision.len();
-        let (mut ours, mut theirs, mut sbx) = (vec![vec![]; np], vec![], vec![]);
-        for _ in 0..args.rounds {
-            for (i, &precision) in args.precision.iter().enumerate() {
-                ours[i].push(our_train(threads, args.train_steps, precision, device)?);
-            }
-            if let Some(py) = &py {
-                let a = ["train", "--threads", &threads.to_string(), "--n", &args.train_steps.to_string()]
-                    .map(String::from);
-                let on = [&a[..], &["--device".to_string(), torch_device_name(device)]].concat();
-                theirs.push(peer(Peer::Sb3, py, &on)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
-                if sbx_runs {
-                    sbx.push(peer(Peer::Sbx, py, &a)?["train_steps_per_s"].as_f64().unwrap_or(f64::NAN));
-                }
-            }
-        }
-        let (sb3, sbx) = (median(theirs), median(sbx));
-        if py.is_some() {
-            report.insert(format!("sb3_train_steps_per_s_{threads}t"), json!(sb3));
-            headline("sb3_train_steps_per_s", sb3, &mut report);
-        }
-        if sbx_runs {
-            report.insert(format!("sbx_train_steps_per_s_{threads}t"), json!(sbx));
-            headline("sbx_train_steps_per_s", sbx, &mut report);
-        }
-        for (i, &precision) in args.precision.iter().enumerate() {
-            let sfx = if precision == Precision::F32 { String::new() } else { format!("_{}", precision.name()) };
-            let u = median(ours[i].clone());
-            report.insert(format!("sac_train_steps_per_s_{threads}t{sfx}"), json!(u));
-            headline(&format!("sac_train_steps_per_s{sfx}"), u, &mut report);
-            let mut line = format!(
-                "SAC training steps/s on Pendulum (env step + update), {threads} thread(s), {}: {u:.1}",
-                precision.name()
-            );
-            if py.is_some() {
-                line.push_str(&format!("; SB3 {sb3:.1}, ratio {:.2}x", u / sb3));
-            }
-            if sbx_runs {
-                line.push_str(&format!("; SBX {sbx:.1}, ratio {:.2}x", u / sbx));
-            }
-            lines.push(line);
-        }
+        bench_training(&mut r, &args, &peers, threads, device)?;
     }
     if let Some(m) = peak_rss_mib() {
-        report.insert("peak_rss_mib".into(), json!(m));
-        lines.push(format!("peak resident memory of the sacmoe process: {m:.0} MiB"));
+        r.insert("peak_rss_mib".into(), m);
+        r.lines.push(format!("peak resident memory of the sacmoe process: {m:.0} MiB"));
     }
     if args.json {
-        println!("{}", Value::Object(report));
+        println!("{}", Value::Object(r.json));
     } else {
-        for l in lines {
+        for l in r.lines {
             println!("{l}");
         }
     }

@@ -94,7 +94,7 @@ enum Command {
     /// the trajectory coloured by the dominant expert (PNG and CSV).
     Analyze(analyze::AnalyzeArgs),
     /// Serve one environment over a JSON line protocol on stdin/stdout (the bridge that
-    /// benches/sacmoe_bridge.py wraps as a Gymnasium environment for stable-baselines3).
+    /// experiments/sacmoe_bridge.py wraps as a Gymnasium environment for stable-baselines3).
     ServeEnv(serve::ServeEnvArgs),
 }
 

@@ -358,14 +358,14 @@ fn time_env(name: &str, observation: Option<RacetrackObservation>, steps: usize)
     }))
 }
 
-/// Runs the Python peers' benchmark (benches/env_bench.py) on `env` and returns its JSON line.
+/// Runs the Python peers' benchmark (experiments/env_bench.py) on `env` and returns its JSON line.
 fn python_bench(modules: &str, pins: &[&str], env: &str, steps: usize) -> Result<Value> {
     let py = python()?;
     ensure_python_packages(&py, modules, pins)?;
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/env_bench.py");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../experiments/env_bench.py");
     let out = Command::new(&py).arg(path).args(["--env", env, "--steps", &steps.to_string()]).output()?;
     if !out.status.success() {
-        bail!("benches/env_bench.py --env {env} failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!("experiments/env_bench.py --env {env} failed: {}", String::from_utf8_lossy(&out.stderr));
     }
     let text = String::from_utf8_lossy(&out.stdout);
     Ok(serde_json::from_str(text.lines().last().unwrap_or("{}"))?)

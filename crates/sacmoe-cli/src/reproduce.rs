@@ -809,7 +809,7 @@ fn markdown(spec: &TableSpec, a: &ReproduceArgs, preset: &Preset, rows: &[Row], 
 
 /// `tableN-seeds.csv`: the numbers the table's means are taken over, one row per run and
 /// evaluation set. The cells' runs share their seed's streams (warm-up, resets, training
-/// contexts), so two cells compare seed by seed (`benches/paired.py`).
+/// contexts), so two cells compare seed by seed (`experiments/paired.py`).
 fn seeds_csv(spec: &TableSpec, runs: &[SeedRow]) -> String {
     let mut head: Vec<String> = ["cell", "model", "curriculum", "seed", "eval_set"].map(String::from).into();
     head.extend(spec.metrics.iter().map(|m| m.column.clone()));

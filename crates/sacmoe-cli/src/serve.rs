@@ -1,5 +1,5 @@
 //! `sacmoe serve-env`: one environment behind a line protocol on stdin / stdout, the thin
-//! bridge that lets Python learners (stable-baselines3, through `benches/sacmoe_bridge.py`)
+//! bridge that lets Python learners (stable-baselines3, through `experiments/sacmoe_bridge.py`)
 //! train on exactly our environments. One JSON object per line each way:
 //!
 //! - `{"cmd": "spaces"}` -> `{"obs_low", "obs_high", "act_low", "act_high", "reward_terms"}`

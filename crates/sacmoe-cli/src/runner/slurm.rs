@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use sacmoe_agent::train::Progress;
 use sacmoe_core::interrupt::signal_name;
 use sacmoe_core::logs::write_atomic;
-use sacmoe_core::runlock::{now_utc, RunLock};
+use sacmoe_core::runlock::{now_utc, Holder, RunLock};
 
 use super::{logged_progress, Plan, Run, Todo};
 
@@ -197,36 +197,27 @@ fn sbatch_options(plan: &Plan, n: usize, folder: &Path, time: Option<&str>, a: &
     all
 }
 
-/// Submits the unfinished runs of `plan` that Slurm does not already hold, as one array.
-pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
-    let _lock = super::lock_out(&plan.out)?;
-    let queue = if a.dry_run { queued().unwrap_or_default() } else { queued()? };
+/// The runs of `plan` to submit (unfinished, not held by Slurm), with how many are already
+/// queued and how many are done.
+fn unsubmitted<'p>(plan: &'p Plan, queue: &BTreeSet<String>) -> (Vec<&'p Run>, usize, usize) {
     let mut held = 0;
     let todo: Vec<&Run> = plan
         .runs
         .iter()
         .filter(|r| r.todo != Todo::Nothing)
         .filter(|r| {
-            let q = TaskState::read(&r.dir).is_some_and(|s| in_queue(&s, &queue));
+            let q = TaskState::read(&r.dir).is_some_and(|s| in_queue(&s, queue));
             held += usize::from(q);
             !q
         })
         .collect();
     let done = plan.runs.iter().filter(|r| r.todo == Todo::Nothing).count();
-    if todo.is_empty() {
-        eprintln!(
-            "reproduce {}: nothing to submit ({done} of {} runs done, {held} in Slurm's queue); see --status",
-            plan.title,
-            plan.runs.len()
-        );
-        return Ok(());
-    }
-    let folder = next_folder(&plan.out)?;
-    std::fs::create_dir_all(folder.join("tasks")).with_context(|| format!("creating {}", folder.display()))?;
-    let exe = std::env::current_exe().context("cannot find the sacmoe binary's path")?;
-    // `sacmoe reproduce ARGS`, which every task runs with its `--task UNIT/SEED`.
-    let reproduce = shell_line(&[&[exe.display().to_string(), "reproduce".into()], &plan.args[..]].concat());
-    let args = shell_line(&plan.args);
+    (todo, held, done)
+}
+
+/// Writes `folder/jobs.tsv` (a line per task; task `i` runs `reproduce --task` for line `i`)
+/// and the `folder/tasks/i` links to the run folders, which it creates.
+fn write_tasks(folder: &Path, todo: &[&Run], reproduce: &str) -> Result<()> {
     let mut tsv = String::from("index\tunit\tseed\trun\twork\tcommand\n");
     for (i, r) in todo.iter().enumerate() {
         let work = match r.todo {
@@ -247,19 +238,22 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
         let target = std::path::absolute(&r.dir)?;
         std::os::unix::fs::symlink(&target, &link).with_context(|| format!("linking {}", link.display()))?;
     }
-    let speed = plan.steps_per_s.map(|s| s * a.threads as f64);
-    let time = time_limit(&todo, speed);
-    let options = sbatch_options(plan, todo.len(), &folder, time.as_deref(), a);
+    Ok(write_atomic(&folder.join("jobs.tsv"), tsv.as_bytes())?)
+}
+
+/// `array.sbatch`: the `#SBATCH` `options`, then task `i` runs `reproduce --task` for `todo[i]`.
+fn array_script(plan: &Plan, todo: &[&Run], folder: &Path, options: &[String], reproduce: &str) -> Result<String> {
     let cwd = std::env::current_dir().context("the current folder")?;
     let mut script = format!(
         "#!/bin/bash\n# sacmoe reproduce {}: {} tasks, one per line of jobs.tsv (written by sacmoe {}).\n\
-         # Submit again with `sbatch {}`; follow with `sacmoe reproduce {args} --status`.\n",
+         # Submit again with `sbatch {}`; follow with `sacmoe reproduce {} --status`.\n",
         plan.title,
         todo.len(),
         env!("CARGO_PKG_VERSION"),
         folder.join("array.sbatch").display(),
+        shell_line(&plan.args),
     );
-    for o in &options {
+    for o in options {
         let _ = writeln!(script, "#SBATCH {o}");
     }
     let _ = writeln!(script, "#SBATCH --chdir={}", cwd.display());
@@ -271,33 +265,17 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
         "# exec: the training is the batch step's main process and gets Slurm's signals itself.\n\
          exec {reproduce} --task \"${{tasks[$SLURM_ARRAY_TASK_ID]}}\""
     );
-    let sbatch = folder.join("array.sbatch");
-    write_atomic(&folder.join("jobs.tsv"), tsv.as_bytes())?;
-    write_atomic(&sbatch, script.as_bytes())?;
-    let time_note = match (a.slurm_args.iter().find(|o| option_name(o) == "--time"), &time) {
-        (Some(yours), _) => format!("{yours}, yours"),
-        (None, Some(t)) => format!("--time={t} from {:.0} steps/s per run", speed.unwrap_or(0.0)),
-        (None, None) => "no --time (the partition's default; pass --slurm-arg=--time=...)".into(),
-    };
-    if a.dry_run {
-        eprintln!(
-            "reproduce {}: dry run: {} tasks in {} ({time_note}); nothing submitted. Submit with\n  sbatch --parsable {}",
-            plan.title,
-            todo.len(),
-            folder.join("jobs.tsv").display(),
-            sbatch.display()
-        );
-        return Ok(());
-    }
-    // Held until every run's state says submitted: a task that starts at once must not have its
-    // first state overwritten.
-    let hold = !a.slurm_args.iter().any(|o| option_name(o) == "--hold");
+    Ok(script)
+}
+
+/// Submits `sbatch` (held when `hold`), returns the job id.
+fn sbatch(sbatch: &Path, hold: bool) -> Result<String> {
     let mut cmd = Command::new("sbatch");
     cmd.arg("--parsable");
     if hold {
         cmd.arg("--hold");
     }
-    let out = cmd.arg(&sbatch).output().context("cannot run sbatch (is Slurm installed here, and on the PATH?)")?;
+    let out = cmd.arg(sbatch).output().context("cannot run sbatch (is Slurm installed here, and on the PATH?)")?;
     if !out.status.success() {
         bail!(
             "sbatch refused {}: {}; nothing was submitted (fix the --slurm-arg options and rerun)",
@@ -310,6 +288,52 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
     if job.is_empty() || !job.chars().all(|c| c.is_ascii_digit()) {
         bail!("sbatch printed no job id ({:?})", text.trim());
     }
+    Ok(job)
+}
+
+/// Submits the unfinished runs of `plan` that Slurm does not already hold, as one array.
+pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
+    let _lock = super::lock_out(&plan.out)?;
+    let queue = if a.dry_run { queued().unwrap_or_default() } else { queued()? };
+    let (todo, held, done) = unsubmitted(plan, &queue);
+    if todo.is_empty() {
+        eprintln!(
+            "reproduce {}: nothing to submit ({done} of {} runs done, {held} in Slurm's queue); see --status",
+            plan.title,
+            plan.runs.len()
+        );
+        return Ok(());
+    }
+    let folder = next_folder(&plan.out)?;
+    std::fs::create_dir_all(folder.join("tasks")).with_context(|| format!("creating {}", folder.display()))?;
+    let exe = std::env::current_exe().context("cannot find the sacmoe binary's path")?;
+    // `sacmoe reproduce ARGS`, which every task runs with its `--task UNIT/SEED`.
+    let reproduce = shell_line(&[&[exe.display().to_string(), "reproduce".into()], &plan.args[..]].concat());
+    write_tasks(&folder, &todo, &reproduce)?;
+    let speed = plan.steps_per_s.map(|s| s * a.threads as f64);
+    let time = time_limit(&todo, speed);
+    let options = sbatch_options(plan, todo.len(), &folder, time.as_deref(), a);
+    let sbatch_file = folder.join("array.sbatch");
+    write_atomic(&sbatch_file, array_script(plan, &todo, &folder, &options, &reproduce)?.as_bytes())?;
+    let time_note = match (a.slurm_args.iter().find(|o| option_name(o) == "--time"), &time) {
+        (Some(yours), _) => format!("{yours}, yours"),
+        (None, Some(t)) => format!("--time={t} from {:.0} steps/s per run", speed.unwrap_or(0.0)),
+        (None, None) => "no --time (the partition's default; pass --slurm-arg=--time=...)".into(),
+    };
+    if a.dry_run {
+        eprintln!(
+            "reproduce {}: dry run: {} tasks in {} ({time_note}); nothing submitted. Submit with\n  sbatch --parsable {}",
+            plan.title,
+            todo.len(),
+            folder.join("jobs.tsv").display(),
+            sbatch_file.display()
+        );
+        return Ok(());
+    }
+    // Held until every run's state says submitted: a task that starts at once must not have its
+    // first state overwritten.
+    let hold = !a.slurm_args.iter().any(|o| option_name(o) == "--hold");
+    let job = sbatch(&sbatch_file, hold)?;
     for (i, r) in todo.iter().enumerate() {
         TaskState::new(State::Submitted, &format!("{job}_{i}")).write(&r.dir)?;
     }
@@ -326,10 +350,11 @@ pub(crate) fn submit(plan: &Plan, a: &super::RunnerArgs) -> Result<()> {
     println!("{job}");
     eprintln!(
         "reproduce {}: submitted job {job}: {} tasks{max} ({done} runs done, {held} already queued; {time_note}).\n\
-         Follow it with `squeue -j {job}` and `sacmoe reproduce {args} --status`; the same command writes the \
+         Follow it with `squeue -j {job}` and `sacmoe reproduce {} --status`; the same command writes the \
          results when every task is done. Task logs: each run folder's slurm-{job}_<task>.out",
         plan.title,
         todo.len(),
+        shell_line(&plan.args),
     );
     Ok(())
 }
@@ -419,6 +444,83 @@ fn duration(s: f64) -> String {
     }
 }
 
+/// A run that a Slurm task recorded: its kind for the summary and its line, if any.
+fn task_line(r: &Run, s: &TaskState, queue: Option<&BTreeSet<String>>, now: u64) -> (&'static str, Option<String>) {
+    let alive = queue.is_none_or(|q| q.contains(&s.job));
+    let log = r.dir.join(format!("slurm-{}.out", s.job));
+    match s.state {
+        State::Done => ("not started", Some("not started".to_string())),
+        State::Failed => (
+            "failed",
+            Some(format!(
+                "failed (exit {}): {}; log {}",
+                s.exit_code.unwrap_or(2),
+                s.message.as_deref().unwrap_or("no error recorded"),
+                log.display()
+            )),
+        ),
+        State::Running | State::Submitted | State::Requeued if !alive => (
+            "lost",
+            Some(format!(
+                "lost: task {} ({}) is no longer in Slurm's queue (cancelled, or its node failed); its checkpoint \
+                 is kept: resubmit with --slurm",
+                s.job,
+                format!("{:?}", s.state).to_lowercase()
+            )),
+        ),
+        State::Running => {
+            let progress = match (s.step, s.total) {
+                (Some(st), Some(t)) => format!("step {st} of {t}, {:.0} steps/s, ", s.steps_per_s.unwrap_or(0.0)),
+                _ => String::new(),
+            };
+            let host = s.host.as_ref().map(|h| format!(" on {h}")).unwrap_or_default();
+            let ago = now.saturating_sub(s.updated_unix);
+            ("running", Some(format!("running: {progress}task {}{host} (updated {ago} s ago)", s.job)))
+        }
+        State::Submitted | State::Requeued => {
+            let why = s.message.as_ref().map(|m| format!(" ({m})")).unwrap_or_default();
+            ("pending", Some(format!("pending: task {} waits in the queue{why}", s.job)))
+        }
+        State::Stopped => (
+            "stopped",
+            Some(format!(
+                "stopped by {}; resubmit with --slurm to continue from its checkpoint",
+                s.message.as_deref().unwrap_or("a signal")
+            )),
+        ),
+    }
+}
+
+/// A run trained here rather than by a Slurm task: running while a process holds the run
+/// folder (`here` is the output folder's own reproduce), else stopped (its log says how far it
+/// got).
+fn local_line(r: &Run, here: Option<&Holder>) -> (&'static str, Option<String>) {
+    match (RunLock::holder(&r.dir), logged_progress(&r.dir)) {
+        (Some(holder), progress) => {
+            let at = progress.map_or(String::new(), |(step, fps)| {
+                let rate = fps.filter(|f| *f > 0.0).map_or(String::new(), |f| {
+                    let left = r.train_steps.saturating_sub(step) as f64 / f / 60.0;
+                    format!(", {f:.0} steps/s, about {left:.0} min left")
+                });
+                format!(": step {step} of {}{rate}", r.train_steps)
+            });
+            // The folder's own reproduce, or another process (named).
+            let ours = holder.pid.is_some() && here.is_some_and(|h| h.pid == holder.pid);
+            let by = if ours { String::new() } else { format!(" by {holder}") };
+            ("running", Some(format!("running here{at}{by}")))
+        }
+        (None, Some((step, _))) => (
+            "stopped",
+            Some(format!(
+                "stopped after step {step} of {}: rerun the same reproduce command to continue from its last \
+                 checkpoint",
+                r.train_steps
+            )),
+        ),
+        (None, None) => ("not started", Some("not started".to_string())),
+    }
+}
+
 /// Prints the state of every run; returns whether all are done. `queue` failing (no Slurm
 /// here) is not an error: states are then shown as last recorded.
 pub(crate) fn status(plan: &Plan) -> bool {
@@ -432,76 +534,14 @@ pub(crate) fn status(plan: &Plan) -> bool {
     for r in &plan.runs {
         let state = TaskState::read(&r.dir);
         any_task |= state.is_some();
-        let alive = |s: &TaskState| queue.as_ref().is_none_or(|q| q.contains(&s.job));
-        let log = |s: &TaskState| r.dir.join(format!("slurm-{}.out", s.job));
         let (kind, text) = match (r.todo, &state) {
             (Todo::Nothing, _) => ("done", None),
-            (_, Some(s)) if s.state == State::Failed => (
-                "failed",
-                Some(format!(
-                    "failed (exit {}): {}; log {}",
-                    s.exit_code.unwrap_or(2),
-                    s.message.as_deref().unwrap_or("no error recorded"),
-                    log(s).display()
-                )),
-            ),
-            (_, Some(s)) if matches!(s.state, State::Running | State::Submitted | State::Requeued) && !alive(s) => (
-                "lost",
-                Some(format!(
-                    "lost: task {} ({}) is no longer in Slurm's queue (cancelled, or its node failed); its checkpoint \
-                     is kept: resubmit with --slurm",
-                    s.job,
-                    format!("{:?}", s.state).to_lowercase()
-                )),
-            ),
-            (_, Some(s)) if s.state == State::Running => {
-                let progress = match (s.step, s.total) {
-                    (Some(st), Some(t)) => format!("step {st} of {t}, {:.0} steps/s, ", s.steps_per_s.unwrap_or(0.0)),
-                    _ => String::new(),
-                };
-                let host = s.host.as_ref().map(|h| format!(" on {h}")).unwrap_or_default();
-                let ago = now.saturating_sub(s.updated_unix);
-                ("running", Some(format!("running: {progress}task {}{host} (updated {ago} s ago)", s.job)))
+            (Todo::Evaluate(n), Some(s)) if s.state == State::Done => {
+                ("not started", Some(format!("trained; {n} evaluation(s) not started")))
             }
-            (_, Some(s)) if matches!(s.state, State::Submitted | State::Requeued) => {
-                let why = s.message.as_ref().map(|m| format!(" ({m})")).unwrap_or_default();
-                ("pending", Some(format!("pending: task {} waits in the queue{why}", s.job)))
-            }
-            (_, Some(s)) if s.state == State::Stopped => (
-                "stopped",
-                Some(format!(
-                    "stopped by {}; resubmit with --slurm to continue from its checkpoint",
-                    s.message.as_deref().unwrap_or("a signal")
-                )),
-            ),
-            (Todo::Evaluate(n), _) => ("not started", Some(format!("trained; {n} evaluation(s) not started"))),
-            // Trained here rather than by a Slurm task: running while a process holds the run
-            // folder, else stopped (its log says how far it got).
-            (_, None) => match (RunLock::holder(&r.dir), logged_progress(&r.dir)) {
-                (Some(holder), progress) => {
-                    let at = progress.map_or(String::new(), |(step, fps)| {
-                        let rate = fps.filter(|f| *f > 0.0).map_or(String::new(), |f| {
-                            let left = r.train_steps.saturating_sub(step) as f64 / f / 60.0;
-                            format!(", {f:.0} steps/s, about {left:.0} min left")
-                        });
-                        format!(": step {step} of {}{rate}", r.train_steps)
-                    });
-                    // The folder's own reproduce, or another process (named).
-                    let ours = holder.pid.is_some() && here.as_ref().is_some_and(|h| h.pid == holder.pid);
-                    let by = if ours { String::new() } else { format!(" by {holder}") };
-                    ("running", Some(format!("running here{at}{by}")))
-                }
-                (None, Some((step, _))) => (
-                    "stopped",
-                    Some(format!(
-                        "stopped after step {step} of {}: rerun the same reproduce command to continue from its \
-                         last checkpoint",
-                        r.train_steps
-                    )),
-                ),
-                (None, None) => ("not started", Some("not started".to_string())),
-            },
-            _ => ("not started", Some("not started".to_string())),
+            (_, Some(s)) => task_line(r, s, queue.as_ref(), now),
+            (Todo::Evaluate(n), None) => ("not started", Some(format!("trained; {n} evaluation(s) not started"))),
+            (Todo::Train, None) => local_line(r, here.as_ref()),
         };
         *counts.entry(kind).or_default() += 1;
         if let Some(t) = text {

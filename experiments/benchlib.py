@@ -1,6 +1,6 @@
 """What the bench scripts share: a clear error (exit 2, never a backtrace), JSON-lines files
 read with the line that is wrong named, and the mean with its 95% CI over seeds (Student's t,
-as crates/sacmoe-core/src/stats.rs). A script in benches/ imports it as `benchlib` (Python
+as crates/sacmoe-core/src/stats.rs). A script in experiments/ imports it as `benchlib` (Python
 puts the script's own folder first on the path)."""
 
 import json

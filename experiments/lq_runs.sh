@@ -10,8 +10,8 @@
 #     sets {1.0}, {0.1} and alternating {0.1, 1.0} of walker-eval.
 # EXTRA adds --set overrides (space-separated KEY=VALUE words).
 #
-#   ALGO=sac CURRICULUM=C STEPS=150000 SEEDS="0 1 2" OUT=~/.cache/sacmoe/experiments/lq benches/lq_runs.sh
-#   ENV=walker2d CURRICULUM=A STEPS=300000 OUT=~/.cache/sacmoe/experiments/lq benches/lq_runs.sh
+#   ALGO=sac CURRICULUM=C STEPS=150000 SEEDS="0 1 2" OUT=~/.cache/sacmoe/experiments/lq experiments/lq_runs.sh
+#   ENV=walker2d CURRICULUM=A STEPS=300000 OUT=~/.cache/sacmoe/experiments/lq experiments/lq_runs.sh
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SACMOE=${SACMOE:-$root/sacmoe}
@@ -54,6 +54,6 @@ for seed in $SEEDS; do
     fi
     for set in $EVAL_SETS; do
         "$SACMOE" eval --run "$run" --contexts "$set" --episodes "$EPISODES" --json |
-            python3 "$root/benches/eval_row.py" tag="$TAG" seed="$seed" set="$set" >> "$OUT/results.jsonl"
+            python3 "$root/experiments/eval_row.py" tag="$TAG" seed="$seed" set="$set" >> "$OUT/results.jsonl"
     done
 done

@@ -1,10 +1,10 @@
 """The learning-quality tables: per run tag and evaluation set, the mean over seeds (and the 95%
 CI over seeds, Student's t) of laps, lap time, crash rate and return (racetrack) or distance,
-forward velocity and return (Walker2d), from OUT/results.jsonl (benches/lq_runs.sh) and
-OUT/sb3-*-seed_*.json (benches/sb3_racetrack.py). Writes Markdown to stdout and the rows as CSV
+forward velocity and return (Walker2d), from OUT/results.jsonl (experiments/lq_runs.sh) and
+OUT/sb3-*-seed_*.json (experiments/sb3_racetrack.py). Writes Markdown to stdout and the rows as CSV
 to OUT/summary.csv (racetrack) and OUT/summary-walker2d.csv.
 
-  python benches/lq_summary.py ~/.cache/sacmoe/experiments/lq
+  python experiments/lq_summary.py ~/.cache/sacmoe/experiments/lq
 """
 
 import collections
@@ -19,7 +19,7 @@ import benchlib
 out = benchlib.out_folder(__doc__)
 rows = collections.defaultdict(list)  # (tag, set) -> [per-seed dict]
 latest = {}  # (tag, set, seed) -> the last evaluation (lq_runs.sh re-evaluates finished runs)
-for r in benchlib.read_jsonl(os.path.join(out, "results.jsonl"), "benches/lq_runs.sh"):
+for r in benchlib.read_jsonl(os.path.join(out, "results.jsonl"), "experiments/lq_runs.sh"):
     latest[(r["tag"], r["set"], r["seed"])] = r
 for (tag, s, _), r in latest.items():
     rows[(tag, s)].append(r)

@@ -2,7 +2,7 @@
 the given KEY=VALUE labels (integers as numbers), each metric's mean under its own name
 (`crashed` as `crash_rate`), and the mean return.
 
-    sacmoe eval --run RUN --contexts SET --json | python3 benches/eval_row.py tag=T seed=0 set=SET
+    sacmoe eval --run RUN --contexts SET --json | python3 experiments/eval_row.py tag=T seed=0 set=SET
 """
 
 import json

@@ -2,7 +2,7 @@
 # Learning check of the SAC core and MoE issues: SAC (or SAC-MoE with ALGO=sac-moe) on
 # Pendulum-v1 for 15000 steps, seeds 0 1 2, then a 10-episode deterministic evaluation of each.
 # Prints one line per seed and the mean. PRECISION=bf16 trains with bf16 products.
-#   [ALGO=sac-moe] [PRECISION=bf16] benches/pendulum_learning.sh [OUT_DIR] [SEEDS...]
+#   [ALGO=sac-moe] [PRECISION=bf16] experiments/pendulum_learning.sh [OUT_DIR] [SEEDS...]
 # SACMOE_BIN runs a given binary instead of the launcher.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

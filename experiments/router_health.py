@@ -1,6 +1,6 @@
 """The router's health over training, from SAC-MoE runs' progress.csv (issue 36).
 
-    python benches/router_health.py RUN [RUN ...] [--at 5000,20000,60000]
+    python experiments/router_health.py RUN [RUN ...] [--at 5000,20000,60000]
 
 Prints a Markdown table, one row per step in --at (the log row at or before it) and per run:
 the clean-logit margin between the k-th and (k+1)-th expert in units of the routing noise's

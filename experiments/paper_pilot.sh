@@ -4,7 +4,7 @@
 # [256, 256] networks) and on Walker2d, STEPS steps each with learning from step 100, two runs
 # at a time (one per core). Prints one line per run: env, algo, steps/s. The README's table of
 # what a paper-preset table costs on a cluster comes from these numbers.
-#   STEPS=3000 benches/paper_pilot.sh
+#   STEPS=3000 experiments/paper_pilot.sh
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SACMOE=${SACMOE:-$root/sacmoe}

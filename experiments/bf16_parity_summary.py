@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
-"""The bf16 parity table from OUT/parity.jsonl (benches/bf16_parity.sh): for each environment,
+"""The bf16 parity table from OUT/parity.jsonl (experiments/bf16_parity.sh): for each environment,
 algorithm, precision and evaluation set, every metric's mean over seeds with its 95% CI
 (Student t), as a Markdown table on stdout, and the rows as OUT/parity-summary.csv.
 
-    python3 benches/bf16_parity_summary.py ~/.cache/sacmoe/experiments/bf16
+    python3 experiments/bf16_parity_summary.py ~/.cache/sacmoe/experiments/bf16
 """
 import collections
 import csv
@@ -14,7 +14,7 @@ from benchlib import mean_ci, out_folder, read_jsonl
 
 out = out_folder(__doc__)
 latest = {}
-for r in read_jsonl(os.path.join(out, "parity.jsonl"), "benches/bf16_parity.sh"):
+for r in read_jsonl(os.path.join(out, "parity.jsonl"), "experiments/bf16_parity.sh"):
     latest[(r["env"], r["algo"], r["precision"], r["set"], r["seed"])] = r
 groups = collections.defaultdict(list)
 for (env, algo, precision, s, _), r in sorted(latest.items()):

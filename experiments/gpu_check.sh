@@ -3,8 +3,8 @@
 # `device` tool: a bare machine with PyTorch 2.11.0+cu130 in its python3, no network, a copy of
 # the working tree, and at most 64 MiB carried beside it).
 #
-#   benches/gpu_check.sh prepare   # here: the binary, libmujoco and SB3's wheels into .gpu/
-#   benches/gpu_check.sh run       # there (device run, carry [".gpu"]): the checks, logs in $OUT
+#   experiments/gpu_check.sh prepare   # here: the binary, libmujoco and SB3's wheels into .gpu/
+#   experiments/gpu_check.sh run       # there (device run, carry [".gpu"]): the checks, logs in $OUT
 #
 # `run` checks, each on the GPU, in the order of their cost, with a log line per check:
 #   1. SAC trains on Pendulum (15k steps) and evaluates to >= -300 (10 deterministic episodes);
@@ -111,5 +111,5 @@ PY
 case "${1:-}" in
     prepare) prepare ;;
     run) run ;;
-    *) echo "usage: benches/gpu_check.sh prepare|run" >&2; exit 2 ;;
+    *) echo "usage: experiments/gpu_check.sh prepare|run" >&2; exit 2 ;;
 esac

@@ -1,7 +1,7 @@
 """The Python side of `sacmoe bench-env --peers`: environment steps per second.
 
-  python benches/env_bench.py --env racetrack --steps 300     # highway-env's racetrack-v0
-  python benches/env_bench.py --env walker2d --steps 20000    # Gymnasium's Walker2d-v5
+  python experiments/env_bench.py --env racetrack --steps 300     # highway-env's racetrack-v0
+  python experiments/env_bench.py --env walker2d --steps 20000    # Gymnasium's Walker2d-v5
 
 Uniform random actions from the env's own action space, resets included, after a short
 warm-up; one thread. Prints one JSON object.

@@ -5,7 +5,7 @@ training contexts), so the paired interval is narrower than the two cells' inter
 seed moves both alike. Reads OUT/tableN-seeds.csv (or -partial-seeds.csv), which
 `sacmoe reproduce` writes beside the table.
 
-  python benches/paired.py OUT/table3-seeds.csv sac-moe-A sac-uptrue-A [--metric distance] [--set walker-eval:1.0 ...]
+  python experiments/paired.py OUT/table3-seeds.csv sac-moe-A sac-uptrue-A [--metric distance] [--set walker-eval:1.0 ...]
 
 Prints a Markdown table; with several B cells, one row per B and set. The metric defaults to
 the CSV's first one (laps on the racetrack, distance on Walker2d). Exit code 2 names an unknown

@@ -11,7 +11,7 @@
 #   fig5-walker2d-*.png                       Figure 5: torso-angle traces of SAC-UPTrue,
 #                                             SAC-MoE and a SAC trained on {1.0} only
 # A figure whose runs are not finished yet is skipped with a note; rerun when they are.
-#   OUT=~/.cache/sacmoe/experiments/medium/out DEST=docs/results/medium benches/medium_figures.sh
+#   OUT=~/.cache/sacmoe/experiments/medium/out DEST=docs/results/medium experiments/medium_figures.sh
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SACMOE=${SACMOE:-$root/sacmoe}

@@ -3,7 +3,7 @@ reference for sacmoe's `train --config configs/sac-moe-walker2d.toml --algo sac`
 floor (`env.walker2d.floor = "stock"`): the same steps, learning_starts 10000, SB3's defaults
 otherwise; then 20 deterministic evaluation episodes. One thread. Prints one JSON object.
 
-  python benches/sb3_walker2d.py --steps 100000
+  python experiments/sb3_walker2d.py --steps 100000
 """
 
 import argparse

@@ -1,7 +1,7 @@
 """The stable-baselines3 side of `sacmoe bench --peers`: the same measurements, SB3's SAC.
 
-  python benches/sb3_bench.py updates --obs 17 --act 6 --threads 1 --n 200 [--moe]
-  python benches/sb3_bench.py train --threads 1 --n 1000
+  python experiments/sb3_bench.py updates --obs 17 --act 6 --threads 1 --n 200 [--moe]
+  python experiments/sb3_bench.py train --threads 1 --n 1000
 
 Prints one JSON object. `updates`: gradient steps/s of SAC.train() at [256, 256], batch 256, on a
 replay buffer filled with random transitions; with --moe the actor is design §3's MoE actor written
@@ -133,7 +133,7 @@ def sync(args):
 
 
 def peer_args(moe=True):
-    """The command line of the peer benches (this one and benches/sbx_bench.py)."""
+    """The command line of the peer benches (this one and experiments/sbx_bench.py)."""
     p = argparse.ArgumentParser()
     p.add_argument("mode", choices=["updates", "train"])
     p.add_argument("--obs", type=int, default=17)

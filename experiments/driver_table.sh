@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The reference driver on every evaluation surface set of both tracks, for three assumed
 # frictions: a Markdown table of laps / lap time (s) / crash rate (200 episodes each).
-#   benches/driver_table.sh [EPISODES]
+#   experiments/driver_table.sh [EPISODES]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-200}

@@ -5,12 +5,12 @@
 # seeds 0 1 2, each in f32 and bf16, JOBS trainings at once (one core each), seed by seed; each
 # run, once trained, is evaluated deterministically on 10 episodes of {1.0} and of the
 # alternating {0.1, 1.0} (one JSON line per set into its parity.jsonl). At the end all lines go
-# into OUT/parity.jsonl, benches/bf16_parity_summary.py prints the table, and `sacmoe plot`
+# into OUT/parity.jsonl, experiments/bf16_parity_summary.py prints the table, and `sacmoe plot`
 # draws the training curves (mean and 95% CI over seeds) of all four into
 # OUT/walker-curves.png. Finished runs are kept; a stopped one is resumed.
 # RACETRACK=1 adds one racetrack quick cell (SAC-MoE, curriculum C, 36k steps, the quick
 # preset's sizes) in both modes.
-#   OUT=~/.cache/sacmoe/experiments/bf16 JOBS=2 benches/bf16_parity.sh
+#   OUT=~/.cache/sacmoe/experiments/bf16 JOBS=2 experiments/bf16_parity.sh
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SACMOE=${SACMOE:-$root/sacmoe}
@@ -59,7 +59,7 @@ one() {
     : >"$rows"
     for set in $sets; do
         "$SACMOE" eval --run "$run" --contexts "$set" --episodes 10 --json |
-            python3 "$root/benches/eval_row.py" env="$env" algo="$algo" precision="$precision" seed="$seed" set="$set" >>"$rows"
+            python3 "$root/experiments/eval_row.py" env="$env" algo="$algo" precision="$precision" seed="$seed" set="$set" >>"$rows"
     done
     mv "$rows" "$run/parity.jsonl"
 }
@@ -67,6 +67,6 @@ export -f one
 export OUT STEPS SACMOE root
 printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} bash -c 'one "$@"' _ {}
 cat "$OUT"/*/seed_*/parity.jsonl >"$OUT/parity.jsonl"
-python3 "$root/benches/bf16_parity_summary.py" "$OUT"
+python3 "$root/experiments/bf16_parity_summary.py" "$OUT"
 "$SACMOE" plot "$OUT"/walker-sac-f32 "$OUT"/walker-sac-bf16 "$OUT"/walker-sac-moe-f32 "$OUT"/walker-sac-moe-bf16 \
     --out "$OUT/walker-curves.png"

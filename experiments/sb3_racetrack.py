@@ -1,4 +1,4 @@
-"""stable-baselines3's SAC on our racetrack (through benches/sacmoe_bridge.py), the trusted
+"""stable-baselines3's SAC on our racetrack (through experiments/sacmoe_bridge.py), the trusted
 learner of the learning-quality check: the same task and hyper-parameters as
 
     sacmoe train --env racetrack-track1 --steps N --seed S \
@@ -11,7 +11,7 @@ at every reset, as curriculum A), then deterministic evaluation episodes on each
 same episodes (contexts and starts) that `sacmoe eval --seed 0 --contexts SET` gives. One
 thread. Prints one JSON object.
 
-  python benches/sb3_racetrack.py --steps 150000 --seed 0 --sets track1-eval:H,track1-eval:LMH
+  python experiments/sb3_racetrack.py --steps 150000 --seed 0 --sets track1-eval:H,track1-eval:LMH
 """
 
 import argparse

@@ -3,7 +3,7 @@
 # plans, the oracle and the sensing plan at several horizons, on Track 1's {H} and {L, M, H}
 # (100 episodes, evaluation seed 0, the discounted return at gamma 0.99); one CSV to stdout.
 #
-#   benches/driver_frontier.sh > docs/results/learning-quality/drivers.csv
+#   experiments/driver_frontier.sh > docs/results/learning-quality/drivers.csv
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SACMOE=${SACMOE:-$root/sacmoe}

@@ -1,11 +1,11 @@
 """Environment steps per second from Python (issue 17's benchmark): one sacmoe racetrack
 through `gymnasium.make` (and unwrapped), the vector env with N environments (N env steps per
 call), the same racetrack stepped natively in Rust (`sacmoe bench-env`), and highway-env's
-racetrack-v0 (`benches/env_bench.py`), all in this run, one thread each. Uniform random actions
+racetrack-v0 (`experiments/env_bench.py`), all in this run, one thread each. Uniform random actions
 drawn beforehand; resets included. Prints a table, or one JSON object with --json.
 
-  scripts/python-package.sh && $SACMOE_VENV/bin/python benches/python_env_bench.py
-  taskset -c 0 $SACMOE_VENV/bin/python benches/python_env_bench.py --observation state
+  scripts/python-package.sh && $SACMOE_VENV/bin/python experiments/python_env_bench.py
+  taskset -c 0 $SACMOE_VENV/bin/python experiments/python_env_bench.py --observation state
 """
 
 import argparse
@@ -61,7 +61,7 @@ def native():
 
 
 def highway():
-    cmd = [sys.executable, str(ROOT / "benches" / "env_bench.py"), "--env", "racetrack", "--steps", "300"]
+    cmd = [sys.executable, str(ROOT / "experiments" / "env_bench.py"), "--env", "racetrack", "--steps", "300"]
     return json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)["steps_per_s"]
 
 

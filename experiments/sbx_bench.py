@@ -1,8 +1,8 @@
 """The SBX side of `sacmoe bench --peers`: SBX's SAC (stable-baselines3 on JAX, sbx-rl 0.23 /
-jax 0.6.2) on the same workloads as benches/sb3_bench.py.
+jax 0.6.2) on the same workloads as experiments/sb3_bench.py.
 
-  python benches/sbx_bench.py updates --obs 17 --act 6 --threads 1 --n 200
-  python benches/sbx_bench.py train --threads 1 --n 1000
+  python experiments/sbx_bench.py updates --obs 17 --act 6 --threads 1 --n 200
+  python experiments/sbx_bench.py train --threads 1 --n 1000
 
 Prints one JSON object. With --threads 1, XLA runs on one thread
 (`--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`) and the process is

@@ -2,7 +2,7 @@
 curriculum's exact visit counts) and, over training, from progress.csv's `curriculum/context`
 column (the context of the episode running at each log row), in quarters of the run.
 
-  python benches/curriculum_share.py RUN [RUN ...]      # prints one JSON line per run
+  python experiments/curriculum_share.py RUN [RUN ...]      # prints one JSON line per run
 
 Exit code 2 names a folder that is not a run with a checkpoint, or a checkpoint without a
 curriculum.
