@@ -16,3 +16,6 @@ if ! "$py" -c 'import maturin, pytest, stable_baselines3' 2>/dev/null; then
 fi
 cd "$root/python"
 VIRTUAL_ENV="$SACMOE_VENV" "$SACMOE_VENV/bin/maturin" develop --release --quiet --features mujoco >&2
+# sacmoe.SAC / sacmoe.SACMoE: the trainer, linked against this venv's torch (its libtorch).
+cd "$root/python/agents"
+VIRTUAL_ENV="$SACMOE_VENV" "$SACMOE_VENV/bin/maturin" develop --release --quiet >&2

@@ -14,7 +14,7 @@ cargo fmt --all -- --check
 # No circle among any crate's modules (lower modules do not reach up).
 python3 scripts/module_arrows.py
 # sacmoe-py is a Python extension module: its tests are the Python ones below.
-cargo test --release --workspace --exclude sacmoe-py --features "$SACMOE_FEATURES" "$@"
+cargo test --release --workspace --exclude sacmoe-py --exclude sacmoe-pyagents --features "$SACMOE_FEATURES" "$@"
 slurm_tests=$(grep -c '^#\[ignore = "needs a local Slurm' crates/sacmoe-cli/tests/slurm.rs)
 rc=0
 started=$(scripts/slurm-local.sh start 2>&1) || rc=$?

@@ -22,7 +22,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import _sacmoe
 
-__all__ = ["SacmoeEnv", "SacmoeVecEnv", "make_vec", "ENVS", "MUJOCO"]
+__all__ = ["SacmoeEnv", "SacmoeVecEnv", "make_vec", "ENVS", "MUJOCO", "SAC", "SACMoE"]
 
 MUJOCO = _sacmoe.MUJOCO
 
@@ -104,6 +104,20 @@ class SacmoeEnv(gym.Env):
             raise ValueError(f"action has shape {a.shape}, the action space {self.action_space.shape}")
         return self._rust.step(np.ascontiguousarray(a))
 
+    def sacmoe_config(self):
+        """The environment's config as a sacmoe config file (TOML), for the run folders that
+        :class:`sacmoe.SAC` and :class:`sacmoe.SACMoE` save."""
+        return self._rust.config_toml()
+
+    def sacmoe_save_state(self):
+        """The environment's complete state as a JSON string (an agent's checkpoint holds
+        it, so that a resumed training continues exactly)."""
+        return self._rust.save_state()
+
+    def sacmoe_load_state(self, state):
+        """Restores a state from :meth:`sacmoe_save_state` (call :meth:`reset` first)."""
+        self._rust.load_state(state)
+
     def render(self):
         """With render_mode="rgb_array": the episode so far, `uint8 [height, width, 3]`."""
         if self.render_mode is None:
@@ -156,3 +170,13 @@ def make_vec(env_id, num_envs=1, **kwargs):
 for _id, _env in ENVS.items():
     if _id not in gym.registry:
         gym.register(id=_id, entry_point="sacmoe:SacmoeEnv", kwargs={"name": _env}, disable_env_checker=False)
+
+
+def __getattr__(name):
+    # The agents need torch (their extension links the installed torch's libtorch), the
+    # environments do not: `import sacmoe` stays torch-free until SAC or SACMoE is asked for.
+    if name in ("SAC", "SACMoE"):
+        from . import agents
+
+        return getattr(agents, name)
+    raise AttributeError(f"module 'sacmoe' has no attribute {name!r}")

@@ -151,6 +151,28 @@ pub struct Progress {
     pub step: usize,
     pub total: usize,
     pub recent_return: Option<f64>,
+    /// Episodes finished so far.
+    pub episodes: usize,
+}
+
+/// What a caller other than the CLI (the Python package) brings to a run: the environment it
+/// steps, in place of the config's, and a function called after every step that can stop the
+/// run early (stable-baselines3's callbacks). A run with its own environment has no evaluation
+/// environment: its evaluations are off (`train.eval_every` and the final one).
+#[derive(Default)]
+pub struct Hooks<'a> {
+    pub make_env: Option<&'a mut dyn FnMut() -> Result<Box<dyn Env>, TrainError>>,
+    pub on_step: Option<&'a mut dyn FnMut(&Progress) -> bool>,
+}
+
+impl Hooks<'_> {
+    /// The run's environment and, when it is the config's, the evaluation environment.
+    fn envs(&mut self, cfg: &RawConfig) -> Result<(Box<dyn Env>, Option<Box<dyn Env>>), TrainError> {
+        match self.make_env.as_mut() {
+            Some(make) => Ok((make()?, None)),
+            None => Ok((make_env(cfg)?, Some(make_env(cfg)?))),
+        }
+    }
 }
 
 /// Everything the loop carries between steps, saved in checkpoints.
@@ -211,6 +233,11 @@ impl Schedule {
         self.curriculum.update(self.context, ret, len);
     }
 
+    /// Reset options in the current episode's context (friction values drawn anew).
+    fn current(&mut self, tc: &TrainContexts) -> ResetOptions {
+        ResetOptions { context: Some(tc.set.draw(Some(tc.ids[self.context]), &mut self.rng)) }
+    }
+
     /// Picks the next episode's context and returns its reset options.
     fn next(&mut self, tc: &TrainContexts) -> ResetOptions {
         self.context = self.curriculum.pick();
@@ -231,7 +258,8 @@ struct Trainer {
     cfg: Config,
     opts: RunOptions,
     env: Box<dyn Env>,
-    eval_env: Box<dyn Env>,
+    /// None when the caller brought its own environment ([`Hooks`]): no evaluations.
+    eval_env: Option<Box<dyn Env>>,
     sac: Sac,
     buffer: ReplayBuffer,
     st: LoopState,
@@ -293,6 +321,16 @@ impl Logs {
 
 /// Trains from scratch into `opts.out` (which must not hold a run yet).
 pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
+    train_with(cfg, opts, Hooks::default(), on_progress)
+}
+
+/// [`train`] with the caller's [`Hooks`].
+pub fn train_with(
+    cfg: Config,
+    opts: RunOptions,
+    mut hooks: Hooks<'_>,
+    on_progress: &mut dyn FnMut(Progress),
+) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
     let exists = || TrainError::RunExists(out.display().to_string());
     // An existing folder is locked first, so a folder in use is reported as such, and a run in
@@ -302,7 +340,7 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         return Err(exists());
     }
     // Everything that can be wrong with the config fails here, before the run folder exists.
-    let setup = Setup::new(&cfg, &opts)?;
+    let setup = Setup::new(&cfg, &opts, &mut hooks)?;
     let lock = match early_lock {
         Some(lock) => lock,
         None => {
@@ -316,7 +354,7 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
         }
     };
     clean_run_folder(&out, None)?;
-    start(cfg, opts, setup, lock, on_progress)
+    start(cfg, opts, setup, lock, hooks, on_progress)
 }
 
 /// What a fresh run builds before it writes anything: its contexts, environments and first
@@ -324,16 +362,15 @@ pub fn train(cfg: Config, opts: RunOptions, on_progress: &mut dyn FnMut(Progress
 struct Setup {
     contexts: Option<TrainContexts>,
     env: Box<dyn Env>,
-    eval_env: Box<dyn Env>,
+    eval_env: Option<Box<dyn Env>>,
     schedule: Option<Schedule>,
     obs: Vec<f32>,
 }
 
 impl Setup {
-    fn new(cfg: &Config, opts: &RunOptions) -> Result<Self, TrainError> {
+    fn new(cfg: &Config, opts: &RunOptions, hooks: &mut Hooks<'_>) -> Result<Self, TrainError> {
         let contexts = train_contexts(cfg)?;
-        let mut env = make_env(cfg)?;
-        let eval_env = make_env(cfg)?;
+        let (mut env, eval_env) = hooks.envs(cfg)?;
         check_machine(cfg, env.observation_space().dim(), env.action_space().dim(), opts.device)?;
         let (schedule, options) = match &contexts {
             Some(tc) => {
@@ -354,6 +391,7 @@ fn start(
     opts: RunOptions,
     setup: Setup,
     lock: RunLock,
+    hooks: Hooks<'_>,
     on_progress: &mut dyn FnMut(Progress),
 ) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
@@ -387,8 +425,8 @@ fn start(
         replay_crc: None,
         schedule,
     };
-    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, t_start, lock);
-    trainer.run(on_progress)
+    let trainer = Trainer::new(cfg, opts, (env, eval_env), sac, buffer, st, logs, contexts, t_start, lock);
+    trainer.run(hooks.on_step, on_progress)
 }
 
 /// Restarts, from step 0, a run that was killed before its first checkpoint: its own config
@@ -398,6 +436,7 @@ fn restart(
     opts: RunOptions,
     total_steps: Option<usize>,
     lock: RunLock,
+    mut hooks: Hooks<'_>,
     on_progress: &mut dyn FnMut(Progress),
 ) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
@@ -409,10 +448,10 @@ fn restart(
     }
     let cfg = raw.validate()?;
     let opts = RunOptions { seed: run_seed(&out)?, ..opts };
-    let setup = Setup::new(&cfg, &opts)?;
+    let setup = Setup::new(&cfg, &opts, &mut hooks)?;
     // The old logs are cut to their headers by `start` (its files are created anew).
     clean_run_folder(&out, None)?;
-    start(cfg, opts, setup, lock, on_progress)
+    start(cfg, opts, setup, lock, hooks, on_progress)
 }
 
 /// Continues the run in `opts.out` from its checkpoint, up to `total_steps` (the run's
@@ -420,6 +459,19 @@ fn restart(
 pub fn resume(
     opts: RunOptions,
     total_steps: Option<usize>,
+    on_progress: &mut dyn FnMut(Progress),
+) -> Result<TrainSummary, TrainError> {
+    resume_with(opts, total_steps, Hooks::default(), on_progress)
+}
+
+/// [`resume`] with the caller's [`Hooks`]. An environment that cannot restore its state
+/// ([`EnvError::NoState`]: one from Python without `sacmoe_load_state`) starts a new episode
+/// instead, as stable-baselines3 does after `load`; the run is then no longer bit-identical to
+/// an uninterrupted one.
+pub fn resume_with(
+    opts: RunOptions,
+    total_steps: Option<usize>,
+    mut hooks: Hooks<'_>,
     on_progress: &mut dyn FnMut(Progress),
 ) -> Result<TrainSummary, TrainError> {
     let out = opts.out.clone();
@@ -431,7 +483,7 @@ pub fn resume(
     }
     let lock = RunLock::acquire(&out)?;
     if restartable(&out) {
-        return restart(opts, total_steps, lock, on_progress);
+        return restart(opts, total_steps, lock, hooks, on_progress);
     }
     let ckpt_path = out.join(CHECKPOINT_FILE);
     if !ckpt_path.exists() {
@@ -464,9 +516,19 @@ pub fn resume(
             ckpt_path.display()
         )));
     }
-    let mut env = make_env(&cfg)?;
-    let eval_env = make_env(&cfg)?;
-    env.load_state(&st.env)?;
+    let (mut env, eval_env) = hooks.envs(&cfg)?;
+    match env.load_state(&st.env) {
+        Ok(()) => {}
+        Err(EnvError::NoState) => {
+            let options = match (st.schedule.as_mut(), &contexts) {
+                (Some(schedule), Some(tc)) => schedule.current(tc),
+                _ => ResetOptions::default(),
+            };
+            let seed = seed::stream(st.seed, &format!("{}-resume-{}", streams::ENV, st.steps)).random();
+            st.obs = env.reset(Some(seed), &options)?.0;
+        }
+        Err(e) => return Err(e.into()),
+    }
     let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
     check_machine(&cfg, obs_dim, act_dim, opts.device)?;
     clean_run_folder(&out, st.replay_file.as_deref())?;
@@ -528,8 +590,8 @@ pub fn resume(
     text.push_str(&format!("{}\n", opts.command_line));
     std::fs::write(&cmd, text).map_err(io(&cmd))?;
     st.env = serde_json::Value::Null;
-    let trainer = Trainer::new(cfg, opts, [env, eval_env], sac, buffer, st, logs, contexts, unix_now(), lock);
-    trainer.run(on_progress)
+    let trainer = Trainer::new(cfg, opts, (env, eval_env), sac, buffer, st, logs, contexts, unix_now(), lock);
+    trainer.run(hooks.on_step, on_progress)
 }
 
 fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
@@ -558,7 +620,7 @@ impl Trainer {
     fn new(
         cfg: Config,
         opts: RunOptions,
-        [env, eval_env]: [Box<dyn Env>; 2],
+        (env, eval_env): (Box<dyn Env>, Option<Box<dyn Env>>),
         sac: Sac,
         buffer: ReplayBuffer,
         st: LoopState,
@@ -589,10 +651,17 @@ impl Trainer {
         }
     }
 
-    fn run(mut self, on_progress: &mut dyn FnMut(Progress)) -> Result<TrainSummary, TrainError> {
+    fn run(
+        mut self,
+        mut on_step: Option<&mut dyn FnMut(&Progress) -> bool>,
+        on_progress: &mut dyn FnMut(Progress),
+    ) -> Result<TrainSummary, TrainError> {
         let total = self.cfg.train.steps;
         let sac_cfg = self.cfg.sac.clone();
-        let tcfg = self.cfg.train.clone();
+        let mut tcfg = self.cfg.train.clone();
+        if self.eval_env.is_none() {
+            tcfg.eval_every = 0;
+        }
         let mut final_eval = None;
         // A resumed run whose evaluation at this step did not finish runs it now if an
         // uninterrupted run has one here on the grid; the final one comes after the loop.
@@ -682,7 +751,12 @@ impl Trainer {
                 }
             }
             if s.is_multiple_of(100) || s == total {
-                on_progress(Progress { step: s, total, recent_return: self.recent_mean().map(|m| m.0) });
+                on_progress(self.progress());
+            }
+            if let Some(hook) = on_step.as_mut() {
+                if !hook(&self.progress()) {
+                    break;
+                }
             }
         }
         // Rows off the logging grid are not counted in the checkpoint's line counts, so that a
@@ -690,7 +764,9 @@ impl Trainer {
         if !self.st.steps.is_multiple_of(tcfg.log_every) {
             self.log_progress()?;
         }
-        if tcfg.eval_every == 0 || !self.st.steps.is_multiple_of(tcfg.eval_every) {
+        if self.eval_env.is_none() {
+            self.save_checkpoint()?;
+        } else if tcfg.eval_every == 0 || !self.st.steps.is_multiple_of(tcfg.eval_every) {
             // The checkpoint comes first, so that a stop or a crash during the final
             // evaluation loses no training: a resume runs only the evaluation again.
             self.st.eval_pending = true;
@@ -705,6 +781,15 @@ impl Trainer {
             final_eval,
             elapsed_s: self.started.elapsed().as_secs_f64(),
         })
+    }
+
+    fn progress(&self) -> Progress {
+        Progress {
+            step: self.st.steps,
+            total: self.cfg.train.steps,
+            recent_return: self.recent_mean().map(|m| m.0),
+            episodes: self.st.episodes,
+        }
     }
 
     fn recent_mean(&self) -> Option<(f64, f64)> {
@@ -825,8 +910,9 @@ impl Trainer {
     fn evaluate(&mut self) -> Result<EvalResult, TrainError> {
         let sac = &self.sac;
         let mut policy = |obs: &[f32]| sac.act(obs, None);
+        let eval_env = self.eval_env.as_mut().expect("evaluations run only with the config's environments");
         let res = evaluate(
-            &mut *self.eval_env,
+            &mut **eval_env,
             &mut policy,
             self.cfg.train.eval_episodes,
             eval_seed_base(self.st.seed),

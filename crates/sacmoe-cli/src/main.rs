@@ -279,7 +279,12 @@ fn train_with_bar(args: TrainArgs, device: tch::Device, bar_cell: &BarCell) -> R
     };
     // SAC-Sw trains one SAC per single-mode context into member folders.
     let mut sw_progress = |i: usize, n: usize, p: Progress| {
-        on_progress(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
+        on_progress(Progress {
+            step: i * p.total + p.step,
+            total: n * p.total,
+            recent_return: p.recent_return,
+            episodes: p.episodes,
+        })
     };
     if let Some(run) = args.resume {
         let opts =

@@ -22,6 +22,13 @@ pub enum EnvError {
     Context(String),
     #[error("cannot restore the environment state: {0}")]
     State(String),
+    /// The environment cannot save or restore its state (one from Python without the
+    /// `sacmoe_save_state` / `sacmoe_load_state` methods).
+    #[error("the environment cannot restore a saved state")]
+    NoState,
+    /// An error raised by an environment outside sacmoe (a Python exception), as its text.
+    #[error("{0}")]
+    External(String),
 }
 
 /// A stretch `[start, end)` of a one-dimensional coordinate (arc length along a track, x along

@@ -225,6 +225,8 @@ type StepTuple<'py> = (Bound<'py, PyArray1<f32>>, f64, bool, bool, Bound<'py, Py
 #[pyclass(module = "sacmoe._sacmoe")]
 struct RustEnv {
     core: Core,
+    /// The config it was built from, a `[env]` section as `sacmoe train` reads it.
+    cfg: EnvConfig,
 }
 
 #[pymethods]
@@ -239,7 +241,8 @@ impl RustEnv {
         config: Option<&Bound<'_, PyDict>>,
         render_width: Option<u32>,
     ) -> PyResult<Self> {
-        let mut core = Core::new(&env_config(name, contexts, observation, config)?)?;
+        let cfg = env_config(name, contexts, observation, config)?;
+        let mut core = Core::new(&cfg)?;
         if let Some(width) = render_width {
             let id = sacmoe_envs::racetrack_id(name)
                 .ok_or_else(|| value_error(format!("{name} cannot be rendered from Python (the racetracks can)")))?;
@@ -248,7 +251,27 @@ impl RustEnv {
             }
             core.view = Some(View { track: id.track(), width, segments: Vec::new(), trail: Vec::new(), yaw: 0.0 });
         }
-        Ok(Self { core })
+        Ok(Self { core, cfg })
+    }
+
+    /// The environment's config as a sacmoe config file (its `[env]` section; the rest the
+    /// defaults), so that a run trained on it from Python is one `sacmoe eval` can read.
+    fn config_toml(&self) -> String {
+        RawConfig { env: self.cfg.clone(), ..RawConfig::default() }.to_toml()
+    }
+
+    /// The complete state (dynamics, generator, step counters, the context draws) as JSON, for
+    /// an exact resume of a training on it.
+    fn save_state(&self) -> String {
+        serde_json::json!({ "env": self.core.env.0.save_state(), "resets": self.core.resets }).to_string()
+    }
+
+    fn load_state(&mut self, state: &str) -> PyResult<()> {
+        let v: serde_json::Value = serde_json::from_str(state).map_err(value_error)?;
+        let resets = v["resets"].as_u64().ok_or_else(|| value_error("the state has no `resets` count"))?;
+        self.core.env.0.load_state(&v["env"]).map_err(value_error)?;
+        self.core.resets = resets;
+        Ok(())
     }
 
     /// The track view of the episode so far: `uint8 [height, width, 3]`.

@@ -327,7 +327,12 @@ pub(crate) fn run_train(
     };
     if cfg.algo == Algo::SacSw {
         let mut sw = |i: usize, n: usize, p: Progress| {
-            report(Progress { step: i * p.total + p.step, total: n * p.total, recent_return: p.recent_return })
+            report(Progress {
+                step: i * p.total + p.step,
+                total: n * p.total,
+                recent_return: p.recent_return,
+                episodes: p.episodes,
+            })
         };
         if switching::sw_config(dir).is_some() {
             switching::resume_sw(opts, Some(steps), &mut sw)?;

@@ -1,0 +1,584 @@
+//! `sacmoe_agents._agents`: sacmoe's trainer for any Gymnasium environment, behind the Python
+//! classes `sacmoe.SAC` and `sacmoe.SACMoE` (`python/sacmoe/agents.py`, which turns
+//! stable-baselines3's arguments into a sacmoe config and calls this).
+//!
+//! - `Model(config_toml, sets, obs_low, obs_high, act_low, act_high, seed, device, threads,
+//!   gymnasium)`: an agent of that config, as its seed initialises it, and an empty run folder
+//!   (a temporary one) that its trainings write.
+//! - `learn(env, steps, on_step, progress_bar, verbose, log_interval)`: trains `steps` more
+//!   environment steps with the same loop as `sacmoe train` (`sacmoe_agent::train`), the
+//!   environment being the Python object (`reset` / `step` are the only Python calls). The
+//!   first call starts the run; later ones resume it from its checkpoint.
+//! - `predict(obs[n, obs_dim], deterministic)`, in the action space's units.
+//! - `save(folder)` copies the run folder (a folder `sacmoe eval`, `analyze`, `plot` and
+//!   `train --resume` read); `Model.load(folder, device, threads)` copies it back.
+//!
+//! An exception raised by the environment or the callback stops the training and is raised
+//! again, unchanged, once the run folder is consistent; a Ctrl-C between steps stops it at the
+//! step (checkpointed) and raises KeyboardInterrupt.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{IntoPyDict, PyDict};
+
+use sacmoe_agent::checkpoint::Checkpoint;
+use sacmoe_agent::error::TrainError;
+use sacmoe_agent::run_folder::{self, CHECKPOINT_FILE};
+use sacmoe_agent::train::{self, Hooks, Progress, RunOptions};
+use sacmoe_agent::Sac;
+use sacmoe_core::config::RawConfig;
+use sacmoe_core::seed::{stream, Rng};
+use sacmoe_core::{BoxSpace, Env, EnvError, Info, ResetOptions, Step};
+
+fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// Where a Python exception raised inside a training waits until the training has stopped.
+type Slot = Arc<Mutex<Option<PyErr>>>;
+
+fn keep(slot: &Slot, e: PyErr) {
+    if let Ok(mut s) = slot.lock() {
+        s.get_or_insert(e);
+    }
+}
+
+/// A Gymnasium environment (any Python object with `reset` and `step`) as a sacmoe [`Env`].
+/// Observations are flattened to float32; actions go in as float32 arrays of the action
+/// space's shape. The state round-trips (exact resume) when the unwrapped environment has
+/// `sacmoe_save_state` / `sacmoe_load_state`, as sacmoe's own do.
+struct PyEnv {
+    env: Py<PyAny>,
+    obs: BoxSpace,
+    act: BoxSpace,
+    slot: Slot,
+}
+
+impl PyEnv {
+    /// Keeps the exception for `learn` to raise; the trainer sees its text.
+    fn fail(&self, e: PyErr) -> EnvError {
+        let text = e.to_string();
+        keep(&self.slot, e);
+        EnvError::External(text)
+    }
+
+    fn observation(&self, obs: &Bound<'_, PyAny>, call: &str) -> PyResult<Result<Vec<f32>, EnvError>> {
+        let np = obs.py().import("numpy")?;
+        let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
+        let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
+        let v = flat.as_slice()?.to_vec();
+        if v.len() != self.obs.dim() {
+            return Ok(Err(EnvError::External(format!(
+                "env.{call}() returned an observation of {} values; the observation space has {}",
+                v.len(),
+                self.obs.dim()
+            ))));
+        }
+        Ok(Ok(v))
+    }
+}
+
+impl Env for PyEnv {
+    fn observation_space(&self) -> &BoxSpace {
+        &self.obs
+    }
+
+    fn action_space(&self) -> &BoxSpace {
+        &self.act
+    }
+
+    fn reward_terms(&self) -> &[&'static str] {
+        &[]
+    }
+
+    fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Vec<f32>, Info), EnvError> {
+        Python::attach(|py| {
+            let run = || -> PyResult<Result<Vec<f32>, EnvError>> {
+                let kwargs = PyDict::new(py);
+                kwargs.set_item("seed", seed)?;
+                if let Some(c) = &options.context {
+                    let o = PyDict::new(py);
+                    o.set_item("context", c.id)?;
+                    kwargs.set_item("options", o)?;
+                }
+                let out = self.env.bind(py).call_method("reset", (), Some(&kwargs))?;
+                let obs = out.get_item(0)?;
+                self.observation(&obs, "reset")
+            };
+            match run() {
+                Ok(r) => r.map(|obs| (obs, Info::default())),
+                Err(e) => Err(self.fail(e)),
+            }
+        })
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        Python::attach(|py| {
+            let run = || -> PyResult<Result<Step, EnvError>> {
+                let out = self.env.bind(py).call_method1("step", (PyArray1::from_slice(py, action),))?;
+                let obs = match self.observation(&out.get_item(0)?, "step")? {
+                    Ok(obs) => obs,
+                    Err(e) => return Ok(Err(e)),
+                };
+                let reward: f64 = out.get_item(1)?.extract()?;
+                let terminated = out.get_item(2)?.is_truthy()?;
+                let truncated = out.get_item(3)?.is_truthy()?;
+                Ok(Ok(Step { obs, reward, terminated, truncated, info: Info::default() }))
+            };
+            match run() {
+                Ok(r) => r,
+                Err(e) => Err(self.fail(e)),
+            }
+        })
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        Python::attach(|py| {
+            let u = self.env.bind(py).getattr("unwrapped").ok()?;
+            if !u.hasattr("sacmoe_save_state").unwrap_or(false) {
+                return None;
+            }
+            let text: String = u.call_method0("sacmoe_save_state").ok()?.extract().ok()?;
+            serde_json::from_str::<serde_json::Value>(&text).ok()
+        })
+        .map_or(serde_json::Value::Null, |state| serde_json::json!({ "python": state }))
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        let Some(inner) = state.get("python") else { return Err(EnvError::NoState) };
+        Python::attach(|py| {
+            let run = || -> PyResult<()> {
+                let env = self.env.bind(py);
+                // A reset first, so that Gymnasium's wrappers (order enforcing) let it step.
+                env.call_method("reset", (), Some(&[("seed", 0)].into_py_dict(py)?))?;
+                env.getattr("unwrapped")?.call_method1("sacmoe_load_state", (inner.to_string(),))?;
+                Ok(())
+            };
+            run().map_err(|e| self.fail(e))
+        })
+    }
+}
+
+/// A run's agent from its checkpoint in `run`, for observations and actions of `dims`.
+fn load_agent(run: &Path, dims: (usize, usize), device: tch::Device) -> Result<(Sac, usize, u64), TrainError> {
+    let path = run.join(CHECKPOINT_FILE);
+    let ckpt = Checkpoint::load(&path)?;
+    let cfg = RawConfig::from_toml(&ckpt.header.config, &path.display().to_string())?.validate()?;
+    let seed = ckpt.header.trainer.get("seed").and_then(serde_json::Value::as_u64).unwrap_or(0);
+    let steps = ckpt.header.trainer.get("steps").and_then(serde_json::Value::as_u64).unwrap_or(0) as usize;
+    let mut sac = run_folder::initial_agent(&cfg, seed, dims, device);
+    ckpt.restore_agent(&mut sac, &path)?;
+    Ok((sac, steps, seed))
+}
+
+/// Copies the files of run folder `from` into `to` (created), each written whole before it
+/// replaces the old one; replay files of `to` that `from` does not have are removed.
+fn copy_run(from: &Path, to: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(to)?;
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(from)? {
+        let entry = entry?;
+        let name = entry.file_name();
+        if name == ".sacmoe.lock" || !entry.file_type()?.is_file() {
+            continue;
+        }
+        let tmp = to.join(format!(".{}.tmp", name.to_string_lossy()));
+        std::fs::copy(entry.path(), &tmp)?;
+        std::fs::rename(&tmp, to.join(&name))?;
+        names.push(name);
+    }
+    for entry in std::fs::read_dir(to)? {
+        let entry = entry?;
+        let name = entry.file_name();
+        let stale = name.to_string_lossy().starts_with("replay-") && !names.contains(&name);
+        if stale {
+            std::fs::remove_file(entry.path())?;
+        }
+    }
+    Ok(())
+}
+
+/// The message of a training error, for Python.
+fn train_error(e: TrainError) -> PyErr {
+    match e {
+        TrainError::Config(_) | TrainError::Memory(_) | TrainError::Device(_) => value_error(e),
+        _ => PyRuntimeError::new_err(e.to_string()),
+    }
+}
+
+#[pyclass(module = "sacmoe_agents._agents", unsendable)]
+struct Model {
+    raw: RawConfig,
+    /// Holds the run folder (`run/` in it) while the model lives.
+    work: tempfile::TempDir,
+    seed: u64,
+    device: tch::Device,
+    threads: usize,
+    obs: BoxSpace,
+    act: BoxSpace,
+    /// What `meta.json` records of the Python environment (its id, the spaces).
+    gymnasium: serde_json::Value,
+    sac: Sac,
+    steps: usize,
+    predict_rng: Rng,
+}
+
+fn work_dir() -> PyResult<tempfile::TempDir> {
+    tempfile::Builder::new()
+        .prefix("sacmoe-model-")
+        .tempdir()
+        .map_err(|e| PyRuntimeError::new_err(format!("cannot create the model's run folder: {e}")))
+}
+
+impl Model {
+    fn run_dir(&self) -> PathBuf {
+        self.work.path().join("run")
+    }
+
+    /// Adds the Python environment's record to the run's meta.json.
+    fn record_gymnasium(&self) -> PyResult<()> {
+        let path = self.run_dir().join("meta.json");
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| PyRuntimeError::new_err(format!("{}: {e}", path.display())))?;
+        let mut meta: serde_json::Value = serde_json::from_str(&text).map_err(value_error)?;
+        meta["gymnasium"] = self.gymnasium.clone();
+        let text = serde_json::to_string_pretty(&meta).map_err(value_error)?;
+        sacmoe_core::logs::write_atomic(&path, text.as_bytes())
+            .map_err(|e| PyRuntimeError::new_err(format!("{}: {e}", path.display())))
+    }
+}
+
+/// The record of the spaces in meta.json.
+fn spaces_record(id: Option<String>, obs: &BoxSpace, act: &BoxSpace) -> serde_json::Value {
+    // JSON has no infinity: unbounded observation bounds are written as null.
+    let finite = |v: &[f32]| -> Vec<Option<f32>> { v.iter().map(|x| x.is_finite().then_some(*x)).collect() };
+    serde_json::json!({
+        "id": id,
+        "observation_low": finite(obs.low()),
+        "observation_high": finite(obs.high()),
+        "action_low": act.low(),
+        "action_high": act.high(),
+    })
+}
+
+fn space_from_record(v: &serde_json::Value, low: &str, high: &str, inf: f32) -> Option<BoxSpace> {
+    let read = |key: &str, default: f32| -> Option<Vec<f32>> {
+        v.get(key)?.as_array()?.iter().map(|x| Some(x.as_f64().map_or(default, |x| x as f32))).collect()
+    };
+    BoxSpace::new(read(low, -inf)?, read(high, inf)?).ok()
+}
+
+#[pymethods]
+impl Model {
+    #[new]
+    #[pyo3(signature = (config_toml, sets, obs_low, obs_high, act_low, act_high, seed, device, threads, gymnasium_id=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        config_toml: Option<&str>,
+        sets: Vec<String>,
+        obs_low: Vec<f32>,
+        obs_high: Vec<f32>,
+        act_low: Vec<f32>,
+        act_high: Vec<f32>,
+        seed: u64,
+        device: &str,
+        threads: usize,
+        gymnasium_id: Option<String>,
+    ) -> PyResult<Self> {
+        let base = match config_toml {
+            Some(text) => RawConfig::from_toml(text, "the environment's sacmoe config").map_err(value_error)?,
+            None => RawConfig::default(),
+        };
+        let cfg = base.with_overrides(&sets).map_err(value_error)?.validate().map_err(value_error)?;
+        let obs = BoxSpace::new(obs_low, obs_high).map_err(|e| value_error(format!("observation space: {e}")))?;
+        let act = BoxSpace::new(act_low, act_high).map_err(|e| value_error(format!("action space: {e}")))?;
+        if !act.is_bounded() {
+            return Err(value_error("the action space must be bounded (SAC squashes its actions into it)"));
+        }
+        let device = sacmoe_agent::device::parse_device(device).map_err(value_error)?;
+        sacmoe_agent::device::set_threads(threads);
+        tch::manual_seed(seed as i64);
+        let sac = run_folder::initial_agent(&cfg, seed, (obs.dim(), act.dim()), device);
+        let gymnasium = spaces_record(gymnasium_id, &obs, &act);
+        Ok(Self {
+            raw: cfg.raw,
+            work: work_dir()?,
+            seed,
+            device,
+            threads,
+            obs,
+            act,
+            gymnasium,
+            sac,
+            steps: 0,
+            predict_rng: stream(seed, "predict"),
+        })
+    }
+
+    /// Trains `steps` more environment steps on `env`; returns the step count reached.
+    /// `on_step(step, episodes)` runs after every step (False stops the training there).
+    #[pyo3(signature = (env, steps, on_step=None, progress_bar=false, verbose=0, log_interval=4))]
+    #[allow(clippy::too_many_arguments)]
+    fn learn(
+        &mut self,
+        py: Python<'_>,
+        env: Py<PyAny>,
+        steps: usize,
+        on_step: Option<Py<PyAny>>,
+        progress_bar: bool,
+        verbose: u8,
+        log_interval: usize,
+    ) -> PyResult<usize> {
+        let total = self.steps + steps;
+        let out = self.run_dir();
+        let opts = RunOptions {
+            out: out.clone(),
+            seed: self.seed,
+            device: self.device,
+            threads: self.threads,
+            command_line: format!("python: learn({steps}) from step {}", self.steps),
+        };
+        let slot: Slot = Arc::default();
+        let (obs, act) = (self.obs.clone(), self.act.clone());
+        let bar = progress_bar.then(|| {
+            let bar = indicatif::ProgressBar::new(steps as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} steps [{elapsed} < {eta}, {per_sec}] {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        let start = self.steps;
+        let first = !run_folder::has_checkpoint(&out);
+        let cfg = if first {
+            // A first training, or one that failed before its first checkpoint: from step 0.
+            if out.exists() {
+                std::fs::remove_dir_all(&out)
+                    .map_err(|e| PyRuntimeError::new_err(format!("{}: {e}", out.display())))?;
+            }
+            let mut raw = self.raw.clone();
+            raw.train.steps = total;
+            Some(raw.validate().map_err(value_error)?)
+        } else {
+            None
+        };
+        // The updates run without the GIL: with torch imported, libtorch's autograd engine is
+        // torch's Python one, which refuses to run while the GIL is held. Each environment
+        // call and the callback take it back.
+        let result = py.detach(|| {
+            let mut make = || -> Result<Box<dyn Env>, TrainError> {
+                let env = Python::attach(|py| env.clone_ref(py));
+                let env = PyEnv { env, obs: obs.clone(), act: act.clone(), slot: slot.clone() };
+                Ok(sacmoe_core::wrappers::standard(env, None))
+            };
+            let mut last_logged = usize::MAX;
+            let t0 = std::time::Instant::now();
+            let mut hook = |p: &Progress| -> bool {
+                if let Some(bar) = &bar {
+                    bar.set_position((p.step - start) as u64);
+                    if let (Some(r), true) = (p.recent_return, p.step.is_multiple_of(100)) {
+                        bar.set_message(format!("ep_rew_mean {r:.1}"));
+                    }
+                }
+                let log = verbose > 0 && log_interval > 0 && p.episodes > 0;
+                if log && p.episodes.is_multiple_of(log_interval) && p.episodes != last_logged {
+                    last_logged = p.episodes;
+                    let fps = (p.step - start) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+                    let r = p.recent_return.map_or("-".into(), |r| format!("{r:.2}"));
+                    println!("steps {:>8} | episodes {:>6} | ep_rew_mean {r:>10} | fps {fps:>6.0}", p.step, p.episodes);
+                }
+                let checked = Python::attach(|py| {
+                    py.check_signals().and_then(|()| match &on_step {
+                        Some(f) => f.bind(py).call1((p.step, p.episodes))?.is_truthy(),
+                        None => Ok(true),
+                    })
+                });
+                checked.unwrap_or_else(|e| {
+                    keep(&slot, e);
+                    false
+                })
+            };
+            let hooks = Hooks { make_env: Some(&mut make), on_step: Some(&mut hook) };
+            match cfg {
+                Some(cfg) => train::train_with(cfg, opts, hooks, &mut |_| {}),
+                None => train::resume_with(opts, Some(total), hooks, &mut |_| {}),
+            }
+        });
+        if let Some(bar) = &bar {
+            bar.finish_and_clear();
+        }
+        let trained = result.map(|s| s.steps);
+        // The model is what the folder's checkpoint holds, whatever stopped the training.
+        if run_folder::has_checkpoint(&out) {
+            let (sac, at, _) = load_agent(&out, self.dims(), self.device).map_err(train_error)?;
+            self.sac = sac;
+            self.steps = at;
+            self.record_gymnasium()?;
+        }
+        if let Some(e) = slot.lock().ok().and_then(|mut s| s.take()) {
+            return Err(e);
+        }
+        trained.map_err(train_error)
+    }
+
+    /// Actions for observations `[n, obs_dim]`, in the action space's units: the policy's mean
+    /// through tanh when `deterministic`, else a sample (from the model's own stream).
+    fn predict<'py>(
+        &mut self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f32>,
+        deterministic: bool,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let shape = obs.shape();
+        if shape[1] != self.obs.dim() {
+            return Err(value_error(format!(
+                "observations of {} values; the model's observation space has {}",
+                shape[1],
+                self.obs.dim()
+            )));
+        }
+        let flat = obs.as_slice().map_err(value_error)?;
+        let mut rows = Vec::with_capacity(shape[0] * self.act.dim());
+        for o in flat.chunks(self.obs.dim()) {
+            let a = if deterministic { self.sac.act(o, None) } else { self.sac.act(o, Some(&mut self.predict_rng)) };
+            rows.extend(self.act.unscale(&a));
+        }
+        PyArray1::from_vec(py, rows).reshape([shape[0], self.act.dim()])
+    }
+
+    /// Copies the run folder to `folder` (created; an existing run folder there is replaced).
+    fn save(&self, folder: PathBuf) -> PyResult<()> {
+        let out = self.run_dir();
+        if !run_folder::has_checkpoint(&out) {
+            return Err(value_error("nothing to save yet: call learn() first (a saved model is a trained run folder)"));
+        }
+        if folder.is_file() {
+            return Err(value_error(format!(
+                "{} is a file; save() writes a run folder: give a folder",
+                folder.display()
+            )));
+        }
+        let occupied = folder.read_dir().map(|mut d| d.next().is_some()).unwrap_or(false);
+        if occupied && !run_folder::has_checkpoint(&folder) {
+            return Err(value_error(format!(
+                "{} holds files that are not a sacmoe run folder; save into a new or empty folder",
+                folder.display()
+            )));
+        }
+        copy_run(&out, &folder).map_err(|e| PyRuntimeError::new_err(format!("saving to {}: {e}", folder.display())))
+    }
+
+    /// A model from a run folder (`save`'s, or one `sacmoe train` wrote): its config, seed,
+    /// weights and step count; its spaces from meta.json's record, else from its environment.
+    #[staticmethod]
+    #[pyo3(signature = (folder, device, threads))]
+    fn load(folder: PathBuf, device: &str, threads: usize) -> PyResult<Self> {
+        if !run_folder::has_checkpoint(&folder) {
+            return Err(value_error(format!(
+                "{} has no {CHECKPOINT_FILE}: give a folder that SAC.save / SACMoE.save or `sacmoe train` wrote",
+                folder.display()
+            )));
+        }
+        let device = sacmoe_agent::device::parse_device(device).map_err(value_error)?;
+        sacmoe_agent::device::set_threads(threads);
+        let ckpt_path = folder.join(CHECKPOINT_FILE);
+        let ckpt = Checkpoint::load(&ckpt_path).map_err(value_error)?;
+        let raw = RawConfig::from_toml(&ckpt.header.config, &ckpt_path.display().to_string()).map_err(value_error)?;
+        let meta: serde_json::Value = std::fs::read_to_string(folder.join("meta.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
+        let record = &meta["gymnasium"];
+        let (obs, act, gymnasium) = match (
+            space_from_record(record, "observation_low", "observation_high", f32::INFINITY),
+            space_from_record(record, "action_low", "action_high", 0.0),
+        ) {
+            (Some(o), Some(a)) => (o, a, record.clone()),
+            _ => {
+                let env = run_folder::make_env(&raw).map_err(value_error)?;
+                let (o, a) = (env.observation_space().clone(), env.action_space().clone());
+                let rec = spaces_record(Some(raw.env.name.clone()), &o, &a);
+                (o, a, rec)
+            }
+        };
+        let work = work_dir()?;
+        let run = work.path().join("run");
+        copy_run(&folder, &run).map_err(|e| PyRuntimeError::new_err(format!("loading {}: {e}", folder.display())))?;
+        let (sac, steps, seed) = load_agent(&run, (obs.dim(), act.dim()), device).map_err(train_error)?;
+        Ok(Self {
+            raw,
+            work,
+            seed,
+            device,
+            threads,
+            obs,
+            act,
+            gymnasium,
+            sac,
+            steps,
+            predict_rng: stream(seed, "predict"),
+        })
+    }
+
+    /// Environment steps trained.
+    #[getter]
+    fn num_timesteps(&self) -> usize {
+        self.steps
+    }
+
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The run's config as `sacmoe train` reads it (TOML).
+    #[getter]
+    fn config_toml(&self) -> String {
+        self.raw.to_toml()
+    }
+
+    /// The folder the model's trainings write (removed with the model).
+    #[getter]
+    fn run_folder(&self) -> PathBuf {
+        self.run_dir()
+    }
+
+    /// `sac` or `sac-moe`.
+    #[getter]
+    fn algo(&self) -> &'static str {
+        self.raw.algo.name()
+    }
+
+    #[getter]
+    fn train_freq(&self) -> usize {
+        self.raw.sac.train_freq
+    }
+
+    /// The (observation, action) sizes.
+    #[getter]
+    fn dims(&self) -> (usize, usize) {
+        (self.obs.dim(), self.act.dim())
+    }
+}
+
+/// The reset seeds of the `n` episodes that `sacmoe eval --seed SEED` runs (episode i starts
+/// from seed i of the list), so that an evaluation in Python meets the same episodes.
+#[pyfunction]
+fn eval_seeds(seed: u64, n: usize) -> Vec<u64> {
+    let base = sacmoe_agent::eval::eval_seed_base(seed);
+    (0..n as u64).map(|i| base.wrapping_add(i)).collect()
+}
+
+#[pymodule]
+fn _agents(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Model>()?;
+    m.add_function(wrap_pyfunction!(eval_seeds, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,230 @@
+"""sacmoe.SAC and sacmoe.SACMoE: stable-baselines3's API over sacmoe's trainer, on real
+Gymnasium environments (Gymnasium's own Pendulum-v1 and sacmoe's), with real SB3 callbacks."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+
+import sacmoe
+from sacmoe import SAC, SACMoE
+
+ROOT = Path(__file__).resolve().parents[2]
+SMALL_MOE = dict(tokens=4, token_dim=16, experts=4, k=2, expert_hidden=32, encoder_hidden=[64])
+
+
+def sacmoe_bin():
+    return os.environ.get("SACMOE_BIN", str(ROOT / "target" / "release" / "sacmoe"))
+
+
+def probe_obs(model, n=32, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1, 1, size=(n,) + model.observation_space.shape).astype(np.float32)
+
+
+def losses(folder):
+    """progress.csv without its wall-clock columns (time/fps, time/time_elapsed)."""
+    lines = (Path(folder) / "progress.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    keep = [i for i, h in enumerate(header) if not h.startswith("time/")]
+    return [[row.split(",")[i] for i in keep] for row in lines[1:]]
+
+
+def evaluate(model, env, seeds):
+    """Mean return of deterministic episodes from the given reset seeds, in Python."""
+    returns = []
+    for s in seeds:
+        obs, _ = env.reset(seed=int(s))
+        total, done = 0.0, False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, r, term, trunc, _ = env.step(action)
+            total += float(r)
+            done = term or trunc
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+@pytest.mark.parametrize(
+    "cls,steps,kwargs,floor", [(SAC, 3_000, {}, -700), (SACMoE, 4_000, {"moe_kwargs": SMALL_MOE}, -800)]
+)
+def test_sac_and_sacmoe_learn_gymnasiums_pendulum(cls, steps, kwargs, floor):
+    env = gym.make("Pendulum-v1")
+    seeds = sacmoe.agents.eval_seeds(0, 5)
+    model = cls("MlpPolicy", env, seed=0, learning_starts=500, learning_rate=1e-3, **kwargs)
+    before = evaluate(model, env, seeds)
+    model.learn(steps)
+    after = evaluate(model, env, seeds)
+    assert model.num_timesteps == steps
+    # Untrained: about -1400. Measured (AMD EPYC Zen 4): SAC -257 at 3k steps, SAC-MoE -394 at
+    # 4k; the floors leave room for another CPU's rounding to change the trajectory.
+    assert after > before + 400 and after > floor, (before, after)
+
+
+def test_the_same_seed_gives_the_same_run_and_save_load_gives_the_same_actions(tmp_path):
+    runs = []
+    for _ in range(2):
+        m = SACMoE("MlpPolicy", gym.make("Pendulum-v1"), seed=3, learning_starts=100, moe_kwargs=SMALL_MOE)
+        m.learn(400)
+        runs.append(m)
+    a, b = runs
+    obs = probe_obs(a)
+    assert np.array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
+    assert losses(a.run_folder) == losses(b.run_folder)
+    a.save(tmp_path / "m")
+    c = SACMoE.load(tmp_path / "m", env=gym.make("Pendulum-v1"))
+    assert c.num_timesteps == 400 and c.seed == 3
+    assert np.array_equal(a.predict(obs, deterministic=True)[0], c.predict(obs, deterministic=True)[0])
+    meta = json.loads((tmp_path / "m" / "meta.json").read_text())
+    assert meta["gymnasium"]["id"] == "Pendulum-v1" and meta["algo"] == "sac-moe"
+
+
+def test_resuming_a_saved_model_equals_an_uninterrupted_run(tmp_path):
+    # sacmoe's own environments save their state, so a resumed run continues exactly.
+    make = lambda: gym.make("sacmoe/Pendulum-v0")  # noqa: E731
+    whole = SAC("MlpPolicy", make(), seed=1, learning_starts=100)
+    whole.learn(600)
+    half = SAC("MlpPolicy", make(), seed=1, learning_starts=100)
+    half.learn(300)
+    half.save(tmp_path / "half")
+    del half
+    resumed = SAC.load(tmp_path / "half", env=make())
+    resumed.learn(300, reset_num_timesteps=False)
+    obs = probe_obs(whole)
+    assert resumed.num_timesteps == 600
+    assert np.array_equal(whole.predict(obs, deterministic=True)[0], resumed.predict(obs, deterministic=True)[0])
+    assert losses(whole.run_folder) == losses(resumed.run_folder)
+
+
+def test_a_racetrack_run_from_python_equals_sacmoe_train_bit_for_bit(tmp_path):
+    env = gym.make("sacmoe/Racetrack-Track1-v0", observation="state")
+    model = SACMoE("MlpPolicy", env, seed=5, learning_starts=100, batch_size=64, moe_kwargs=SMALL_MOE)
+    model.learn(300)
+    model.save(tmp_path / "py")
+    sets = [
+        'algo="sac-moe"', 'env.name="racetrack-track1"', 'env.racetrack.observation="state"',
+        "sac.learning_starts=100", "sac.batch_size=64", "moe.tokens=4", "moe.token_dim=16", "moe.experts=4",
+        "moe.top_k=2", "moe.expert_hidden=32", "moe.encoder_hidden=[64]", "train.steps=300", "train.eval_episodes=1",
+    ]
+    cmd = [sacmoe_bin(), "train", "--seed", "5", "--out", str(tmp_path / "cli"), "--threads", "1"]
+    for s in sets:
+        cmd += ["--set", s]
+    subprocess.run(cmd, check=True, capture_output=True)
+    cli = SACMoE.load(tmp_path / "cli")
+    obs = probe_obs(model)
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], cli.predict(obs, deterministic=True)[0])
+    assert losses(tmp_path / "py") == losses(tmp_path / "cli")
+
+
+def test_sacmoe_eval_on_a_saved_folder_gives_pythons_return(tmp_path):
+    env = gym.make("sacmoe/Pendulum-v0")
+    model = SAC("MlpPolicy", env, seed=2, learning_starts=100)
+    model.learn(300)
+    model.save(tmp_path / "m")
+    out = subprocess.run(
+        [sacmoe_bin(), "eval", "--run", str(tmp_path / "m"), "--episodes", "3", "--seed", "7", "--json"],
+        check=True, capture_output=True, text=True,
+    )
+    cli = json.loads(out.stdout.strip().splitlines()[-1])["mean_return"]
+    python = evaluate(model, env, sacmoe.agents.eval_seeds(7, 3))
+    assert cli == pytest.approx(python, abs=1e-9)
+
+
+def test_a_callback_sees_every_step_and_stops_the_run(tmp_path):
+    class StopAt(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def _on_step(self):
+            self.seen.append(self.num_timesteps)
+            return self.num_timesteps < 250
+
+    cb = StopAt()
+    model = SAC("MlpPolicy", gym.make("Pendulum-v1"), seed=0, learning_starts=100)
+    model.learn(1_000, callback=cb)
+    assert model.num_timesteps == 250 and cb.seen == list(range(1, 251))
+    # It stopped cleanly: the run continues from there.
+    model.learn(50, reset_num_timesteps=False)
+    assert model.num_timesteps == 300
+
+    class Predicts(BaseCallback):
+        def _on_step(self):
+            self.model.predict(np.zeros(3, dtype=np.float32))
+            return True
+
+    with pytest.raises(RuntimeError, match="not supported yet"):
+        model.learn(10, callback=Predicts(), reset_num_timesteps=False)
+    # The step whose callback raised was taken, and checkpointed with the stop.
+    assert model.num_timesteps == 301
+
+
+def test_an_exception_in_the_environment_is_raised_unchanged_and_the_model_survives():
+    class Breaks(gym.Wrapper):
+        def step(self, action):
+            if self.unwrapped._steps_seen >= 150:
+                raise RuntimeError("the simulator fell over")
+            self.unwrapped._steps_seen += 1
+            return self.env.step(action)
+
+    env = gym.make("Pendulum-v1")
+    env.unwrapped._steps_seen = 0
+    model = SAC("MlpPolicy", Breaks(env), seed=0, learning_starts=100)
+    with pytest.raises(RuntimeError, match="the simulator fell over"):
+        model.learn(500)
+    model.predict(probe_obs(model), deterministic=True)
+
+
+def test_what_is_not_supported_is_a_clear_error(tmp_path):
+    env = gym.make("Pendulum-v1")
+    cases = [
+        (dict(ent_coef=0.1), "fixed entropy coefficient"),
+        (dict(use_sde=True), "use_sde=True is not supported"),
+        (dict(train_freq=(1, "episode")), "only steps"),
+        (dict(policy_kwargs=dict(net_arch=[64], log_std_init=-3)), "log_std_init"),
+        (dict(learning_rate=lambda p: 3e-4 * p), "schedules"),
+        (dict(tensorboard_log="tb"), "tensorboard_log='tb' is not supported"),
+        (dict(moe_kwargs=dict(k=2)), "moe_kwargs is for SACMoE"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=message):
+            SAC("MlpPolicy", env, **kwargs)
+    with pytest.raises(ValueError, match="moe.top_k"):
+        SACMoE("MlpPolicy", env, moe_kwargs=dict(experts=2, k=3))
+    with pytest.raises(ValueError, match="vector environments"):
+        SAC("MlpPolicy", gym.make_vec("Pendulum-v1", num_envs=2))
+    with pytest.raises(ValueError, match="one-dimensional Box"):
+        SAC("MlpPolicy", gym.make("CartPole-v1"))
+    model = SAC("MlpPolicy", env, seed=0, learning_starts=10)
+    with pytest.raises(ValueError, match="call learn"):
+        model.save(tmp_path / "x")
+    model.learn(20)
+    with pytest.raises(ValueError, match="reset_num_timesteps=False"):
+        model.learn(20)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not a sacmoe run folder"):
+        model.save(tmp_path / "other")
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+    model.save(tmp_path / "m")
+    with pytest.raises(ValueError, match="load it with SAC.load"):
+        SACMoE.load(tmp_path / "m")
+    with pytest.raises(ValueError, match="model was built for"):
+        SAC.load(tmp_path / "m", env=gym.make("MountainCarContinuous-v0"))
+
+
+def test_import_sacmoe_for_the_environments_needs_no_torch():
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "import gymnasium as gym, sacmoe\n"
+        "env = gym.make('sacmoe/Pendulum-v0'); env.reset(seed=0)\n"
+        "try:\n    sacmoe.SAC\nexcept ImportError as e:\n    print('no torch:', e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "no torch" in out.stdout
