@@ -228,3 +228,13 @@ def test_import_sacmoe_for_the_environments_needs_no_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "no torch" in out.stdout
+
+
+def test_the_python_guide_agents_example_runs_as_printed():
+    text = (ROOT / "docs" / "python.md").read_text()
+    section = text.index("## SAC and SAC-MoE for your own environment")
+    start = text.index("```python", section) + len("```python")
+    code = text[start : text.index("```", start)]
+    scope = {}
+    exec(compile(code, "docs/python.md", "exec"), scope)
+    assert scope["model"].num_timesteps == 3_000
