@@ -398,6 +398,19 @@ class _Agent:
         o, _ = self._model.dims
         return gym.spaces.Box(-np.inf, np.inf, shape=(o,), dtype=np.float32)
 
+    def policy_torch(self):
+        """The trained actor as a plain `torch.nn.Module` (sacmoe.torch_policy): `module(obs)`
+        is `predict(obs, deterministic=True)`'s action to float rounding, `module.distribution
+        (obs)` the mean and log_std. It needs torch alone: deploy it with
+        `torch.jit.script(module)` or export it with `torch.onnx.export`."""
+        import json
+
+        from .torch_policy import from_state
+
+        self._not_learning("policy_torch")
+        low, high = self._model.action_bounds
+        return from_state(json.loads(self._model.config_json), self._model.actor_state(), low, high)
+
     @property
     def run_folder(self):
         """The folder the model's trainings write (temporary; save() copies it)."""

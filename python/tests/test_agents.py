@@ -238,3 +238,40 @@ def test_the_python_guide_agents_example_runs_as_printed():
     scope = {}
     exec(compile(code, "docs/python.md", "exec"), scope)
     assert scope["model"].num_timesteps == 3_000
+
+
+@pytest.mark.parametrize(
+    "cls,kwargs",
+    [
+        (SAC, {}),
+        (SACMoE, {"moe_kwargs": SMALL_MOE}),
+        (SACMoE, {"moe_kwargs": dict(SMALL_MOE, k=1, gate="softmax")}),
+        (SACMoE, {"moe_kwargs": dict(SMALL_MOE, router_input="observation")}),
+    ],
+)
+def test_policy_torch_gives_the_rust_actors_outputs_and_deploys_without_sacmoe(cls, kwargs, tmp_path):
+    import torch
+
+    model = cls("MlpPolicy", gym.make("Pendulum-v1"), seed=4, learning_starts=50, **kwargs)
+    model.learn(150)
+    policy = model.policy_torch()
+    assert isinstance(policy, torch.nn.Module)
+    obs = probe_obs(model, n=64)
+    with torch.no_grad():
+        action = policy(torch.from_numpy(obs)).numpy()
+        mean, log_std = (t.numpy() for t in policy.distribution(torch.from_numpy(obs)))
+    rust_mean, rust_log_std = model._model.actor_outputs(obs)
+    np.testing.assert_allclose(mean, rust_mean, atol=1e-5)
+    np.testing.assert_allclose(log_std, rust_log_std, atol=1e-5)
+    np.testing.assert_allclose(action, model.predict(obs, deterministic=True)[0], atol=1e-5)
+    # TorchScript: the deployed file runs with torch alone.
+    torch.jit.script(policy).save(str(tmp_path / "policy.pt"))
+    np.save(tmp_path / "obs.npy", obs)
+    code = (
+        "import sys; sys.modules['sacmoe'] = None; sys.modules['sacmoe_agents'] = None\n"
+        "import numpy as np, torch\n"
+        f"p = torch.jit.load({str(tmp_path / 'policy.pt')!r})\n"
+        f"print(p(torch.from_numpy(np.load({str(tmp_path / 'obs.npy')!r}))).detach().numpy().tolist())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    np.testing.assert_allclose(np.array(json.loads(out.stdout)), action, atol=1e-6)

@@ -549,6 +549,66 @@ impl Model {
         self.run_dir()
     }
 
+    /// The actor's parameters, `(name, float32 array of its shape)` in the store's order
+    /// (`actor.0.weight`, ... for the MLP; `encoder.*`, `router.*`, `experts.0.*`,
+    /// `experts.1.*`, `head.*` for the mixture), for `policy_torch()`.
+    fn actor_state<'py>(&self, py: Python<'py>) -> PyResult<Vec<(String, Bound<'py, numpy::PyArrayDyn<f32>>)>> {
+        let store = self.sac.actor.params();
+        store
+            .names()
+            .iter()
+            .zip(store.params())
+            .map(|(name, t)| {
+                let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+                let values = sacmoe_agent::params::tensor_to_vec(t);
+                Ok((name.clone(), PyArray1::from_vec(py, values).reshape(shape)?))
+            })
+            .collect()
+    }
+
+    /// The actor's `(mean, log_std)` (log_std clamped) for observations `[n, obs_dim]`: what
+    /// `policy_torch()` is checked against.
+    fn actor_outputs<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>)> {
+        let shape = obs.shape();
+        if shape[1] != self.obs.dim() {
+            return Err(value_error(format!(
+                "observations of {} values; the model's have {}",
+                shape[1],
+                self.obs.dim()
+            )));
+        }
+        let flat = obs.as_slice().map_err(value_error)?;
+        let (mean, log_std) = tch::no_grad(|| {
+            let x = tch::Tensor::from_slice(flat)
+                .view([shape[0] as i64, shape[1] as i64])
+                .to_kind(self.sac.kind)
+                .to_device(self.sac.device);
+            let out = self.sac.actor.forward(&x, None);
+            (sacmoe_agent::params::tensor_to_vec(&out.mean), sacmoe_agent::params::tensor_to_vec(&out.log_std))
+        });
+        let a = self.act.dim();
+        Ok((
+            PyArray1::from_vec(py, mean).reshape([shape[0], a])?,
+            PyArray1::from_vec(py, log_std).reshape([shape[0], a])?,
+        ))
+    }
+
+    /// The run's config as JSON (what `policy_torch()` builds the network from).
+    #[getter]
+    fn config_json(&self) -> PyResult<String> {
+        serde_json::to_string(&self.raw).map_err(value_error)
+    }
+
+    /// The action space's bounds, `(low, high)`.
+    #[getter]
+    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        (self.act.low().to_vec(), self.act.high().to_vec())
+    }
+
     /// `sac` or `sac-moe`.
     #[getter]
     fn algo(&self) -> &'static str {
