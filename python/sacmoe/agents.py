@@ -161,6 +161,8 @@ class _Agent:
         seed=None,
         device="auto",
         moe_kwargs=None,
+        curriculum=None,
+        contexts=None,
         _init_setup_model=True,
         **fixed,
     ):
@@ -220,8 +222,34 @@ class _Agent:
         config = unwrapped.sacmoe_config() if hasattr(unwrapped, "sacmoe_config") else None
         if config is None:
             sets.append(f"env.name={_toml(self._env_id(self.env))}")
+        # sacmoe's own environments bring their context set in their config; any other
+        # environment names how many it has (its reset takes options={"context": k}).
+        own_contexts = getattr(unwrapped, "n_contexts", None) if config is not None else None
+        if contexts is not None:
+            if own_contexts is not None:
+                raise ValueError(
+                    f"contexts={contexts!r}: this sacmoe environment has its own {own_contexts} contexts "
+                    "(its contexts= set); leave contexts out"
+                )
+            contexts = _positive_int("contexts", contexts)
+        if curriculum is not None:
+            if contexts is None and own_contexts is None:
+                raise ValueError(
+                    f"curriculum={curriculum!r} picks among the environment's contexts: pass contexts=N (the "
+                    "environment's reset takes options={'context': k} for k < N)"
+                )
+            if str(curriculum).upper() not in ("A", "B", "C", "D"):
+                raise ValueError(f"curriculum={curriculum!r}: one of 'A' (uniform), 'B', 'C', 'D' (docs/usage.md)")
+            sets.append(f"train.curriculum={_toml(str(curriculum).upper())}")
         self._model = sacmoe_agents.Model(
-            config, sets, *_spaces(self.env), self.seed, self.device, torch.get_num_threads(), self._env_id(self.env)
+            config,
+            sets,
+            *_spaces(self.env),
+            self.seed,
+            self.device,
+            torch.get_num_threads(),
+            self._env_id(self.env),
+            contexts,
         )
         self.num_timesteps = 0
         self.logger = None

@@ -275,3 +275,59 @@ def test_policy_torch_gives_the_rust_actors_outputs_and_deploys_without_sacmoe(c
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     np.testing.assert_allclose(np.array(json.loads(out.stdout)), action, atol=1e-6)
+
+
+class ModeEnv(gym.Env):
+    """A point pushed by a gain its context sets (1, -1 or 0.5: the latent mode), 50-step
+    episodes; it saves its state, as an environment must for an exact resume."""
+
+    gains = [1.0, -1.0, 0.5]
+    observation_space = gym.spaces.Box(-10.0, 10.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self):
+        self.requested = []
+
+    def _obs(self):
+        return np.array([self.x, self.t / 50], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.k = (options or {}).get("context", 0)
+        self.requested.append(self.k)
+        self.x, self.t = float(self.np_random.uniform(-1, 1)), 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.x = float(np.clip(self.x + 0.1 * self.gains[self.k] * float(action[0]), -10, 10))
+        self.t += 1
+        return self._obs(), -self.x**2, False, self.t >= 50, {}
+
+    def sacmoe_save_state(self):
+        return json.dumps({"x": self.x, "t": self.t, "k": self.k, "rng": self.np_random.bit_generator.state})
+
+    def sacmoe_load_state(self, text):
+        s = json.loads(text)
+        self.x, self.t, self.k = s["x"], s["t"], s["k"]
+        self.np_random.bit_generator.state = s["rng"]
+
+
+def test_the_curriculum_picks_the_environments_contexts_and_resumes_exactly(tmp_path):
+    whole_env = ModeEnv()
+    whole = SACMoE("MlpPolicy", whole_env, seed=2, learning_starts=100, moe_kwargs=SMALL_MOE, curriculum="C", contexts=3)
+    whole.learn(600)
+    assert set(whole_env.requested) == {0, 1, 2}
+    header = (Path(whole.run_folder) / "progress.csv").read_text().splitlines()[0]
+    assert "curriculum/context" in header, header
+    half = SACMoE("MlpPolicy", ModeEnv(), seed=2, learning_starts=100, moe_kwargs=SMALL_MOE, curriculum="C", contexts=3)
+    half.learn(300)
+    half.save(tmp_path / "half")
+    resumed = SACMoE.load(tmp_path / "half", env=ModeEnv())
+    resumed.learn(300, reset_num_timesteps=False)
+    obs = probe_obs(whole)
+    assert np.array_equal(whole.predict(obs, deterministic=True)[0], resumed.predict(obs, deterministic=True)[0])
+    assert losses(whole.run_folder) == losses(resumed.run_folder)
+    with pytest.raises(ValueError, match="pass contexts=N"):
+        SAC("MlpPolicy", ModeEnv(), curriculum="C")
+    with pytest.raises(ValueError, match="has its own"):
+        SAC("MlpPolicy", gym.make("sacmoe/Racetrack-Track1-v0", contexts="track1-train"), contexts=3)

@@ -163,9 +163,28 @@ pub struct Progress {
 pub struct Hooks<'a> {
     pub make_env: Option<&'a mut dyn FnMut() -> Result<Box<dyn Env>, TrainError>>,
     pub on_step: Option<&'a mut dyn FnMut(&Progress) -> bool>,
+    /// The caller's environment has this many contexts of its own, `0..n`, which the
+    /// curriculum picks among (the environment gets `ResetOptions::context` with that id and
+    /// no segments), in place of the config's context set.
+    pub contexts: Option<usize>,
 }
 
 impl Hooks<'_> {
+    /// The run's training contexts: the caller's ([`Hooks::contexts`]) or the config's.
+    fn contexts(&self, cfg: &RawConfig) -> Result<Option<TrainContexts>, TrainError> {
+        match self.contexts {
+            Some(0) => Err(TrainError::Resume("the environment's contexts: give at least 1".into())),
+            Some(n) => Ok(Some(TrainContexts {
+                set: sacmoe_envs::contexts::ContextSet::Templates {
+                    name: format!("the environment's {n} contexts"),
+                    templates: vec![Vec::new(); n],
+                },
+                ids: (0..n).collect(),
+            })),
+            None => train_contexts(cfg),
+        }
+    }
+
     /// The run's environment and, when it is the config's, the evaluation environment.
     fn envs(&mut self, cfg: &RawConfig) -> Result<(Box<dyn Env>, Option<Box<dyn Env>>), TrainError> {
         match self.make_env.as_mut() {
@@ -369,7 +388,7 @@ struct Setup {
 
 impl Setup {
     fn new(cfg: &Config, opts: &RunOptions, hooks: &mut Hooks<'_>) -> Result<Self, TrainError> {
-        let contexts = train_contexts(cfg)?;
+        let contexts = hooks.contexts(cfg)?;
         let (mut env, eval_env) = hooks.envs(cfg)?;
         check_machine(cfg, env.observation_space().dim(), env.action_space().dim(), opts.device)?;
         let (schedule, options) = match &contexts {
@@ -509,7 +528,7 @@ pub fn resume_with(
     }
     crate::device::set_threads(opts.threads);
     repair_meta(&out, &cfg, st.seed)?;
-    let contexts = train_contexts(&cfg)?;
+    let contexts = hooks.contexts(&cfg)?;
     if contexts.is_some() != st.schedule.is_some() {
         return Err(TrainError::Resume(format!(
             "{}: the checkpoint's curriculum state does not match the run's context set",

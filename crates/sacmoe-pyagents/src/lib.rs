@@ -136,26 +136,29 @@ impl Env for PyEnv {
         })
     }
 
+    /// The environment's `sacmoe_save_state()` text, kept as it is (a JSON number of Python's
+    /// could be wider than a float: its bit generator's 128-bit state).
     fn save_state(&self) -> serde_json::Value {
         Python::attach(|py| {
             let u = self.env.bind(py).getattr("unwrapped").ok()?;
             if !u.hasattr("sacmoe_save_state").unwrap_or(false) {
                 return None;
             }
-            let text: String = u.call_method0("sacmoe_save_state").ok()?.extract().ok()?;
-            serde_json::from_str::<serde_json::Value>(&text).ok()
+            u.call_method0("sacmoe_save_state").ok()?.extract::<String>().ok()
         })
-        .map_or(serde_json::Value::Null, |state| serde_json::json!({ "python": state }))
+        .map_or(serde_json::Value::Null, |text| serde_json::json!({ "python": text }))
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
-        let Some(inner) = state.get("python") else { return Err(EnvError::NoState) };
+        let Some(text) = state.get("python").and_then(serde_json::Value::as_str) else {
+            return Err(EnvError::NoState);
+        };
         Python::attach(|py| {
             let run = || -> PyResult<()> {
                 let env = self.env.bind(py);
                 // A reset first, so that Gymnasium's wrappers (order enforcing) let it step.
                 env.call_method("reset", (), Some(&[("seed", 0)].into_py_dict(py)?))?;
-                env.getattr("unwrapped")?.call_method1("sacmoe_load_state", (inner.to_string(),))?;
+                env.getattr("unwrapped")?.call_method1("sacmoe_load_state", (text,))?;
                 Ok(())
             };
             run().map_err(|e| self.fail(e))
@@ -220,8 +223,10 @@ struct Model {
     threads: usize,
     obs: BoxSpace,
     act: BoxSpace,
-    /// What `meta.json` records of the Python environment (its id, the spaces).
+    /// What `meta.json` records of the Python environment (its id, the spaces, its contexts).
     gymnasium: serde_json::Value,
+    /// The environment's own contexts `0..n` the curriculum picks among, if any.
+    contexts: Option<usize>,
     sac: Sac,
     steps: usize,
     predict_rng: Rng,
@@ -253,7 +258,7 @@ impl Model {
 }
 
 /// The record of the spaces in meta.json.
-fn spaces_record(id: Option<String>, obs: &BoxSpace, act: &BoxSpace) -> serde_json::Value {
+fn spaces_record(id: Option<String>, obs: &BoxSpace, act: &BoxSpace, contexts: Option<usize>) -> serde_json::Value {
     // JSON has no infinity: unbounded observation bounds are written as null.
     let finite = |v: &[f32]| -> Vec<Option<f32>> { v.iter().map(|x| x.is_finite().then_some(*x)).collect() };
     serde_json::json!({
@@ -262,6 +267,7 @@ fn spaces_record(id: Option<String>, obs: &BoxSpace, act: &BoxSpace) -> serde_js
         "observation_high": finite(obs.high()),
         "action_low": act.low(),
         "action_high": act.high(),
+        "contexts": contexts,
     })
 }
 
@@ -275,7 +281,7 @@ fn space_from_record(v: &serde_json::Value, low: &str, high: &str, inf: f32) -> 
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (config_toml, sets, obs_low, obs_high, act_low, act_high, seed, device, threads, gymnasium_id=None))]
+    #[pyo3(signature = (config_toml, sets, obs_low, obs_high, act_low, act_high, seed, device, threads, gymnasium_id=None, contexts=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         config_toml: Option<&str>,
@@ -288,7 +294,13 @@ impl Model {
         device: &str,
         threads: usize,
         gymnasium_id: Option<String>,
+        contexts: Option<usize>,
     ) -> PyResult<Self> {
+        if contexts == Some(0) {
+            return Err(value_error(
+                "contexts=0: give the number of the environment's contexts (at least 1), or leave it out",
+            ));
+        }
         let base = match config_toml {
             Some(text) => RawConfig::from_toml(text, "the environment's sacmoe config").map_err(value_error)?,
             None => RawConfig::default(),
@@ -303,8 +315,9 @@ impl Model {
         sacmoe_agent::device::set_threads(threads);
         tch::manual_seed(seed as i64);
         let sac = run_folder::initial_agent(&cfg, seed, (obs.dim(), act.dim()), device);
-        let gymnasium = spaces_record(gymnasium_id, &obs, &act);
+        let gymnasium = spaces_record(gymnasium_id, &obs, &act, contexts);
         Ok(Self {
+            contexts,
             raw: cfg.raw,
             work: work_dir()?,
             seed,
@@ -343,7 +356,7 @@ impl Model {
             command_line: format!("python: learn({steps}) from step {}", self.steps),
         };
         let slot: Slot = Arc::default();
-        let (obs, act) = (self.obs.clone(), self.act.clone());
+        let (obs, act, contexts) = (self.obs.clone(), self.act.clone(), self.contexts);
         let bar = progress_bar.then(|| {
             let bar = indicatif::ProgressBar::new(steps as u64);
             bar.set_style(
@@ -404,7 +417,7 @@ impl Model {
                     false
                 })
             };
-            let hooks = Hooks { make_env: Some(&mut make), on_step: Some(&mut hook) };
+            let hooks = Hooks { make_env: Some(&mut make), on_step: Some(&mut hook), contexts };
             match cfg {
                 Some(cfg) => train::train_with(cfg, opts, hooks, &mut |_| {}),
                 None => train::resume_with(opts, Some(total), hooks, &mut |_| {}),
@@ -503,7 +516,7 @@ impl Model {
             _ => {
                 let env = run_folder::make_env(&raw).map_err(value_error)?;
                 let (o, a) = (env.observation_space().clone(), env.action_space().clone());
-                let rec = spaces_record(Some(raw.env.name.clone()), &o, &a);
+                let rec = spaces_record(Some(raw.env.name.clone()), &o, &a, None);
                 (o, a, rec)
             }
         };
@@ -511,6 +524,7 @@ impl Model {
         let run = work.path().join("run");
         copy_run(&folder, &run).map_err(|e| PyRuntimeError::new_err(format!("loading {}: {e}", folder.display())))?;
         let (sac, steps, seed) = load_agent(&run, (obs.dim(), act.dim()), device).map_err(train_error)?;
+        let contexts = gymnasium["contexts"].as_u64().map(|n| n as usize);
         Ok(Self {
             raw,
             work,
@@ -520,6 +534,7 @@ impl Model {
             obs,
             act,
             gymnasium,
+            contexts,
             sac,
             steps,
             predict_rng: stream(seed, "predict"),
