@@ -19,6 +19,9 @@ Pendulum-v1, which sacmoe has). An argument of stable-baselines3's that we do no
 raises ValueError; it is never ignored.
 """
 
+import csv
+import math
+import pathlib
 import secrets
 
 import gymnasium as gym
@@ -50,7 +53,6 @@ _FIXED = {
     "sde_sample_freq": -1,
     "use_sde_at_warmup": False,
     "stats_window_size": 100,
-    "tensorboard_log": None,
 }
 
 # moe_kwargs -> the sacmoe config's moe.* keys.
@@ -67,6 +69,49 @@ _MOE_KEYS = {
     "gate": "gate",
     "dispatch": "dispatch",
 }
+
+
+class _TensorBoard:
+    """TensorBoard event files of a model's progress.csv rows (SB3's tags: its column names),
+    written with torch's SummaryWriter into `LOG/NAME_i`, a new `i` per model as SB3 numbers
+    them; a continued run goes on in the same folder."""
+
+    @staticmethod
+    def check():
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError as e:
+            raise ValueError("tensorboard_log needs the tensorboard package: pip install tensorboard") from e
+
+    def __init__(self, log, name):
+        from torch.utils.tensorboard import SummaryWriter
+
+        root = pathlib.Path(log)
+        taken = [p.name for p in root.glob(f"{name}_*")] if root.is_dir() else []
+        ids = [int(t.rsplit("_", 1)[1]) for t in taken if t.rsplit("_", 1)[1].isdigit()]
+        self.folder = root / f"{name}_{max(ids, default=0) + 1}"
+        self.writer = SummaryWriter(log_dir=str(self.folder))
+        # The last step written: a resumed run's progress.csv drops its rows off the logging
+        # grid, so rows are matched by step, not counted.
+        self.last = -1
+
+    def write_new_rows(self, progress):
+        if not progress.exists():
+            return
+        with progress.open() as f:
+            rows = list(csv.DictReader(f))
+        for row in rows:
+            step = int(float(row["time/total_timesteps"]))
+            if step <= self.last:
+                continue
+            self.last = step
+            for tag, value in row.items():
+                if tag == "time/total_timesteps" or value in ("", None):
+                    continue
+                v = float(value)
+                if math.isfinite(v):
+                    self.writer.add_scalar(tag, v, step)
+        self.writer.flush()
 
 
 def _toml(v):
@@ -163,6 +208,7 @@ class _Agent:
         moe_kwargs=None,
         curriculum=None,
         contexts=None,
+        tensorboard_log=None,
         _init_setup_model=True,
         **fixed,
     ):
@@ -181,6 +227,10 @@ class _Agent:
             raise ValueError(f"policy={policy!r}: the one policy is 'MlpPolicy' (its sizes go in policy_kwargs)")
         self.env = _check_env(env)
         self.verbose = int(verbose)
+        self.tensorboard_log = tensorboard_log
+        self._tb = None
+        if tensorboard_log is not None:
+            _TensorBoard.check()
         self.seed = secrets.randbits(32) if seed is None else _positive_int("seed", seed, 0)
         self.device = _device(device)
         sets = [f"algo={_toml(self._algo)}"]
@@ -300,8 +350,6 @@ class _Agent:
         continues its run (its step counter, replay buffer and optimisers): pass
         reset_num_timesteps=False, as stable-baselines3 asks for a continuation."""
         total_timesteps = _positive_int("total_timesteps", total_timesteps)
-        if tb_log_name is not None:
-            raise ValueError("tb_log_name: TensorBoard logs are not supported yet (the run folder has progress.csv)")
         if self.env is None:
             raise ValueError("the model has no environment: pass env= to load() or call set_env(env)")
         if reset_num_timesteps and self.num_timesteps > 0:
@@ -310,15 +358,29 @@ class _Agent:
                 "its counter: call learn(..., reset_num_timesteps=False)"
             )
         cb = self._callback(callback)
+        train_freq, log_every = self._model.train_freq, self._model.log_every
+        if self.tensorboard_log is not None and self._tb is None:
+            self._tb = _TensorBoard(self.tensorboard_log, tb_log_name or type(self).__name__)
+        tb = self._tb
+        progress = pathlib.Path(self._model.run_folder) / "progress.csv"
         on_step = None
-        train_freq = self._model.train_freq
+        if tb is not None:
+
+            def on_step(step, episodes):
+                if step % log_every == 0:
+                    tb.write_new_rows(progress)
+                return True
+
+
         if cb is not None:
             cb.init_callback(self)
             cb.on_training_start(locals(), globals())
             cb.on_rollout_start()
 
-            def on_step(step, episodes):
+            def on_step(step, episodes, tb_step=on_step):
                 self.num_timesteps = step
+                if tb_step is not None:
+                    tb_step(step, episodes)
                 go_on = cb.on_step()
                 if go_on is not False and step % train_freq == 0:
                     cb.on_rollout_end()
@@ -331,6 +393,8 @@ class _Agent:
         finally:
             self._learning = False
             self.num_timesteps = self._model.num_timesteps
+            if tb is not None:
+                tb.write_new_rows(progress)
         if cb is not None:
             cb.on_rollout_end()
             cb.on_training_end()
@@ -386,8 +450,14 @@ class _Agent:
     def load(cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs):
         """A model from a run folder that save() or `sacmoe train` wrote; `env` (optional
         here, needed to learn) must have the spaces it was trained on."""
+        tensorboard_log = kwargs.pop("tensorboard_log", None)
         if custom_objects is not None or kwargs:
-            raise ValueError("custom_objects and extra arguments are not supported: sacmoe's models load whole")
+            raise ValueError(
+                f"custom_objects and {sorted(kwargs) or 'extra arguments'} are not supported by load: sacmoe's models "
+                "load whole (tensorboard_log= is the one setting load takes)"
+            )
+        if tensorboard_log is not None:
+            _TensorBoard.check()
         model = sacmoe_agents.Model.load(str(path), _device(device), torch.get_num_threads())
         self = cls.__new__(cls)
         algo = model.algo
@@ -398,6 +468,7 @@ class _Agent:
         self.seed = model.seed
         self.device = _device(device)
         self.verbose = 0
+        self.tensorboard_log, self._tb = tensorboard_log, None
         self.num_timesteps = model.num_timesteps
         self.logger = None
         self.env = None

@@ -1,6 +1,7 @@
 """sacmoe.SAC and sacmoe.SACMoE: stable-baselines3's API over sacmoe's trainer, on real
 Gymnasium environments (Gymnasium's own Pendulum-v1 and sacmoe's), with real SB3 callbacks."""
 
+import csv
 import json
 import os
 import subprocess
@@ -189,7 +190,7 @@ def test_what_is_not_supported_is_a_clear_error(tmp_path):
         (dict(train_freq=(1, "episode")), "only steps"),
         (dict(policy_kwargs=dict(net_arch=[64], log_std_init=-3)), "log_std_init"),
         (dict(learning_rate=lambda p: 3e-4 * p), "schedules"),
-        (dict(tensorboard_log="tb"), "tensorboard_log='tb' is not supported"),
+        (dict(action_noise=object()), "action_noise=.* is not supported"),
         (dict(moe_kwargs=dict(k=2)), "moe_kwargs is for SACMoE"),
     ]
     for kwargs, message in cases:
@@ -331,3 +332,25 @@ def test_the_curriculum_picks_the_environments_contexts_and_resumes_exactly(tmp_
         SAC("MlpPolicy", ModeEnv(), curriculum="C")
     with pytest.raises(ValueError, match="has its own"):
         SAC("MlpPolicy", gym.make("sacmoe/Racetrack-Track1-v0", contexts="track1-train"), contexts=3)
+
+
+def test_tensorboard_log_writes_progress_csvs_rows_as_sb3s_scalars(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = SAC("MlpPolicy", gym.make("Pendulum-v1"), seed=0, learning_starts=100, tensorboard_log=tmp_path / "tb")
+    model.learn(2_500)
+    model.learn(500, reset_num_timesteps=False)
+    other = SAC("MlpPolicy", gym.make("Pendulum-v1"), seed=1, learning_starts=100, tensorboard_log=tmp_path / "tb")
+    other.learn(200)
+    assert sorted(p.name for p in (tmp_path / "tb").iterdir()) == ["SAC_1", "SAC_2"]
+    events = EventAccumulator(str(tmp_path / "tb" / "SAC_1"))
+    events.Reload()
+    rows = list(csv.DictReader((Path(model.run_folder) / "progress.csv").open()))
+    loss = {e.step: e.value for e in events.Scalars("train/actor_loss")}
+    # The first learn's last row (2500, off the 1000-step grid) is in TensorBoard; the resumed
+    # run's progress.csv drops it, as a resumed run keeps exactly an uninterrupted run's rows.
+    assert sorted(loss) == [1000, 2000, 2500, 3000]
+    assert [int(r["time/total_timesteps"]) for r in rows] == [1000, 2000, 3000]
+    for r in rows:
+        assert loss[int(r["time/total_timesteps"])] == pytest.approx(float(r["train/actor_loss"]), rel=1e-6)
+    assert "rollout/ep_rew_mean" in events.Tags()["scalars"]

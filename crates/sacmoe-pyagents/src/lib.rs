@@ -635,6 +635,12 @@ impl Model {
         self.raw.sac.train_freq
     }
 
+    /// Steps between rows of progress.csv.
+    #[getter]
+    fn log_every(&self) -> usize {
+        self.raw.train.log_every
+    }
+
     /// The (observation, action) sizes.
     #[getter]
     fn dims(&self) -> (usize, usize) {
