@@ -143,18 +143,47 @@ def _number(name, v):
     return float(v)
 
 
+def _sb3_vec_env_class():
+    try:
+        from stable_baselines3.common.vec_env import VecEnv
+    except ImportError:
+        return None
+    return VecEnv
+
+
+def _env_kind(env):
+    """How sacmoe steps `env`: ("env", 1), a Gymnasium vector env by its autoreset mode
+    ("next_step" / "same_step", n), or stable-baselines3's VecEnv ("sb3", n)."""
+    if isinstance(env, gym.vector.VectorEnv):
+        mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+        if mode == gym.vector.AutoresetMode.NEXT_STEP:
+            return "next_step", env.num_envs
+        if mode == gym.vector.AutoresetMode.SAME_STEP:
+            return "same_step", env.num_envs
+        raise ValueError(f"a vector environment with autoreset mode {mode}: use NEXT_STEP or SAME_STEP")
+    sb3 = _sb3_vec_env_class()
+    if sb3 is not None and isinstance(env, sb3):
+        return "sb3", env.num_envs
+    return "env", 1
+
+
+def _single_spaces(env, kind):
+    if kind in ("next_step", "same_step"):
+        return env.single_observation_space, env.single_action_space
+    return env.observation_space, env.action_space
+
+
 def _check_env(env):
-    """`env` as one Gymnasium environment with Box spaces; a vector env is refused."""
+    """`env` as a Gymnasium environment (or a vector of them) with Box spaces."""
     if isinstance(env, str):
         env = gym.make(env)
-    if isinstance(env, gym.vector.VectorEnv) or hasattr(env, "num_envs") and not isinstance(env, gym.Env):
+    kind, _ = _env_kind(env)
+    if kind == "env" and not isinstance(env, gym.Env):
         raise ValueError(
-            "vector environments are not supported yet: pass one gymnasium.Env (sacmoe's agents step one "
-            "environment at a time)"
+            f"env must be a gymnasium.Env, a vector environment (gymnasium's VectorEnv, sacmoe.make_vec, SB3's "
+            f"VecEnv) or an environment id, not {type(env).__name__}"
         )
-    if not isinstance(env, gym.Env):
-        raise ValueError(f"env must be a gymnasium.Env or an environment id, not {type(env).__name__}")
-    obs, act = env.observation_space, env.action_space
+    obs, act = _single_spaces(env, kind)
     if not isinstance(obs, gym.spaces.Box):
         raise ValueError(f"the observation space must be a Box (got {obs}); flatten it with a wrapper first")
     if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
@@ -165,7 +194,7 @@ def _check_env(env):
 
 
 def _spaces(env):
-    o, a = env.observation_space, env.action_space
+    o, a = _single_spaces(env, _env_kind(env)[0])
     return (
         [float(x) for x in np.asarray(o.low, dtype=np.float32).reshape(-1)],
         [float(x) for x in np.asarray(o.high, dtype=np.float32).reshape(-1)],
@@ -268,8 +297,14 @@ class _Agent:
                 put(f"moe.{_MOE_KEYS[k]}", v)
         elif moe_kwargs:
             raise ValueError("moe_kwargs is for SACMoE; SAC's actor is an MLP (its sizes go in policy_kwargs)")
-        unwrapped = self.env.unwrapped
+        kind, _ = _env_kind(self.env)
+        unwrapped = self.env.unwrapped if kind == "env" else None
         config = unwrapped.sacmoe_config() if hasattr(unwrapped, "sacmoe_config") else None
+        if kind != "env" and (curriculum is not None or contexts is not None):
+            raise ValueError(
+                "curriculum and contexts need one environment: the curriculum picks each episode's context at its "
+                "reset, and a vector environment resets its sub-environments itself"
+            )
         if config is None:
             sets.append(f"env.name={_toml(self._env_id(self.env))}")
         # sacmoe's own environments bring their context set in their config; any other
@@ -307,7 +342,9 @@ class _Agent:
     @staticmethod
     def _env_id(env):
         spec = getattr(env, "spec", None)
-        return spec.id if spec is not None else type(env.unwrapped).__name__
+        if spec is not None and getattr(spec, "id", None):
+            return spec.id
+        return type(getattr(env, "unwrapped", env)).__name__
 
     def _policy_kwargs(self, kw, put):
         net_arch = kw.pop("net_arch", None)
@@ -388,8 +425,11 @@ class _Agent:
                 return go_on is not False
 
         self._learning = True
+        kind, n = _env_kind(self.env)
         try:
-            self._model.learn(self.env, total_timesteps, on_step, progress_bar, self.verbose, int(log_interval))
+            self._model.learn(
+                self.env, total_timesteps, on_step, progress_bar, self.verbose, int(log_interval), kind, n
+            )
         finally:
             self._learning = False
             self.num_timesteps = self._model.num_timesteps
@@ -480,10 +520,11 @@ class _Agent:
         """Trains on `env` from now on; its spaces must be the model's."""
         env = _check_env(env)
         o, a = self._model.dims
-        if int(np.prod(env.observation_space.shape)) != o or env.action_space.shape != (a,):
+        obs_space, act_space = _single_spaces(env, _env_kind(env)[0])
+        if int(np.prod(obs_space.shape)) != o or act_space.shape != (a,):
             raise ValueError(
-                f"the environment has observation {env.observation_space.shape} and action "
-                f"{env.action_space.shape}; the model was built for {o} and {a} values"
+                f"the environment has observation {obs_space.shape} and action "
+                f"{act_space.shape}; the model was built for {o} and {a} values"
             )
         self.env = env
 
@@ -493,7 +534,7 @@ class _Agent:
     @property
     def observation_space(self):
         if self.env is not None:
-            return self.env.observation_space
+            return _single_spaces(self.env, _env_kind(self.env)[0])[0]
         o, _ = self._model.dims
         return gym.spaces.Box(-np.inf, np.inf, shape=(o,), dtype=np.float32)
 

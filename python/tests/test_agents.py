@@ -198,8 +198,8 @@ def test_what_is_not_supported_is_a_clear_error(tmp_path):
             SAC("MlpPolicy", env, **kwargs)
     with pytest.raises(ValueError, match="moe.top_k"):
         SACMoE("MlpPolicy", env, moe_kwargs=dict(experts=2, k=3))
-    with pytest.raises(ValueError, match="vector environments"):
-        SAC("MlpPolicy", gym.make_vec("Pendulum-v1", num_envs=2))
+    with pytest.raises(ValueError, match="curriculum and contexts need one environment"):
+        SAC("MlpPolicy", gym.make_vec("Pendulum-v1", num_envs=2), curriculum="A", contexts=2)
     with pytest.raises(ValueError, match="one-dimensional Box"):
         SAC("MlpPolicy", gym.make("CartPole-v1"))
     model = SAC("MlpPolicy", env, seed=0, learning_starts=10)
@@ -354,3 +354,46 @@ def test_tensorboard_log_writes_progress_csvs_rows_as_sb3s_scalars(tmp_path):
     for r in rows:
         assert loss[int(r["time/total_timesteps"])] == pytest.approx(float(r["train/actor_loss"]), rel=1e-6)
     assert "rollout/ep_rew_mean" in events.Tags()["scalars"]
+
+
+def test_vector_environments_step_together_and_each_autoreset_mode_gives_the_same_run():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    kw = dict(seed=6, learning_starts=100, train_freq=2, gradient_steps=2)
+
+    def run(env, steps=700):
+        m = SAC("MlpPolicy", env, **kw)
+        m.learn(steps)
+        return m
+
+    # One environment, and a vector of one with next-step autoreset (its reset-only steps are
+    # no rollout steps): the same run.
+    one = run(gym.make("Pendulum-v1"))
+    vec1 = run(gym.vector.SyncVectorEnv([lambda: gym.make("Pendulum-v1")]))
+    obs = probe_obs(one)
+    assert np.array_equal(one.predict(obs, deterministic=True)[0], vec1.predict(obs, deterministic=True)[0])
+    assert losses(one.run_folder) == losses(vec1.run_folder)
+    # Four sub-environments: Gymnasium's same-step autoreset and SB3's VecEnv give the same
+    # transitions, so the same run; num_timesteps counts transitions (4 per vector step).
+    make = [lambda: gym.make("Pendulum-v1")] * 4
+    same = run(gym.vector.SyncVectorEnv(make, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP), 1_000)
+    sb3 = run(DummyVecEnv(make), 1_000)
+    assert same.num_timesteps == sb3.num_timesteps == 1_000
+    assert np.array_equal(same.predict(obs, deterministic=True)[0], sb3.predict(obs, deterministic=True)[0])
+    # SB3's VecEnv keeps rewards in float32 (the buffer does too): only the episode returns,
+    # summed from them, differ, by float32's rounding.
+    header = [h for h in (Path(same.run_folder) / "progress.csv").read_text().splitlines()[0].split(",")
+              if not h.startswith("time/")]
+    ret = header.index("rollout/ep_rew_mean")
+    for a, b in zip(losses(same.run_folder), losses(sb3.run_folder)):
+        assert a[:ret] + a[ret + 1:] == b[:ret] + b[ret + 1:]
+        assert float(a[ret]) == pytest.approx(float(b[ret]), rel=1e-6)
+    monitor = (Path(sb3.run_folder) / "monitor.csv").read_text().splitlines()
+    assert len(monitor) == 2 + 4 * (1_000 // 4 // 200), monitor[:3]  # 200-step episodes, 4 at a time
+    # Next-step autoreset of four, and sacmoe's own vector env, train and continue.
+    nxt = run(gym.vector.SyncVectorEnv(make), 800)
+    assert nxt.num_timesteps == 800
+    ours = SAC("MlpPolicy", sacmoe.make_vec("sacmoe/Pendulum-v0", num_envs=3), **kw)
+    ours.learn(300)
+    ours.learn(300, reset_num_timesteps=False)
+    assert ours.num_timesteps == 600

@@ -24,7 +24,7 @@ use sacmoe_core::logs::CsvLog;
 use sacmoe_core::replay::{Batch, ReplayBuffer};
 use sacmoe_core::runlock::RunLock;
 use sacmoe_core::seed::{self, streams, Rng};
-use sacmoe_core::{Env, EnvError, ResetOptions};
+use sacmoe_core::{Env, EnvError, ResetOptions, VecEnv};
 use serde::{Deserialize, Serialize};
 
 /// The columns of progress.csv every run has; MoE runs add [`moe_columns`].
@@ -61,6 +61,35 @@ pub const HEALTH_COLUMNS: &[&str] =
 /// measurement draws nothing from the run's streams and a resumed run logs the same values.
 fn health_stream(seed: u64, step: usize) -> Rng {
     seed::stream(seed, &format!("router-health/{step}"))
+}
+
+/// What a run steps: one environment (the trainer resets it, with the curriculum's context)
+/// or a vector of them (each resets itself).
+enum Envs {
+    One(Box<dyn Env>),
+    Vector(Box<dyn VecEnv>),
+}
+
+impl Envs {
+    fn dims(&self) -> (usize, usize) {
+        match self {
+            Envs::One(e) => (e.observation_space().dim(), e.action_space().dim()),
+            Envs::Vector(v) => (v.observation_space().dim(), v.action_space().dim()),
+        }
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        match self {
+            Envs::One(e) => e.save_state(),
+            Envs::Vector(_) => serde_json::Value::Null,
+        }
+    }
+}
+
+/// Whether a grid of period `k` has a point in `(prev, now]` (a step count that moved from
+/// `prev` to `now`; one step at a time, that is `now % k == 0`).
+fn crossed(prev: usize, now: usize, k: usize) -> bool {
+    k > 0 && prev / k != now / k
 }
 
 /// All columns of progress.csv for a config: with a curriculum, `curriculum/context` (the
@@ -162,6 +191,8 @@ pub struct Progress {
 #[derive(Default)]
 pub struct Hooks<'a> {
     pub make_env: Option<&'a mut dyn FnMut() -> Result<Box<dyn Env>, TrainError>>,
+    /// A vector environment instead (its sub-environments reset themselves; no curriculum).
+    pub make_vec_env: Option<&'a mut dyn FnMut() -> Result<Box<dyn VecEnv>, TrainError>>,
     pub on_step: Option<&'a mut dyn FnMut(&Progress) -> bool>,
     /// The caller's environment has this many contexts of its own, `0..n`, which the
     /// curriculum picks among (the environment gets `ResetOptions::context` with that id and
@@ -186,10 +217,13 @@ impl Hooks<'_> {
     }
 
     /// The run's environment and, when it is the config's, the evaluation environment.
-    fn envs(&mut self, cfg: &RawConfig) -> Result<(Box<dyn Env>, Option<Box<dyn Env>>), TrainError> {
+    fn envs(&mut self, cfg: &RawConfig) -> Result<(Envs, Option<Box<dyn Env>>), TrainError> {
+        if let Some(make) = self.make_vec_env.as_mut() {
+            return Ok((Envs::Vector(make()?), None));
+        }
         match self.make_env.as_mut() {
-            Some(make) => Ok((make()?, None)),
-            None => Ok((make_env(cfg)?, Some(make_env(cfg)?))),
+            Some(make) => Ok((Envs::One(make()?), None)),
+            None => Ok((Envs::One(make_env(cfg)?), Some(make_env(cfg)?))),
         }
     }
 }
@@ -226,6 +260,15 @@ struct LoopState {
     /// Present exactly when the run has training contexts.
     #[serde(default)]
     schedule: Option<Schedule>,
+    /// With a vector environment: each sub-environment's observation, its episode so far
+    /// (return, length), and the vector steps that stored a transition (train_freq counts
+    /// them, as stable-baselines3 counts its `VecEnv` steps).
+    #[serde(default)]
+    vec_obs: Vec<Vec<f32>>,
+    #[serde(default)]
+    vec_episodes: Vec<(f64, usize)>,
+    #[serde(default)]
+    vec_steps: usize,
 }
 
 /// How a run with training contexts picks them: the curriculum, the current episode's index
@@ -276,7 +319,7 @@ pub struct TrainSummary {
 struct Trainer {
     cfg: Config,
     opts: RunOptions,
-    env: Box<dyn Env>,
+    env: Envs,
     /// None when the caller brought its own environment ([`Hooks`]): no evaluations.
     eval_env: Option<Box<dyn Env>>,
     sac: Sac,
@@ -380,17 +423,19 @@ pub fn train_with(
 /// observation (each of which may fail on a bad config).
 struct Setup {
     contexts: Option<TrainContexts>,
-    env: Box<dyn Env>,
+    env: Envs,
     eval_env: Option<Box<dyn Env>>,
     schedule: Option<Schedule>,
-    obs: Vec<f32>,
+    /// The first observation (of each sub-environment, for a vector environment).
+    obs: Vec<Vec<f32>>,
 }
 
 impl Setup {
     fn new(cfg: &Config, opts: &RunOptions, hooks: &mut Hooks<'_>) -> Result<Self, TrainError> {
         let contexts = hooks.contexts(cfg)?;
         let (mut env, eval_env) = hooks.envs(cfg)?;
-        check_machine(cfg, env.observation_space().dim(), env.action_space().dim(), opts.device)?;
+        let (o, a) = env.dims();
+        check_machine(cfg, o, a, opts.device)?;
         let (schedule, options) = match &contexts {
             Some(tc) => {
                 let (s, o) = Schedule::start(tc, cfg, opts.seed);
@@ -399,9 +444,21 @@ impl Setup {
             None => (None, ResetOptions::default()),
         };
         let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
-        let (obs, _) = env.reset(Some(first_seed), &options)?;
+        let obs = match &mut env {
+            Envs::One(e) => vec![e.reset(Some(first_seed), &options)?.0],
+            Envs::Vector(_) if contexts.is_some() => return Err(no_vec_curriculum()),
+            Envs::Vector(v) => v.reset(first_seed)?,
+        };
         Ok(Self { contexts, env, eval_env, schedule, obs })
     }
+}
+
+fn no_vec_curriculum() -> TrainError {
+    TrainError::Resume(
+        "the curriculum picks each episode's context at its reset, and a vector environment resets its \
+         sub-environments itself: train with one environment, or without training contexts"
+            .into(),
+    )
 }
 
 /// Starts the run in the locked, clean folder `opts.out` from step 0.
@@ -416,8 +473,13 @@ fn start(
     let out = opts.out.clone();
     crate::device::set_threads(opts.threads);
     tch::manual_seed(opts.seed as i64);
-    let Setup { contexts, env, eval_env, schedule, obs } = setup;
-    let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
+    let Setup { contexts, env, eval_env, schedule, mut obs } = setup;
+    let (obs_dim, act_dim) = env.dims();
+    let (obs, vec_obs) = match env {
+        Envs::One(_) => (obs.remove(0), Vec::new()),
+        Envs::Vector(_) => (Vec::new(), obs),
+    };
+    let vec_episodes = vec![(0.0, 0); vec_obs.len()];
     let sac = initial_agent(&cfg, opts.seed, (obs_dim, act_dim), opts.device);
     let buffer = ReplayBuffer::new(obs_dim, act_dim, cfg.sac.buffer_size.min(cfg.train.steps.max(1)));
 
@@ -443,6 +505,9 @@ fn start(
         eval_pending: false,
         replay_crc: None,
         schedule,
+        vec_obs,
+        vec_episodes,
+        vec_steps: 0,
     };
     let trainer = Trainer::new(cfg, opts, (env, eval_env), sac, buffer, st, logs, contexts, t_start, lock);
     trainer.run(hooks.on_step, on_progress)
@@ -536,19 +601,33 @@ pub fn resume_with(
         )));
     }
     let (mut env, eval_env) = hooks.envs(&cfg)?;
-    match env.load_state(&st.env) {
-        Ok(()) => {}
-        Err(EnvError::NoState) => {
-            let options = match (st.schedule.as_mut(), &contexts) {
-                (Some(schedule), Some(tc)) => schedule.current(tc),
-                _ => ResetOptions::default(),
-            };
-            let seed = seed::stream(st.seed, &format!("{}-resume-{}", streams::ENV, st.steps)).random();
-            st.obs = env.reset(Some(seed), &options)?.0;
+    // An environment that cannot restore its state starts new episodes, from a seed of the
+    // resume's own.
+    let seed: u64 = seed::stream(st.seed, &format!("{}-resume-{}", streams::ENV, st.steps)).random();
+    match &mut env {
+        Envs::Vector(_) if contexts.is_some() => return Err(no_vec_curriculum()),
+        Envs::Vector(v) => {
+            st.vec_obs = v.reset(seed)?;
+            st.vec_episodes = vec![(0.0, 0); st.vec_obs.len()];
         }
-        Err(e) => return Err(e.into()),
+        Envs::One(e) => {
+            let restored = if st.vec_obs.is_empty() { e.load_state(&st.env) } else { Err(EnvError::NoState) };
+            match restored {
+                Ok(()) => {}
+                Err(EnvError::NoState) => {
+                    let options = match (st.schedule.as_mut(), &contexts) {
+                        (Some(schedule), Some(tc)) => schedule.current(tc),
+                        _ => ResetOptions::default(),
+                    };
+                    st.obs = e.reset(Some(seed), &options)?.0;
+                    st.vec_obs.clear();
+                    st.vec_episodes.clear();
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
     }
-    let (obs_dim, act_dim) = (env.observation_space().dim(), env.action_space().dim());
+    let (obs_dim, act_dim) = env.dims();
     check_machine(&cfg, obs_dim, act_dim, opts.device)?;
     clean_run_folder(&out, st.replay_file.as_deref())?;
     let mut sac = initial_agent(&cfg, st.seed, (obs_dim, act_dim), opts.device);
@@ -639,7 +718,7 @@ impl Trainer {
     fn new(
         cfg: Config,
         opts: RunOptions,
-        (env, eval_env): (Box<dyn Env>, Option<Box<dyn Env>>),
+        (env, eval_env): (Envs, Option<Box<dyn Env>>),
         sac: Sac,
         buffer: ReplayBuffer,
         st: LoopState,
@@ -691,53 +770,27 @@ impl Trainer {
             final_eval = Some(self.evaluate_or_stop()?);
         }
         while self.st.steps < total {
-            // Uniform random actions before learning starts (SB3: `num_timesteps < learning_starts`).
-            let action: Vec<f32> = if self.st.steps < sac_cfg.learning_starts {
-                (0..self.sac.act_dim).map(|_| self.st.exploration.random_range(-1.0f32..=1.0)).collect()
-            } else {
-                self.sac.act(&self.st.obs, Some(&mut self.st.policy))
-            };
-            let env_action = self.env.action_space().unscale(&action);
-            let step = match self.env.step(&env_action) {
-                Err(EnvError::NonFinite { what: "action", index, value, .. }) => {
-                    return Err(self.diverged(format!("the policy's action is {value} (component {index})")))
+            let prev = self.st.steps;
+            // The rollout's step count, which train_freq counts: environment steps with one
+            // environment, vector steps with a vector of them.
+            let rollout = match self.env {
+                Envs::One(_) => {
+                    self.step_one()?;
+                    self.st.steps
                 }
-                step => step?,
-            };
-            // The stored successor is the step's own observation, also on truncation.
-            self.buffer.push(&self.st.obs, &action, step.reward as f32, &step.obs, step.terminated, step.truncated)?;
-            self.st.steps += 1;
-            if step.done() {
-                let ep = step.info.episode.as_ref().map_or((f64::NAN, 0), |e| (e.ret, e.len));
-                self.st.episodes += 1;
-                self.st.recent.push_back(ep);
-                if self.st.recent.len() > 100 {
-                    self.st.recent.pop_front();
-                }
-                let t = unix_now() - self.t_start;
-                self.logs
-                    .monitor
-                    .row(&[Some(round6(ep.0)), Some(ep.1 as f64), Some(round6(t))])
-                    .map_err(io(self.logs.monitor.path()))?;
-                self.st.monitor_lines = self.logs.monitor.lines();
-                let options = match (self.st.schedule.as_mut(), &self.contexts) {
-                    (Some(schedule), Some(tc)) => {
-                        schedule.finish(ep.0, ep.1);
-                        schedule.next(tc)
+                Envs::Vector(_) => {
+                    if !self.step_vector()? {
+                        continue;
                     }
-                    _ => ResetOptions::default(),
-                };
-                self.st.obs = self.env.reset(None, &options)?.0;
-            } else {
-                self.st.obs = step.obs;
-            }
-
-            if self.st.steps > sac_cfg.learning_starts && self.st.steps.is_multiple_of(sac_cfg.train_freq) {
+                    self.st.vec_steps
+                }
+            };
+            if self.st.steps > sac_cfg.learning_starts && rollout.is_multiple_of(sac_cfg.train_freq) {
                 for _ in 0..sac_cfg.gradient_steps {
                     self.buffer.sample_into(sac_cfg.batch_size, &mut self.st.buffer, &mut self.batch)?;
                     let batch = DeviceBatch::new(&self.batch, &self.sac);
                     self.last = Some(self.sac.update(&batch, &mut self.st.update));
-                    if self.st.steps.is_multiple_of(tcfg.log_every) || self.st.steps == total {
+                    if crossed(prev, self.st.steps, tcfg.log_every) || self.st.steps >= total {
                         let mut rng = health_stream(self.st.seed, self.st.steps);
                         if let Some(stats) = self.last.as_mut() {
                             stats.health = self.sac.router_health(&batch, &mut rng);
@@ -747,14 +800,14 @@ impl Trainer {
             }
 
             let s = self.st.steps;
-            if s.is_multiple_of(tcfg.log_every) {
+            if crossed(prev, s, tcfg.log_every) {
                 self.log_progress()?;
                 self.st.progress_lines = self.logs.progress.lines();
             }
-            if tcfg.eval_every > 0 && s.is_multiple_of(tcfg.eval_every) {
+            if crossed(prev, s, tcfg.eval_every) {
                 final_eval = Some(self.evaluate_or_stop()?);
             }
-            let by_steps = tcfg.checkpoint_every > 0 && s.is_multiple_of(tcfg.checkpoint_every);
+            let by_steps = crossed(prev, s, tcfg.checkpoint_every);
             if (by_steps || self.checkpoint_due()) && s < total {
                 self.save_checkpoint()?;
             }
@@ -769,7 +822,7 @@ impl Trainer {
                     });
                 }
             }
-            if s.is_multiple_of(100) || s == total {
+            if crossed(prev, s, 100) || s >= total {
                 on_progress(self.progress());
             }
             if let Some(hook) = on_step.as_mut() {
@@ -800,6 +853,118 @@ impl Trainer {
             final_eval,
             elapsed_s: self.started.elapsed().as_secs_f64(),
         })
+    }
+
+    /// One step of the one environment: the action, the transition stored, the episode's end
+    /// (its monitor row, the curriculum's next context and the reset).
+    fn step_one(&mut self) -> Result<(), TrainError> {
+        let sac_cfg = &self.cfg.sac;
+        let Envs::One(env) = &mut self.env else { unreachable!("step_one on a vector environment") };
+        // Uniform random actions before learning starts (SB3: `num_timesteps < learning_starts`).
+        let action: Vec<f32> = if self.st.steps < sac_cfg.learning_starts {
+            (0..self.sac.act_dim).map(|_| self.st.exploration.random_range(-1.0f32..=1.0)).collect()
+        } else {
+            self.sac.act(&self.st.obs, Some(&mut self.st.policy))
+        };
+        let env_action = env.action_space().unscale(&action);
+        let step = match env.step(&env_action) {
+            Err(EnvError::NonFinite { what: "action", index, value, .. }) => {
+                return Err(self.diverged(format!("the policy's action is {value} (component {index})")))
+            }
+            step => step?,
+        };
+        // The stored successor is the step's own observation, also on truncation.
+        self.buffer.push(&self.st.obs, &action, step.reward as f32, &step.obs, step.terminated, step.truncated)?;
+        self.st.steps += 1;
+        if step.done() {
+            let ep = step.info.episode.as_ref().map_or((f64::NAN, 0), |e| (e.ret, e.len));
+            self.episode_end(ep)?;
+            let options = match (self.st.schedule.as_mut(), &self.contexts) {
+                (Some(schedule), Some(tc)) => {
+                    schedule.finish(ep.0, ep.1);
+                    schedule.next(tc)
+                }
+                _ => ResetOptions::default(),
+            };
+            let Envs::One(env) = &mut self.env else { unreachable!() };
+            self.st.obs = env.reset(None, &options)?.0;
+        } else {
+            self.st.obs = step.obs;
+        }
+        Ok(())
+    }
+
+    /// One step of every sub-environment, in order: actions drawn as [`Self::step_one`] draws
+    /// them, each transition stored, each finished episode logged. Whether any transition was
+    /// stored (a vector step that only reset sub-environments is not a rollout step).
+    fn step_vector(&mut self) -> Result<bool, TrainError> {
+        let learning_starts = self.cfg.sac.learning_starts;
+        let random = self.st.steps < learning_starts;
+        let Envs::Vector(v) = &self.env else { unreachable!("step_vector on one environment") };
+        let resetting: Vec<bool> = (0..self.st.vec_obs.len()).map(|i| v.resets_next(i)).collect();
+        let actions: Vec<Vec<f32>> = self
+            .st
+            .vec_obs
+            .iter()
+            .zip(&resetting)
+            .map(|(obs, &resets)| {
+                if resets {
+                    // Ignored by the environment: no random numbers are spent on it.
+                    vec![0.0; self.sac.act_dim]
+                } else if random {
+                    (0..self.sac.act_dim).map(|_| self.st.exploration.random_range(-1.0f32..=1.0)).collect()
+                } else {
+                    self.sac.act(obs, Some(&mut self.st.policy))
+                }
+            })
+            .collect();
+        if let Some((i, a)) = actions.iter().enumerate().find(|(_, a)| a.iter().any(|x| !x.is_finite())) {
+            let bad = a.iter().find(|x| !x.is_finite()).copied().unwrap_or(f32::NAN);
+            return Err(self.diverged(format!("the policy's action for sub-environment {i} is {bad}")));
+        }
+        let Envs::Vector(v) = &mut self.env else { unreachable!("step_vector on one environment") };
+        let env_actions: Vec<Vec<f32>> = actions.iter().map(|a| v.action_space().unscale(a)).collect();
+        let steps = v.step(&env_actions)?;
+        if steps.len() != actions.len() {
+            return Err(TrainError::Env(EnvError::External(format!(
+                "the vector environment returned {} sub-environment steps for {} actions",
+                steps.len(),
+                actions.len()
+            ))));
+        }
+        let mut stored = false;
+        for (i, (out, action)) in steps.into_iter().zip(&actions).enumerate() {
+            if let Some(t) = out.transition {
+                self.buffer.push(&self.st.vec_obs[i], action, t.reward as f32, &t.obs, t.terminated, t.truncated)?;
+                self.st.steps += 1;
+                stored = true;
+                let ep = &mut self.st.vec_episodes[i];
+                *ep = (ep.0 + t.reward, ep.1 + 1);
+                if t.terminated || t.truncated {
+                    let done = std::mem::take(&mut self.st.vec_episodes[i]);
+                    self.episode_end(done)?;
+                }
+            }
+            self.st.vec_obs[i] = out.next_obs;
+        }
+        self.st.vec_steps += usize::from(stored);
+        Ok(stored)
+    }
+
+    /// A finished episode (return, length): counted, in the recent window, in monitor.csv.
+    fn episode_end(&mut self, ep: (f64, usize)) -> Result<(), TrainError> {
+        self.st.episodes += 1;
+        self.st.recent.push_back(ep);
+        if self.st.recent.len() > 100 {
+            self.st.recent.pop_front();
+        }
+        let t = unix_now() - self.t_start;
+        self.logs
+            .monitor
+            .row(&[Some(round6(ep.0)), Some(ep.1 as f64), Some(round6(t))])
+            .map_err(io(self.logs.monitor.path()))?;
+        self.st.monitor_lines = self.logs.monitor.lines();
+        Ok(())
     }
 
     fn progress(&self) -> Progress {

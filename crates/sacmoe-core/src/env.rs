@@ -122,6 +122,45 @@ pub trait Env {
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError>;
 }
 
+/// One sub-environment's part of a vector step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VecStep {
+    /// The transition to store: its successor observation (an episode's last one at its end),
+    /// reward and ends; `None` for a sub-environment whose step only reset it (Gymnasium's
+    /// next-step autoreset: the step after an episode's end starts the next one).
+    pub transition: Option<Transition>,
+    /// What the policy acts on next: the successor, or the new episode's first observation.
+    pub next_obs: Vec<f32>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    pub obs: Vec<f32>,
+    pub reward: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+/// Several environments stepped together, as Gymnasium's vector environments and
+/// stable-baselines3's `VecEnv` are: each sub-environment runs its own episodes and starts the
+/// next one itself when one ends. Actions are in the action space's units.
+pub trait VecEnv {
+    fn num_envs(&self) -> usize;
+    /// A sub-environment's spaces.
+    fn observation_space(&self) -> &BoxSpace;
+    fn action_space(&self) -> &BoxSpace;
+    /// Starts every sub-environment, sub-environment i from seed `seed + i`; their first
+    /// observations.
+    fn reset(&mut self, seed: u64) -> Result<Vec<Vec<f32>>, EnvError>;
+    /// One action per sub-environment.
+    fn step(&mut self, actions: &[Vec<f32>]) -> Result<Vec<VecStep>, EnvError>;
+    /// Whether sub-environment `i`'s next step only resets it (next-step autoreset): its
+    /// action is ignored, so none is drawn for it.
+    fn resets_next(&self, _i: usize) -> bool {
+        false
+    }
+}
+
 impl<E: Env + ?Sized> Env for Box<E> {
     fn observation_space(&self) -> &BoxSpace {
         (**self).observation_space()

@@ -17,5 +17,5 @@ pub mod space;
 pub mod stats;
 pub mod wrappers;
 
-pub use env::{Context, Env, EnvError, Info, ResetOptions, Segment, Step};
+pub use env::{Context, Env, EnvError, Info, ResetOptions, Segment, Step, Transition, VecEnv, VecStep};
 pub use space::BoxSpace;

@@ -32,7 +32,7 @@ use sacmoe_agent::train::{self, Hooks, Progress, RunOptions};
 use sacmoe_agent::Sac;
 use sacmoe_core::config::RawConfig;
 use sacmoe_core::seed::{stream, Rng};
-use sacmoe_core::{BoxSpace, Env, EnvError, Info, ResetOptions, Step};
+use sacmoe_core::{BoxSpace, Env, EnvError, Info, ResetOptions, Step, Transition, VecEnv, VecStep};
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -164,6 +164,186 @@ impl Env for PyEnv {
             run().map_err(|e| self.fail(e))
         })
     }
+}
+
+/// How a Python vector environment starts a sub-environment's next episode.
+#[derive(Clone, Copy, PartialEq)]
+enum VecKind {
+    /// Gymnasium's next-step autoreset: the step after an episode's end only resets.
+    GymNextStep,
+    /// Gymnasium's same-step autoreset: the last observation in `infos["final_obs"]`.
+    GymSameStep,
+    /// stable-baselines3's `VecEnv`: same-step, the last observation in each info's
+    /// `terminal_observation`, a time limit's end marked `TimeLimit.truncated`.
+    Sb3,
+}
+
+/// A Python vector environment (Gymnasium's `VectorEnv`, sacmoe's `make_vec`, SB3's `VecEnv`)
+/// as a sacmoe [`VecEnv`].
+struct PyVecEnv {
+    env: Py<PyAny>,
+    n: usize,
+    obs: BoxSpace,
+    act: BoxSpace,
+    kind: VecKind,
+    slot: Slot,
+    /// Next-step autoreset: sub-environments whose next step only resets them.
+    resetting: Vec<bool>,
+}
+
+impl PyVecEnv {
+    fn rows(&self, obs: &Bound<'_, PyAny>, what: &str) -> PyResult<Result<Vec<Vec<f32>>, EnvError>> {
+        let np = obs.py().import("numpy")?;
+        let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
+        let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
+        let v = flat.as_slice()?;
+        let d = self.obs.dim();
+        if v.len() != self.n * d {
+            return Ok(Err(EnvError::External(format!(
+                "the vector environment's {what} has {} values; {} sub-environments of {d} were expected",
+                v.len(),
+                self.n
+            ))));
+        }
+        Ok(Ok(v.chunks(d).map(<[f32]>::to_vec).collect()))
+    }
+
+    fn one(&self, obs: &Bound<'_, PyAny>, what: &str) -> PyResult<Result<Vec<f32>, EnvError>> {
+        let np = obs.py().import("numpy")?;
+        let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
+        let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
+        let v = flat.as_slice()?.to_vec();
+        if v.len() != self.obs.dim() {
+            return Ok(Err(EnvError::External(format!(
+                "{what} has {} values; the observation space has {}",
+                v.len(),
+                self.obs.dim()
+            ))));
+        }
+        Ok(Ok(v))
+    }
+
+    fn step_py(&mut self, py: Python<'_>, actions: &[Vec<f32>]) -> PyResult<Result<Vec<VecStep>, EnvError>> {
+        let flat: Vec<f32> = actions.iter().flatten().copied().collect();
+        let a = PyArray1::from_vec(py, flat).reshape([self.n, self.act.dim()])?;
+        let out = self.env.bind(py).call_method1("step", (a,))?;
+        let obs = match self.rows(&out.get_item(0)?, "observation")? {
+            Ok(o) => o,
+            Err(e) => return Ok(Err(e)),
+        };
+        let rewards: Vec<f64> = py
+            .import("numpy")?
+            .call_method1("asarray", (out.get_item(1)?, "float64"))?
+            .call_method0("tolist")?
+            .extract()?;
+        let flags = |x: Bound<'_, PyAny>| -> PyResult<Vec<bool>> {
+            py.import("numpy")?.call_method1("asarray", (x, "bool"))?.call_method0("tolist")?.extract()
+        };
+        let mut steps = Vec::with_capacity(self.n);
+        match self.kind {
+            VecKind::GymNextStep | VecKind::GymSameStep => {
+                let (term, trunc) = (flags(out.get_item(2)?)?, flags(out.get_item(3)?)?);
+                let infos = out.get_item(4)?;
+                for (i, next_obs) in obs.into_iter().enumerate() {
+                    let done = term[i] || trunc[i];
+                    let transition = match self.kind {
+                        VecKind::GymNextStep if self.resetting[i] => None,
+                        VecKind::GymSameStep if done => {
+                            let last = infos.get_item("final_obs")?.get_item(i)?;
+                            let obs = match self.one(&last, "infos[\"final_obs\"]")? {
+                                Ok(o) => o,
+                                Err(e) => return Ok(Err(e)),
+                            };
+                            Some(Transition { obs, reward: rewards[i], terminated: term[i], truncated: trunc[i] })
+                        }
+                        _ => Some(Transition {
+                            obs: next_obs.clone(),
+                            reward: rewards[i],
+                            terminated: term[i],
+                            truncated: trunc[i],
+                        }),
+                    };
+                    if self.kind == VecKind::GymNextStep {
+                        self.resetting[i] = transition.is_some() && done;
+                    }
+                    steps.push(VecStep { transition, next_obs });
+                }
+            }
+            VecKind::Sb3 => {
+                let dones = flags(out.get_item(2)?)?;
+                let infos = out.get_item(3)?;
+                for (i, next_obs) in obs.into_iter().enumerate() {
+                    let info = infos.get_item(i)?;
+                    let truncated =
+                        dones[i] && info.call_method1("get", ("TimeLimit.truncated", false))?.is_truthy()?;
+                    let successor = if dones[i] {
+                        match self.one(&info.get_item("terminal_observation")?, "infos[i][\"terminal_observation\"]")? {
+                            Ok(o) => o,
+                            Err(e) => return Ok(Err(e)),
+                        }
+                    } else {
+                        next_obs.clone()
+                    };
+                    let transition = Transition {
+                        obs: successor,
+                        reward: rewards[i],
+                        terminated: dones[i] && !truncated,
+                        truncated,
+                    };
+                    steps.push(VecStep { transition: Some(transition), next_obs });
+                }
+            }
+        }
+        Ok(Ok(steps))
+    }
+}
+
+impl VecEnv for PyVecEnv {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    fn observation_space(&self) -> &BoxSpace {
+        &self.obs
+    }
+
+    fn action_space(&self) -> &BoxSpace {
+        &self.act
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Vec<Vec<f32>>, EnvError> {
+        self.resetting = vec![false; self.n];
+        Python::attach(|py| {
+            let run = || -> PyResult<Result<Vec<Vec<f32>>, EnvError>> {
+                let env = self.env.bind(py);
+                let obs = if self.kind == VecKind::Sb3 {
+                    env.call_method1("seed", (seed,))?;
+                    env.call_method0("reset")?
+                } else {
+                    env.call_method("reset", (), Some(&[("seed", seed)].into_py_dict(py)?))?.get_item(0)?
+                };
+                self.rows(&obs, "first observation")
+            };
+            run().unwrap_or_else(|e| Err(keep_env_error(&self.slot, e)))
+        })
+    }
+
+    fn step(&mut self, actions: &[Vec<f32>]) -> Result<Vec<VecStep>, EnvError> {
+        Python::attach(|py| match self.step_py(py, actions) {
+            Ok(r) => r,
+            Err(e) => Err(keep_env_error(&self.slot, e)),
+        })
+    }
+
+    fn resets_next(&self, i: usize) -> bool {
+        self.resetting.get(i).copied().unwrap_or(false)
+    }
+}
+
+fn keep_env_error(slot: &Slot, e: PyErr) -> EnvError {
+    let text = e.to_string();
+    keep(slot, e);
+    EnvError::External(text)
 }
 
 /// A run's agent from its checkpoint in `run`, for observations and actions of `dims`.
@@ -334,7 +514,9 @@ impl Model {
 
     /// Trains `steps` more environment steps on `env`; returns the step count reached.
     /// `on_step(step, episodes)` runs after every step (False stops the training there).
-    #[pyo3(signature = (env, steps, on_step=None, progress_bar=false, verbose=0, log_interval=4))]
+    /// `env_kind`: `env` (one Gymnasium environment), `next_step` / `same_step` (a Gymnasium
+    /// vector environment of `num_envs`, by its autoreset mode) or `sb3` (SB3's VecEnv).
+    #[pyo3(signature = (env, steps, on_step=None, progress_bar=false, verbose=0, log_interval=4, env_kind="env", num_envs=1))]
     #[allow(clippy::too_many_arguments)]
     fn learn(
         &mut self,
@@ -345,7 +527,19 @@ impl Model {
         progress_bar: bool,
         verbose: u8,
         log_interval: usize,
+        env_kind: &str,
+        num_envs: usize,
     ) -> PyResult<usize> {
+        let vec_kind = match env_kind {
+            "env" => None,
+            "next_step" => Some(VecKind::GymNextStep),
+            "same_step" => Some(VecKind::GymSameStep),
+            "sb3" => Some(VecKind::Sb3),
+            other => return Err(value_error(format!("env_kind {other:?}: env, next_step, same_step or sb3"))),
+        };
+        if vec_kind.is_some() && num_envs == 0 {
+            return Err(value_error("a vector environment of 0 sub-environments"));
+        }
         let total = self.steps + steps;
         let out = self.run_dir();
         let opts = RunOptions {
@@ -390,6 +584,18 @@ impl Model {
                 let env = PyEnv { env, obs: obs.clone(), act: act.clone(), slot: slot.clone() };
                 Ok(sacmoe_core::wrappers::standard(env, None))
             };
+            let mut make_vec = || -> Result<Box<dyn VecEnv>, TrainError> {
+                let env = Python::attach(|py| env.clone_ref(py));
+                Ok(Box::new(PyVecEnv {
+                    env,
+                    n: num_envs,
+                    obs: obs.clone(),
+                    act: act.clone(),
+                    kind: vec_kind.unwrap_or(VecKind::Sb3),
+                    slot: slot.clone(),
+                    resetting: Vec::new(),
+                }))
+            };
             let mut last_logged = usize::MAX;
             let t0 = std::time::Instant::now();
             let mut hook = |p: &Progress| -> bool {
@@ -417,7 +623,11 @@ impl Model {
                     false
                 })
             };
-            let hooks = Hooks { make_env: Some(&mut make), on_step: Some(&mut hook), contexts };
+            let hooks = if vec_kind.is_some() {
+                Hooks { make_vec_env: Some(&mut make_vec), on_step: Some(&mut hook), contexts, ..Hooks::default() }
+            } else {
+                Hooks { make_env: Some(&mut make), on_step: Some(&mut hook), contexts, ..Hooks::default() }
+            };
             match cfg {
                 Some(cfg) => train::train_with(cfg, opts, hooks, &mut |_| {}),
                 None => train::resume_with(opts, Some(total), hooks, &mut |_| {}),
