@@ -34,6 +34,9 @@ use sacmoe_core::config::RawConfig;
 use sacmoe_core::seed::{stream, Rng};
 use sacmoe_core::{BoxSpace, Env, EnvError, Info, ResetOptions, Step, Transition, VecEnv, VecStep};
 
+/// Two float32 arrays (the actor's mean and log_std).
+type ArrayPair<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>);
+
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
@@ -793,11 +796,7 @@ impl Model {
 
     /// The actor's `(mean, log_std)` (log_std clamped) for observations `[n, obs_dim]`: what
     /// `policy_torch()` is checked against.
-    fn actor_outputs<'py>(
-        &self,
-        py: Python<'py>,
-        obs: PyReadonlyArray2<'py, f32>,
-    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>)> {
+    fn actor_outputs<'py>(&self, py: Python<'py>, obs: PyReadonlyArray2<'py, f32>) -> PyResult<ArrayPair<'py>> {
         let shape = obs.shape();
         if shape[1] != self.obs.dim() {
             return Err(value_error(format!(
