@@ -453,6 +453,19 @@ impl Setup {
     }
 }
 
+/// The state of one of our environments saved by a training from Python (`sacmoe.SAC` on
+/// `gym.make("sacmoe/...")`): the Python environment's `sacmoe_save_state` text, kept under a
+/// `python` key inside the trainer's wrappers, is `{"env": state, "resets": n}`.
+fn python_env_state(v: &serde_json::Value) -> Option<serde_json::Value> {
+    match v {
+        serde_json::Value::Object(m) => match m.get("python").and_then(serde_json::Value::as_str) {
+            Some(text) => serde_json::from_str::<serde_json::Value>(text).ok()?.get("env").cloned(),
+            None => m.values().find_map(python_env_state),
+        },
+        _ => None,
+    }
+}
+
 fn no_vec_curriculum() -> TrainError {
     TrainError::Resume(
         "the curriculum picks each episode's context at its reset, and a vector environment resets its \
@@ -611,7 +624,16 @@ pub fn resume_with(
             st.vec_episodes = vec![(0.0, 0); st.vec_obs.len()];
         }
         Envs::One(e) => {
-            let restored = if st.vec_obs.is_empty() { e.load_state(&st.env) } else { Err(EnvError::NoState) };
+            let restored = if st.vec_obs.is_empty() {
+                // A run trained from Python on one of our environments holds that
+                // environment's own state inside the Python one's: restore from it.
+                e.load_state(&st.env).or_else(|err| match python_env_state(&st.env) {
+                    Some(inner) => e.load_state(&inner),
+                    None => Err(err),
+                })
+            } else {
+                Err(EnvError::NoState)
+            };
             match restored {
                 Ok(()) => {}
                 Err(EnvError::NoState) => {
