@@ -4,7 +4,7 @@ deterministic episodes from the reset seeds `sacmoe eval --seed 0` uses. With --
 the same way, in the same run. One JSON line per run, then the mean with its 95% t-interval
 per algorithm; exit 1 when a sacmoe algorithm's mean is below --floor (-300).
 
-    python experiments/python_agents_learning.py [--out DIR] [--seeds 0 1 2] [--steps 15000] [--sb3]
+    python experiments/python_agents_learning.py [--out DIR] [--seeds 0 1 2] [--steps 15000] [--sb3] [--threads 1]
 
 The saved models (run folders) go to DIR/<algo>/seed_<s>; a rerun reuses those that exist.
 """
@@ -45,7 +45,11 @@ def main():
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--floor", type=float, default=-300.0)
     p.add_argument("--sb3", action="store_true", help="also stable-baselines3's SAC, the same way")
+    p.add_argument("--threads", type=int, default=1, help="torch's threads (ours and SB3's)")
     a = p.parse_args()
+    import torch
+
+    torch.set_num_threads(a.threads)
     try:
         import sacmoe
         from sacmoe import SAC, SACMoE
