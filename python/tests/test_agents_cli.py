@@ -69,3 +69,15 @@ def test_one_process_holds_one_libtorch():
     import torch
 
     assert libs == [str(Path(torch.__file__).parent / "lib" / "libtorch_cpu.so")], libs
+
+
+def test_the_cli_says_a_run_on_a_gymnasium_only_environment_belongs_to_python(tmp_path):
+    model = SAC("MlpPolicy", gym.make("MountainCarContinuous-v0"), seed=0, learning_starts=10)
+    model.learn(30)
+    model.save(tmp_path / "m")
+    for cmd in (["eval", "--run", str(tmp_path / "m"), "--episodes", "1"],
+                ["train", "--resume", str(tmp_path / "m"), "--steps", "60"]):
+        out = subprocess.run([sacmoe_bin(), *cmd], capture_output=True, text=True)
+        assert out.returncode == 2, out.stderr
+        assert "trained from Python on the Gymnasium environment MountainCarContinuous-v0" in out.stderr, out.stderr
+        assert 'env=gym.make("MountainCarContinuous-v0")' in out.stderr and "Traceback" not in out.stderr

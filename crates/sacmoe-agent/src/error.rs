@@ -44,6 +44,14 @@ pub enum TrainError {
     Memory(String),
     #[error(transparent)]
     Device(#[from] crate::device::DeviceError),
+    /// A run trained from Python (`sacmoe.SAC`) on a Gymnasium environment sacmoe does not
+    /// have: the CLI cannot step it.
+    #[error(
+        "{run} was trained from Python on the Gymnasium environment {id}, which sacmoe's commands cannot step: \
+         load it from Python to evaluate or continue it (sacmoe.SAC.load or sacmoe.SACMoE.load with \
+         env=gym.make(\"{id}\"))"
+    )]
+    PythonOnly { run: String, id: String },
     /// An evaluation outside a training (`eval`) stopped by a signal: nothing of it is kept.
     #[error("{0}; nothing of it is written")]
     EvalInterrupted(#[from] EvalInterrupted),

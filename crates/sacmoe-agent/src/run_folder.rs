@@ -95,6 +95,20 @@ pub fn make_env(cfg: &RawConfig) -> Result<Box<dyn Env>, TrainError> {
     Ok(if cfg.algo == Algo::SacUptrue { Box::new(sacmoe_core::wrappers::ModeObservation::new(env)) } else { env })
 }
 
+/// `err`, or for a run folder that a Python training on an environment sacmoe does not have
+/// wrote (its meta.json names the Gymnasium id), the error that says so.
+pub(crate) fn python_only(run: &Path, err: TrainError) -> TrainError {
+    if !matches!(err, TrainError::Make(sacmoe_envs::MakeError::Unknown { .. })) {
+        return err;
+    }
+    let meta: Option<serde_json::Value> =
+        std::fs::read_to_string(run.join("meta.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    match meta.as_ref().and_then(|m| m["gymnasium"]["id"].as_str()) {
+        Some(id) => TrainError::PythonOnly { run: run.display().to_string(), id: id.to_string() },
+        None => err,
+    }
+}
+
 pub(crate) fn unix_now() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
@@ -152,7 +166,7 @@ pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64),
     }
     let ckpt = Checkpoint::load(&path)?;
     let cfg = RawConfig::from_toml(&ckpt.header.config, &path.display().to_string())?.validate()?;
-    let env = make_env(&cfg)?;
+    let env = make_env(&cfg).map_err(|e| python_only(run, e))?;
     let (o, a) = (env.observation_space().dim(), env.action_space().dim());
     let seed = ckpt.header.trainer.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
     let mut sac = initial_agent(&cfg, seed, (o, a), device);

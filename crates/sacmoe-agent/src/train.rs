@@ -613,7 +613,7 @@ pub fn resume_with(
             ckpt_path.display()
         )));
     }
-    let (mut env, eval_env) = hooks.envs(&cfg)?;
+    let (mut env, eval_env) = hooks.envs(&cfg).map_err(|e| crate::run_folder::python_only(&out, e))?;
     // An environment that cannot restore its state starts new episodes, from a seed of the
     // resume's own.
     let seed: u64 = seed::stream(st.seed, &format!("{}-resume-{}", streams::ENV, st.steps)).random();
