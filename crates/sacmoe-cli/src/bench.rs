@@ -84,21 +84,34 @@ fn sync(device: Device) {
     }
 }
 
-/// GFLOP/s of a 2048^3 f32 matmul (the best of a few) on `device`.
-fn matmul_peak(threads: usize, device: Device) -> f64 {
+/// GFLOP/s of an `n^3` f32 product (the best of a few) on `device`: libtorch's `matmul`
+/// (MKL's sgemm on the CPU), or with `onednn` oneDNN's f32 linear on oneDNN-layout tensors
+/// (the other f32 path the same libtorch has on the CPU; on some AMD cores MKL runs at about
+/// half of it). Products run until 0.2 s have passed, at least 3 times.
+fn product_gflops(threads: usize, device: Device, n: i64, onednn: bool) -> f64 {
     set_threads(threads);
-    let n = 2048i64;
     let a = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
     let b = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
-    let _ = a.matmul(&b);
-    let mut best = 0.0f64;
-    for _ in 0..3 {
+    let (am, bm) = if onednn { (a.g_to_mkldnn(None), b.g_to_mkldnn(None)) } else { (a.shallow_clone(), b) };
+    let product = || if onednn { am.mkldnn_linear(&bm, None::<tch::Tensor>) } else { am.matmul(&bm) };
+    let _ = product();
+    let (mut best, start, mut runs) = (0.0f64, Instant::now(), 0);
+    while runs < 3 || start.elapsed().as_secs_f64() < 0.2 {
         let t = Instant::now();
-        let c = a.matmul(&b);
-        let _ = c.double_value(&[0, 0]);
+        let c = product();
+        if !onednn {
+            let _ = c.double_value(&[0, 0]);
+        }
         best = best.max(2.0 * (n * n * n) as f64 / t.elapsed().as_secs_f64() / 1e9);
+        runs += 1;
     }
     best
+}
+
+/// GFLOP/s of a 2048^3 f32 matmul (the best of a few) on `device`: the peak the report
+/// measures updates against (the path our products take).
+fn matmul_peak(threads: usize, device: Device) -> f64 {
+    product_gflops(threads, device, 2048, false)
 }
 
 /// Our update on a replay buffer of random transitions, as the benchmark drives it.
@@ -590,7 +603,21 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         r.insert(format!("matmul_peak_gflops_{threads}t"), peak);
         r.headline("matmul_peak_gflops", peak);
         let on = if gpu { format!(" on {}", torch_device_name(device)) } else { String::new() };
-        r.lines.push(format!("f32 matmul peak{on}, {threads} thread(s): {peak:.1} GFLOP/s"));
+        let mut line = format!("f32 matmul peak{on}, {threads} thread(s): {peak:.1} GFLOP/s");
+        if !gpu {
+            // The f32 paths of this libtorch side by side, at the peak's size and at the
+            // networks' (256^3: a 256-wide layer on a batch of 256).
+            let mkl_256 = product_gflops(threads, device, 256, false);
+            let (dnn, dnn_256) =
+                (product_gflops(threads, device, 2048, true), product_gflops(threads, device, 256, true));
+            r.insert(format!("onednn_f32_peak_gflops_{threads}t"), dnn);
+            r.insert(format!("mkl_f32_256_gflops_{threads}t"), mkl_256);
+            r.insert(format!("onednn_f32_256_gflops_{threads}t"), dnn_256);
+            line.push_str(&format!(
+                " (MKL, the path our products take; at 256^3 {mkl_256:.1}); oneDNN's f32 linear beside it: {dnn:.1}, at 256^3 {dnn_256:.1}"
+            ));
+        }
+        r.lines.push(line);
         for &(obs, act) in SIZES {
             let at = |precision| Workload { obs, act, threads, precision, device };
             let samples = measure_updates(&args, &peers, at)?;
