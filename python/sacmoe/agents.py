@@ -208,6 +208,8 @@ def _device(device):
         device = str(device)
     if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
+    if isinstance(device, str) and device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r}: torch sees no CUDA GPU here; use device='cpu' (or 'auto')")
     return device
 
 

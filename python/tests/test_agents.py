@@ -196,6 +196,11 @@ def test_what_is_not_supported_is_a_clear_error(tmp_path):
     for kwargs, message in cases:
         with pytest.raises(ValueError, match=message):
             SAC("MlpPolicy", env, **kwargs)
+    import torch
+
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device='cuda': torch sees no CUDA GPU here; use device='cpu'"):
+            SAC("MlpPolicy", env, device="cuda")
     with pytest.raises(ValueError, match="moe.top_k"):
         SACMoE("MlpPolicy", env, moe_kwargs=dict(experts=2, k=3))
     with pytest.raises(ValueError, match="curriculum and contexts need one environment"):
