@@ -68,6 +68,7 @@ _MOE_KEYS = {
     "router_input": "router_input",
     "gate": "gate",
     "dispatch": "dispatch",
+    "router_init_scale": "router_init_scale",
 }
 
 
@@ -573,7 +574,7 @@ class SAC(_Agent):
 class SACMoE(_Agent):
     """SAC whose actor is a mixture of experts with a noisy top-k router (the paper's SAC-MoE).
     `moe_kwargs`: tokens, token_dim, experts, k, expert_hidden, encoder_hidden, load_weight,
-    routing_noise, router_input, gate, dispatch (the config's moe.* keys; docs/usage.md).
+    routing_noise, router_input, gate, router_init_scale, dispatch (the config's moe.* keys; docs/usage.md).
     `policy_kwargs["net_arch"]` sizes the critics."""
 
     _algo = "sac-moe"

@@ -187,6 +187,11 @@ impl MoeActor {
             RouterInput::Observation => obs_dim,
         };
         let router = b.linear("router", router_in, e, rng);
+        if cfg.router_init_scale != 1.0 {
+            // Drawn as always, then scaled: the other parameters' initial values stay the same.
+            b.scale(router.0, cfg.router_init_scale as f32);
+            b.scale(router.1, cfg.router_init_scale as f32);
+        }
         let expert_in = b.stacked_linear("experts.0", e, d, h, rng, false);
         let expert_out = b.side_by_side_linear("experts.1", e, h, d, rng);
         let head = b.linear("head", t * d, 2 * act_dim, rng);

@@ -50,6 +50,15 @@ impl ParamBuilder {
         ParamId(self.names.len() - 1)
     }
 
+    /// Multiplies the initial values of parameter `id` by `factor`.
+    pub fn scale(&mut self, id: ParamId, factor: f32) {
+        let offset: usize = self.shapes[..id.0].iter().map(|s| s.iter().product::<i64>() as usize).sum();
+        let n = self.shapes[id.0].iter().product::<i64>() as usize;
+        for v in &mut self.values[offset..offset + n] {
+            *v *= factor;
+        }
+    }
+
     /// A linear layer `in -> out` (weight `[out, in]`, bias `[out]`) with PyTorch's default init.
     pub fn linear(&mut self, name: &str, inp: usize, out: usize, rng: &mut Rng) -> (ParamId, ParamId) {
         self.stacked_linear(name, 1, inp, out, rng, false)

@@ -440,3 +440,44 @@ fn with_one_expert_per_token_only_the_softmax_gate_trains_the_router() {
     assert_eq!(grads[0], 0.0, "renormalised top-1: the router's gradient");
     assert!(grads[1] > 1e-6, "softmax gate: the router's gradient {}", grads[1]);
 }
+
+/// `moe.router_init_scale` [ours] scales the router's initial weights and bias alone: at 0.1
+/// they are a tenth of the default's, every other parameter is the default's bit for bit; at
+/// 0 every token's logits are equal (the routing noise alone picks at first).
+#[test]
+fn the_router_init_scale_scales_the_router_alone() {
+    let make = |scale: f64| {
+        let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
+        raw.sac.critic_hidden = vec![6];
+        raw.moe = MoeConfig { router_init_scale: scale, ..moe_of(&tiny_moe(Dispatch::Gathered, 0.0)).cfg.clone() };
+        Sac::from_config_with_kind(3, 2, &raw, &mut stream(1, "init"), Device::Cpu, Kind::Double)
+    };
+    let (base, tenth, zero) = (make(1.0), make(0.1), make(0.0));
+    let store = |s: &Sac| {
+        s.actor
+            .params()
+            .names()
+            .iter()
+            .cloned()
+            .zip(s.actor.params().params().iter().map(tensor_to_vec))
+            .collect::<Vec<_>>()
+    };
+    for ((name, b), (_, t)) in store(&base).into_iter().zip(store(&tenth)) {
+        if name.starts_with("router.") {
+            for (x, y) in b.iter().zip(&t) {
+                assert!((y - 0.1 * x).abs() <= 1e-7 * x.abs().max(1.0), "{name}: {y} is not a tenth of {x}");
+            }
+            assert!(b.iter().any(|x| *x != 0.0), "{name} is drawn");
+        } else {
+            assert_eq!(b, t, "{name} does not depend on the router's scale");
+        }
+    }
+    let b = batch(&zero, 4);
+    let m = moe_of(&zero);
+    let r = m.route(&m.router_input(&b.obs, &m.tokens(&b.obs)), None);
+    let logits: Vec<f64> = Vec::try_from(r.logits.reshape([-1])).unwrap();
+    assert!(logits.iter().all(|z| *z == 0.0), "{logits:?}");
+    let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
+    raw.moe.router_init_scale = -1.0;
+    assert!(raw.validate().unwrap_err().to_string().contains("moe.router_init_scale"));
+}

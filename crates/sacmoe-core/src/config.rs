@@ -147,6 +147,9 @@ pub struct MoeConfig {
     pub router_input: RouterInput,
     /// How the chosen experts are weighed: `renormalised` (the paper's) or `softmax` [ours].
     pub gate: Gate,
+    /// [ours] The router's initial weights and bias times this (1: PyTorch's default init, the
+    /// paper's; 0: every expert equally likely at the start, the routing noise's alone).
+    pub router_init_scale: f64,
 }
 
 impl Default for MoeConfig {
@@ -163,6 +166,7 @@ impl Default for MoeConfig {
             dispatch: Dispatch::Gathered,
             router_input: RouterInput::Tokens,
             gate: Gate::Renormalised,
+            router_init_scale: 1.0,
         }
     }
 }
@@ -580,6 +584,13 @@ impl RawConfig {
         }
         if !(m.lambda_load >= 0.0 && m.lambda_load.is_finite()) {
             return bad("moe.lambda_load", &m.lambda_load, "must be a non-negative number");
+        }
+        if !(m.router_init_scale >= 0.0 && m.router_init_scale.is_finite()) {
+            return bad(
+                "moe.router_init_scale",
+                &m.router_init_scale,
+                "must be a non-negative number (1: the default init)",
+            );
         }
         Ok(())
     }
