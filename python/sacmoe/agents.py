@@ -175,10 +175,11 @@ def _single_spaces(env, kind):
 
 
 def _check_env(env):
-    """`env` as a Gymnasium environment (or a vector of them) with Box spaces."""
+    """`env` as a Gymnasium environment (or a vector of them) with Box spaces: `(env, kind,
+    num_envs)`, as :func:`_env_kind` names them."""
     if isinstance(env, str):
         env = gym.make(env)
-    kind, _ = _env_kind(env)
+    kind, n = _env_kind(env)
     if kind == "env" and not isinstance(env, gym.Env):
         raise ValueError(
             f"env must be a gymnasium.Env, a vector environment (gymnasium's VectorEnv, sacmoe.make_vec, SB3's "
@@ -191,11 +192,11 @@ def _check_env(env):
         raise ValueError(f"the action space must be a one-dimensional Box (got {act}): SAC acts in continuous spaces")
     if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
         raise ValueError(f"the action space must be bounded (got {act}): SAC squashes its actions into it")
-    return env
+    return env, kind, n
 
 
-def _spaces(env):
-    o, a = _single_spaces(env, _env_kind(env)[0])
+def _bounds(o, a):
+    """The observation and action boxes' bounds, flat float32 values, as the model takes them."""
     return (
         [float(x) for x in np.asarray(o.low, dtype=np.float32).reshape(-1)],
         [float(x) for x in np.asarray(o.high, dtype=np.float32).reshape(-1)],
@@ -257,7 +258,7 @@ class _Agent:
             raise ValueError("_init_setup_model=False is not supported: the model is built at once")
         if policy != "MlpPolicy":
             raise ValueError(f"policy={policy!r}: the one policy is 'MlpPolicy' (its sizes go in policy_kwargs)")
-        self.env = _check_env(env)
+        self.env, self._kind, self._num_envs = _check_env(env)
         self.verbose = int(verbose)
         self.tensorboard_log = tensorboard_log
         self._tb = None
@@ -300,16 +301,16 @@ class _Agent:
                 put(f"moe.{_MOE_KEYS[k]}", v)
         elif moe_kwargs:
             raise ValueError("moe_kwargs is for SACMoE; SAC's actor is an MLP (its sizes go in policy_kwargs)")
-        kind, _ = _env_kind(self.env)
-        unwrapped = self.env.unwrapped if kind == "env" else None
+        unwrapped = self.env.unwrapped if self._kind == "env" else None
         config = unwrapped.sacmoe_config() if hasattr(unwrapped, "sacmoe_config") else None
-        if kind != "env" and (curriculum is not None or contexts is not None):
+        if self._kind != "env" and (curriculum is not None or contexts is not None):
             raise ValueError(
                 "curriculum and contexts need one environment: the curriculum picks each episode's context at its "
                 "reset, and a vector environment resets its sub-environments itself"
             )
+        env_id = self._env_id(self.env)
         if config is None:
-            sets.append(f"env.name={_toml(self._env_id(self.env))}")
+            sets.append(f"env.name={_toml(env_id)}")
         # sacmoe's own environments bring their context set in their config; any other
         # environment names how many it has (its reset takes options={"context": k}).
         own_contexts = getattr(unwrapped, "n_contexts", None) if config is not None else None
@@ -332,11 +333,11 @@ class _Agent:
         self._model = sacmoe_agents.Model(
             config,
             sets,
-            *_spaces(self.env),
+            *_bounds(*_single_spaces(self.env, self._kind)),
             self.seed,
             self.device,
             torch.get_num_threads(),
-            self._env_id(self.env),
+            env_id,
             contexts,
         )
         self.num_timesteps = 0
@@ -428,10 +429,10 @@ class _Agent:
                 return go_on is not False
 
         self._learning = True
-        kind, n = _env_kind(self.env)
         try:
             self._model.learn(
-                self.env, total_timesteps, on_step, progress_bar, self.verbose, int(log_interval), kind, n
+                self.env, total_timesteps, on_step, progress_bar, self.verbose, int(log_interval), self._kind,
+                self._num_envs,
             )
         finally:
             self._learning = False
@@ -501,7 +502,8 @@ class _Agent:
             )
         if tensorboard_log is not None:
             _TensorBoard.check()
-        model = sacmoe_agents.Model.load(str(path), _device(device), torch.get_num_threads())
+        device = _device(device)
+        model = sacmoe_agents.Model.load(str(path), device, torch.get_num_threads())
         self = cls.__new__(cls)
         algo = model.algo
         if algo != cls._algo:
@@ -509,27 +511,27 @@ class _Agent:
             raise ValueError(f"{path} holds a {algo} run: load it with {other}.load")
         self._model = model
         self.seed = model.seed
-        self.device = _device(device)
+        self.device = device
         self.verbose = 0
         self.tensorboard_log, self._tb = tensorboard_log, None
         self.num_timesteps = model.num_timesteps
         self.logger = None
-        self.env = None
+        self.env, self._kind, self._num_envs = None, None, 0
         if env is not None:
             self.set_env(env)
         return self
 
     def set_env(self, env, force_reset=True):
         """Trains on `env` from now on; its spaces must be the model's."""
-        env = _check_env(env)
+        env, kind, n = _check_env(env)
         o, a = self._model.dims
-        obs_space, act_space = _single_spaces(env, _env_kind(env)[0])
+        obs_space, act_space = _single_spaces(env, kind)
         if int(np.prod(obs_space.shape)) != o or act_space.shape != (a,):
             raise ValueError(
                 f"the environment has observation {obs_space.shape} and action "
                 f"{act_space.shape}; the model was built for {o} and {a} values"
             )
-        self.env = env
+        self.env, self._kind, self._num_envs = env, kind, n
 
     def get_env(self):
         return self.env
@@ -537,7 +539,7 @@ class _Agent:
     @property
     def observation_space(self):
         if self.env is not None:
-            return _single_spaces(self.env, _env_kind(self.env)[0])[0]
+            return _single_spaces(self.env, self._kind)[0]
         o, _ = self._model.dims
         return gym.spaces.Box(-np.inf, np.inf, shape=(o,), dtype=np.float32)
 

@@ -19,33 +19,54 @@ from torch import nn
 __all__ = ["MlpActor", "MoeActor", "from_state"]
 
 
-class MlpActor(nn.Module):
-    """SAC's actor: an MLP (ReLU between layers) whose output is the mean and log_std."""
+class _Mlp(nn.Module):
+    """Linear layers of the given sizes, ReLU between them (sacmoe's `Mlp`)."""
 
-    def __init__(self, sizes: List[int], low, high, log_std_min: float, log_std_max: float):
+    def __init__(self, sizes: List[int]):
         super().__init__()
         self.layers = nn.ModuleList([nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:])])
-        self.act_dim = sizes[-1] // 2
-        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
-        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32))
-        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32))
 
-    def distribution(self, obs: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        x = obs
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < last:
                 x = torch.relu(x)
+        return x
+
+
+class _SquashedActor(nn.Module):
+    """What both actors share: their output split into the mean and the clamped log_std of
+    the pre-squash Gaussian, and the deterministic action mapped into the action box."""
+
+    def __init__(self, act_dim: int, low, high, log_std_min: float, log_std_max: float):
+        super().__init__()
+        self.act_dim = act_dim
+        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32))
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32))
+
+    def heads(self, out: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         a = self.act_dim
-        return x[:, :a], x[:, a:].clamp(self.log_std_min, self.log_std_max)
+        return out[:, :a], out[:, a:].clamp(self.log_std_min, self.log_std_max)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         mean, _ = self.distribution(obs)
         return self.low + 0.5 * (torch.tanh(mean) + 1.0) * (self.high - self.low)
 
 
-class MoeActor(nn.Module):
+class MlpActor(_SquashedActor):
+    """SAC's actor: an MLP (ReLU between layers) whose output is the mean and log_std."""
+
+    def __init__(self, sizes: List[int], low, high, log_std_min: float, log_std_max: float):
+        super().__init__(sizes[-1] // 2, low, high, log_std_min, log_std_max)
+        self.net = _Mlp(sizes)
+
+    def distribution(self, obs: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        return self.heads(self.net(obs))
+
+
+class MoeActor(_SquashedActor):
     """SAC-MoE's actor: an encoder into `tokens` tokens of width `token_dim`, a router choosing
     `top_k` of `experts` per token (weighted by the renormalised or the softmax gate), the
     experts (`token_dim -> expert_hidden -> token_dim`, ReLU), and a linear head."""
@@ -66,10 +87,10 @@ class MoeActor(nn.Module):
         log_std_min: float,
         log_std_max: float,
     ):
-        super().__init__()
-        self.encoder = nn.ModuleList([nn.Linear(a, b) for a, b in zip(encoder_sizes[:-1], encoder_sizes[1:])])
+        super().__init__(act_dim, low, high, log_std_min, log_std_max)
+        self.encoder = _Mlp(encoder_sizes)
         self.tokens, self.token_dim, self.experts, self.top_k = tokens, token_dim, experts, top_k
-        self.expert_hidden, self.act_dim = expert_hidden, act_dim
+        self.expert_hidden = expert_hidden
         self.router_reads_observation, self.softmax_gate = router_reads_observation, softmax_gate
         self.router = nn.Linear(encoder_sizes[0] if router_reads_observation else token_dim, experts)
         # All experts' first layers stacked along the output, their second layers side by side.
@@ -77,9 +98,6 @@ class MoeActor(nn.Module):
         self.expert_out_weight = nn.Parameter(torch.zeros(token_dim, experts * expert_hidden))
         self.expert_out_bias = nn.Parameter(torch.zeros(experts, token_dim))
         self.head = nn.Linear(tokens * token_dim, 2 * act_dim)
-        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
-        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32))
-        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32))
 
     def gate(self, obs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """The weights `[B T, E]` of each token's experts (zero off its top k)."""
@@ -93,25 +111,13 @@ class MoeActor(nn.Module):
 
     def distribution(self, obs: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         b = obs.shape[0]
-        x = obs
-        last = len(self.encoder) - 1
-        for i, layer in enumerate(self.encoder):
-            x = layer(x)
-            if i < last:
-                x = torch.relu(x)
-        h = x.reshape(-1, self.token_dim)
+        h = self.encoder(obs).reshape(-1, self.token_dim)
         w = self.gate(obs, h)
         n = h.shape[0]
         u = torch.relu(self.expert_in(h)).view(n, self.experts, self.expert_hidden)
         scaled = (u * w.unsqueeze(-1)).reshape(n, self.experts * self.expert_hidden)
         y = scaled @ self.expert_out_weight.t() + w @ self.expert_out_bias
-        out = self.head(y.reshape(b, self.tokens * self.token_dim))
-        a = self.act_dim
-        return out[:, :a], out[:, a:].clamp(self.log_std_min, self.log_std_max)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        mean, _ = self.distribution(obs)
-        return self.low + 0.5 * (torch.tanh(mean) + 1.0) * (self.high - self.low)
+        return self.heads(self.head(y.reshape(b, self.tokens * self.token_dim)))
 
 
 def from_state(config, state, low, high):
@@ -134,7 +140,7 @@ def from_state(config, state, low, high):
         layers = linears("actor")
         sizes = [layers[0][0].shape[1]] + [w.shape[0] for w, _ in layers]
         module = MlpActor(sizes, low, high, *log_std)
-        for layer, wb in zip(module.layers, layers):
+        for layer, wb in zip(module.net.layers, layers):
             load(layer, wb)
         return module.eval()
     moe = config["moe"]
@@ -154,7 +160,7 @@ def from_state(config, state, low, high):
         high,
         *log_std,
     )
-    for layer, wb in zip(module.encoder, enc):
+    for layer, wb in zip(module.encoder.layers, enc):
         load(layer, wb)
     load(module.router, (params["router.weight"], params["router.bias"]))
     load(module.expert_in, (params["experts.0.weight"], params["experts.0.bias"]))

@@ -109,6 +109,19 @@ pub(crate) fn python_only(run: &Path, err: TrainError) -> TrainError {
     }
 }
 
+/// The state of one of our environments saved by a training from Python (`sacmoe.SAC` on
+/// `gym.make("sacmoe/...")`): the Python environment's `sacmoe_save_state` text, kept under a
+/// `python` key inside the trainer's wrappers, is `{"env": state, "resets": n}`.
+pub(crate) fn python_env_state(v: &serde_json::Value) -> Option<serde_json::Value> {
+    match v {
+        serde_json::Value::Object(m) => match m.get("python").and_then(serde_json::Value::as_str) {
+            Some(text) => serde_json::from_str::<serde_json::Value>(text).ok()?.get("env").cloned(),
+            None => m.values().find_map(python_env_state),
+        },
+        _ => None,
+    }
+}
+
 pub(crate) fn unix_now() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
@@ -167,9 +180,22 @@ pub fn load_agent(run: &Path, device: tch::Device) -> Result<(Config, Sac, u64),
     let ckpt = Checkpoint::load(&path)?;
     let cfg = RawConfig::from_toml(&ckpt.header.config, &path.display().to_string())?.validate()?;
     let env = make_env(&cfg).map_err(|e| python_only(run, e))?;
-    let (o, a) = (env.observation_space().dim(), env.action_space().dim());
+    let dims = (env.observation_space().dim(), env.action_space().dim());
+    agent_of(&ckpt, &path, cfg, dims, device)
+}
+
+/// The agent a loaded checkpoint (read from `path`) holds, for observations and actions of
+/// `dims` (the run's environment's, or a Python environment's): its config, the agent and the
+/// run's seed.
+pub fn agent_of(
+    ckpt: &Checkpoint,
+    path: &Path,
+    cfg: Config,
+    dims: (usize, usize),
+    device: tch::Device,
+) -> Result<(Config, Sac, u64), TrainError> {
     let seed = ckpt.header.trainer.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
-    let mut sac = initial_agent(&cfg, seed, (o, a), device);
-    ckpt.restore_agent(&mut sac, &path)?;
+    let mut sac = initial_agent(&cfg, seed, dims, device);
+    ckpt.restore_agent(&mut sac, path)?;
     Ok((cfg, sac, seed))
 }

@@ -86,6 +86,16 @@ impl Envs {
     }
 }
 
+/// A rollout's action in `[-1, 1]^A`: uniform random before learning starts (`random`; SB3:
+/// `num_timesteps < learning_starts`), else the policy's sample.
+fn rollout_action(sac: &Sac, exploration: &mut Rng, policy: &mut Rng, obs: &[f32], random: bool) -> Vec<f32> {
+    if random {
+        (0..sac.act_dim).map(|_| exploration.random_range(-1.0f32..=1.0)).collect()
+    } else {
+        sac.act(obs, Some(policy))
+    }
+}
+
 /// Whether a grid of period `k` has a point in `(prev, now]` (a step count that moved from
 /// `prev` to `now`; one step at a time, that is `now % k == 0`).
 fn crossed(prev: usize, now: usize, k: usize) -> bool {
@@ -453,19 +463,6 @@ impl Setup {
     }
 }
 
-/// The state of one of our environments saved by a training from Python (`sacmoe.SAC` on
-/// `gym.make("sacmoe/...")`): the Python environment's `sacmoe_save_state` text, kept under a
-/// `python` key inside the trainer's wrappers, is `{"env": state, "resets": n}`.
-fn python_env_state(v: &serde_json::Value) -> Option<serde_json::Value> {
-    match v {
-        serde_json::Value::Object(m) => match m.get("python").and_then(serde_json::Value::as_str) {
-            Some(text) => serde_json::from_str::<serde_json::Value>(text).ok()?.get("env").cloned(),
-            None => m.values().find_map(python_env_state),
-        },
-        _ => None,
-    }
-}
-
 fn no_vec_curriculum() -> TrainError {
     TrainError::Resume(
         "the curriculum picks each episode's context at its reset, and a vector environment resets its \
@@ -627,7 +624,7 @@ pub fn resume_with(
             let restored = if st.vec_obs.is_empty() {
                 // A run trained from Python on one of our environments holds that
                 // environment's own state inside the Python one's: restore from it.
-                e.load_state(&st.env).or_else(|err| match python_env_state(&st.env) {
+                e.load_state(&st.env).or_else(|err| match crate::run_folder::python_env_state(&st.env) {
                     Some(inner) => e.load_state(&inner),
                     None => Err(err),
                 })
@@ -844,11 +841,13 @@ impl Trainer {
                     });
                 }
             }
-            if crossed(prev, s, 100) || s >= total {
-                on_progress(self.progress());
-            }
-            if let Some(hook) = on_step.as_mut() {
-                if !hook(&self.progress()) {
+            let report = crossed(prev, s, 100) || s >= total;
+            if report || on_step.is_some() {
+                let p = self.progress();
+                if report {
+                    on_progress(p);
+                }
+                if on_step.as_mut().is_some_and(|hook| !hook(&p)) {
                     break;
                 }
             }
@@ -880,14 +879,9 @@ impl Trainer {
     /// One step of the one environment: the action, the transition stored, the episode's end
     /// (its monitor row, the curriculum's next context and the reset).
     fn step_one(&mut self) -> Result<(), TrainError> {
-        let sac_cfg = &self.cfg.sac;
+        let random = self.st.steps < self.cfg.sac.learning_starts;
+        let action = rollout_action(&self.sac, &mut self.st.exploration, &mut self.st.policy, &self.st.obs, random);
         let Envs::One(env) = &mut self.env else { unreachable!("step_one on a vector environment") };
-        // Uniform random actions before learning starts (SB3: `num_timesteps < learning_starts`).
-        let action: Vec<f32> = if self.st.steps < sac_cfg.learning_starts {
-            (0..self.sac.act_dim).map(|_| self.st.exploration.random_range(-1.0f32..=1.0)).collect()
-        } else {
-            self.sac.act(&self.st.obs, Some(&mut self.st.policy))
-        };
         let env_action = env.action_space().unscale(&action);
         let step = match env.step(&env_action) {
             Err(EnvError::NonFinite { what: "action", index, value, .. }) => {
@@ -933,10 +927,8 @@ impl Trainer {
                 if resets {
                     // Ignored by the environment: no random numbers are spent on it.
                     vec![0.0; self.sac.act_dim]
-                } else if random {
-                    (0..self.sac.act_dim).map(|_| self.st.exploration.random_range(-1.0f32..=1.0)).collect()
                 } else {
-                    self.sac.act(obs, Some(&mut self.st.policy))
+                    rollout_action(&self.sac, &mut self.st.exploration, &mut self.st.policy, obs, random)
                 }
             })
             .collect();

@@ -50,6 +50,35 @@ fn keep(slot: &Slot, e: PyErr) {
     }
 }
 
+/// Keeps the exception for `learn` to raise; the trainer sees its text.
+fn keep_env_error(slot: &Slot, e: PyErr) -> EnvError {
+    let text = e.to_string();
+    keep(slot, e);
+    EnvError::External(text)
+}
+
+/// `obs` (any array-like) as flat float32 values, `n` of them; otherwise the error `mismatch`
+/// makes from the count found.
+fn flat_f32(
+    obs: &Bound<'_, PyAny>,
+    n: usize,
+    mismatch: impl FnOnce(usize) -> String,
+) -> PyResult<Result<Vec<f32>, EnvError>> {
+    let np = obs.py().import("numpy")?;
+    let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
+    let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
+    let v = flat.as_slice()?;
+    Ok(if v.len() == n { Ok(v.to_vec()) } else { Err(EnvError::External(mismatch(v.len()))) })
+}
+
+/// `x` (any array-like) as a list of `T` through numpy's `dtype`.
+fn list_of<'py, T>(x: &Bound<'py, PyAny>, dtype: &str) -> PyResult<Vec<T>>
+where
+    for<'a> Vec<T>: FromPyObject<'a, 'py, Error = PyErr>,
+{
+    x.py().import("numpy")?.call_method1("asarray", (x, dtype))?.call_method0("tolist")?.extract()
+}
+
 /// A Gymnasium environment (any Python object with `reset` and `step`) as a sacmoe [`Env`].
 /// Observations are flattened to float32; actions go in as float32 arrays of the action
 /// space's shape. The state round-trips (exact resume) when the unwrapped environment has
@@ -62,26 +91,15 @@ struct PyEnv {
 }
 
 impl PyEnv {
-    /// Keeps the exception for `learn` to raise; the trainer sees its text.
     fn fail(&self, e: PyErr) -> EnvError {
-        let text = e.to_string();
-        keep(&self.slot, e);
-        EnvError::External(text)
+        keep_env_error(&self.slot, e)
     }
 
     fn observation(&self, obs: &Bound<'_, PyAny>, call: &str) -> PyResult<Result<Vec<f32>, EnvError>> {
-        let np = obs.py().import("numpy")?;
-        let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
-        let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
-        let v = flat.as_slice()?.to_vec();
-        if v.len() != self.obs.dim() {
-            return Ok(Err(EnvError::External(format!(
-                "env.{call}() returned an observation of {} values; the observation space has {}",
-                v.len(),
-                self.obs.dim()
-            ))));
-        }
-        Ok(Ok(v))
+        let d = self.obs.dim();
+        flat_f32(obs, d, |got| {
+            format!("env.{call}() returned an observation of {got} values; the observation space has {d}")
+        })
     }
 }
 
@@ -196,34 +214,16 @@ struct PyVecEnv {
 
 impl PyVecEnv {
     fn rows(&self, obs: &Bound<'_, PyAny>, what: &str) -> PyResult<Result<Vec<Vec<f32>>, EnvError>> {
-        let np = obs.py().import("numpy")?;
-        let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
-        let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
-        let v = flat.as_slice()?;
-        let d = self.obs.dim();
-        if v.len() != self.n * d {
-            return Ok(Err(EnvError::External(format!(
-                "the vector environment's {what} has {} values; {} sub-environments of {d} were expected",
-                v.len(),
-                self.n
-            ))));
-        }
-        Ok(Ok(v.chunks(d).map(<[f32]>::to_vec).collect()))
+        let (d, n) = (self.obs.dim(), self.n);
+        let flat = flat_f32(obs, n * d, |got| {
+            format!("the vector environment's {what} has {got} values; {n} sub-environments of {d} were expected")
+        })?;
+        Ok(flat.map(|v| v.chunks(d).map(<[f32]>::to_vec).collect()))
     }
 
     fn one(&self, obs: &Bound<'_, PyAny>, what: &str) -> PyResult<Result<Vec<f32>, EnvError>> {
-        let np = obs.py().import("numpy")?;
-        let flat = np.call_method1("ascontiguousarray", (obs, "float32"))?.call_method1("reshape", (-1,))?;
-        let flat: PyReadonlyArray1<'_, f32> = flat.extract()?;
-        let v = flat.as_slice()?.to_vec();
-        if v.len() != self.obs.dim() {
-            return Ok(Err(EnvError::External(format!(
-                "{what} has {} values; the observation space has {}",
-                v.len(),
-                self.obs.dim()
-            ))));
-        }
-        Ok(Ok(v))
+        let d = self.obs.dim();
+        flat_f32(obs, d, |got| format!("{what} has {got} values; the observation space has {d}"))
     }
 
     fn step_py(&mut self, py: Python<'_>, actions: &[Vec<f32>]) -> PyResult<Result<Vec<VecStep>, EnvError>> {
@@ -234,14 +234,8 @@ impl PyVecEnv {
             Ok(o) => o,
             Err(e) => return Ok(Err(e)),
         };
-        let rewards: Vec<f64> = py
-            .import("numpy")?
-            .call_method1("asarray", (out.get_item(1)?, "float64"))?
-            .call_method0("tolist")?
-            .extract()?;
-        let flags = |x: Bound<'_, PyAny>| -> PyResult<Vec<bool>> {
-            py.import("numpy")?.call_method1("asarray", (x, "bool"))?.call_method0("tolist")?.extract()
-        };
+        let rewards: Vec<f64> = list_of(&out.get_item(1)?, "float64")?;
+        let flags = |x: Bound<'_, PyAny>| -> PyResult<Vec<bool>> { list_of(&x, "bool") };
         let mut steps = Vec::with_capacity(self.n);
         match self.kind {
             VecKind::GymNextStep | VecKind::GymSameStep => {
@@ -343,21 +337,17 @@ impl VecEnv for PyVecEnv {
     }
 }
 
-fn keep_env_error(slot: &Slot, e: PyErr) -> EnvError {
-    let text = e.to_string();
-    keep(slot, e);
-    EnvError::External(text)
-}
-
-/// A run's agent from its checkpoint in `run`, for observations and actions of `dims`.
-fn load_agent(run: &Path, dims: (usize, usize), device: tch::Device) -> Result<(Sac, usize, u64), TrainError> {
-    let path = run.join(CHECKPOINT_FILE);
-    let ckpt = Checkpoint::load(&path)?;
+/// A run's agent from its checkpoint `ckpt` (read from `path`), for observations and actions
+/// of `dims`, the step count it was saved at and the run's seed.
+fn agent_at(
+    ckpt: &Checkpoint,
+    path: &Path,
+    dims: (usize, usize),
+    device: tch::Device,
+) -> Result<(Sac, usize, u64), TrainError> {
     let cfg = RawConfig::from_toml(&ckpt.header.config, &path.display().to_string())?.validate()?;
-    let seed = ckpt.header.trainer.get("seed").and_then(serde_json::Value::as_u64).unwrap_or(0);
+    let (_, sac, seed) = run_folder::agent_of(ckpt, path, cfg, dims, device)?;
     let steps = ckpt.header.trainer.get("steps").and_then(serde_json::Value::as_u64).unwrap_or(0) as usize;
-    let mut sac = run_folder::initial_agent(&cfg, seed, dims, device);
-    ckpt.restore_agent(&mut sac, &path)?;
     Ok((sac, steps, seed))
 }
 
@@ -479,11 +469,6 @@ impl Model {
         gymnasium_id: Option<String>,
         contexts: Option<usize>,
     ) -> PyResult<Self> {
-        if contexts == Some(0) {
-            return Err(value_error(
-                "contexts=0: give the number of the environment's contexts (at least 1), or leave it out",
-            ));
-        }
         let base = match config_toml {
             Some(text) => RawConfig::from_toml(text, "the environment's sacmoe config").map_err(value_error)?,
             None => RawConfig::default(),
@@ -642,7 +627,9 @@ impl Model {
         let trained = result.map(|s| s.steps);
         // The model is what the folder's checkpoint holds, whatever stopped the training.
         if run_folder::has_checkpoint(&out) {
-            let (sac, at, _) = load_agent(&out, self.dims(), self.device).map_err(train_error)?;
+            let path = out.join(CHECKPOINT_FILE);
+            let ckpt = Checkpoint::load(&path).map_err(value_error)?;
+            let (sac, at, _) = agent_at(&ckpt, &path, self.dims(), self.device).map_err(train_error)?;
             self.sac = sac;
             self.steps = at;
             self.record_gymnasium()?;
@@ -736,7 +723,7 @@ impl Model {
         let work = work_dir()?;
         let run = work.path().join("run");
         copy_run(&folder, &run).map_err(|e| PyRuntimeError::new_err(format!("loading {}: {e}", folder.display())))?;
-        let (sac, steps, seed) = load_agent(&run, (obs.dim(), act.dim()), device).map_err(train_error)?;
+        let (sac, steps, seed) = agent_at(&ckpt, &ckpt_path, (obs.dim(), act.dim()), device).map_err(train_error)?;
         let contexts = gymnasium["contexts"].as_u64().map(|n| n as usize);
         Ok(Self {
             raw,
@@ -862,7 +849,7 @@ impl Model {
 #[pyfunction]
 fn eval_seeds(seed: u64, n: usize) -> Vec<u64> {
     let base = sacmoe_agent::eval::eval_seed_base(seed);
-    (0..n as u64).map(|i| base.wrapping_add(i)).collect()
+    (0..n).map(|i| sacmoe_agent::eval::episode_reset(None, base, i).0).collect()
 }
 
 #[pymodule]
