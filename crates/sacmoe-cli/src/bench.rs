@@ -178,9 +178,9 @@ struct Workload {
     device: Device,
 }
 
-/// (updates/s, GFLOP/s) of `n` of our SAC updates; with `moe`, SAC-MoE's with that expert
-/// dispatch.
-fn our_updates(w: Workload, n: usize, moe: Option<Dispatch>) -> (f64, f64) {
+/// (updates/s, GFLOP/s, multiply-adds of one update's products) of `n` of our SAC updates;
+/// with `moe`, SAC-MoE's with that expert dispatch.
+fn our_updates(w: Workload, n: usize, moe: Option<Dispatch>) -> (f64, f64, usize) {
     let mut bench = UpdateBench::new(w.obs, w.act, w.threads, moe, w.precision, w.device);
     let mut times = PhaseTimes::default();
     let t = Instant::now();
@@ -189,7 +189,8 @@ fn our_updates(w: Workload, n: usize, moe: Option<Dispatch>) -> (f64, f64) {
     }
     sync(w.device);
     let ups = n as f64 / t.elapsed().as_secs_f64();
-    (ups, 2.0 * bench.sac.update_macs(256) as f64 * ups / 1e9)
+    let macs = bench.sac.update_macs(256);
+    (ups, 2.0 * macs as f64 * ups / 1e9, macs)
 }
 
 /// Microseconds per update in each phase (median over `rounds` of `n` updates each), for
@@ -433,6 +434,9 @@ struct UpdateSamples {
     gflops: Vec<Vec<f64>>,
     moe: Vec<Vec<f64>>,
     moe_ratio: Vec<Vec<f64>>,
+    /// SAC-MoE's (gathered) multiply-adds per update over SAC's: the time ratio an update
+    /// would have if every product ran at the same rate and nothing else cost.
+    moe_products_ratio: f64,
     /// SAC-MoE with dense experts, f32 only.
     dense: Vec<f64>,
     dense_ratio: Vec<f64>,
@@ -455,8 +459,9 @@ fn measure_updates(args: &BenchArgs, peers: &Peers, at: impl Fn(Precision) -> Wo
     };
     for _ in 0..args.rounds {
         for (i, &precision) in args.precision.iter().enumerate() {
-            let (u, g) = our_updates(at(precision), args.updates, None);
-            let m = our_updates(at(precision), args.updates, Some(Dispatch::Gathered)).0;
+            let (u, g, sac_macs) = our_updates(at(precision), args.updates, None);
+            let (m, _, moe_macs) = our_updates(at(precision), args.updates, Some(Dispatch::Gathered));
+            s.moe_products_ratio = moe_macs as f64 / sac_macs as f64;
             s.sac[i].push(u);
             s.gflops[i].push(g);
             s.moe[i].push(m);
@@ -506,6 +511,7 @@ fn report_updates(r: &mut Report, args: &BenchArgs, peers: &Peers, w: Workload, 
         let (m, ratio) = (median(s.moe[i].clone()), median(s.moe_ratio[i].clone()));
         r.insert(format!("sac_moe_gathered_updates_per_s_{key}{sfx}"), m);
         r.insert(format!("sac_moe_gathered_time_ratio_{key}{sfx}"), ratio);
+        r.insert(format!("sac_moe_gathered_products_ratio_{key}"), s.moe_products_ratio);
         r.headline(&format!("sac_moe_updates_per_s{sfx}"), m);
         let vs_sb3 = if peers.py.is_some() {
             format!("; SB3 with the same MoE actor in PyTorch {sb3_moe:.1}, ratio {:.2}x", m / sb3_moe)
@@ -513,8 +519,9 @@ fn report_updates(r: &mut Report, args: &BenchArgs, peers: &Peers, w: Workload, 
             String::new()
         };
         r.lines.push(format!(
-            "SAC-MoE updates/s (gathered experts), obs {obs} act {act}, {threads} thread(s), {}: {m:.1} ({ratio:.2}x the SAC update's time, median over rounds){vs_sb3}",
-            precision.name()
+            "SAC-MoE updates/s (gathered experts), obs {obs} act {act}, {threads} thread(s), {}: {m:.1} ({ratio:.2}x the SAC update's time, median over rounds; its products are {:.2}x SAC's){vs_sb3}",
+            precision.name(),
+            s.moe_products_ratio
         ));
     }
     if !s.dense.is_empty() {

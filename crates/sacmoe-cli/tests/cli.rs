@@ -980,6 +980,10 @@ fn bench_reports_every_workload_and_its_device() {
     ] {
         assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
     }
+    // The MoE actor has more multiply-adds than SB3's MLP actor at both sizes.
+    for key in ["sac_moe_gathered_products_ratio_obs17_act6_1t", "sac_moe_gathered_products_ratio_obs288_act2_1t"] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 1.0 && x < 2.0), "{key}: {v}");
+    }
     assert!(v.get("sbx_updates_per_s_obs17").is_none(), "no peers without --peers: {v}");
     // As `--device cuda` does, so that a GPU machine is told apart from one without.
     let _ = sacmoe_agent::device::load_cuda_library();
