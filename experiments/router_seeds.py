@@ -1,0 +1,101 @@
+"""Issue 36: Walker2d's specialisation over seeds, budget by budget, from committed analyses.
+
+    python experiments/router_seeds.py [--csv FILE] SEED_DIR [SEED_DIR ...]
+
+Each SEED_DIR holds one seed's `sacmoe analyze --out` folders named by budget (`300k`, `400k`,
+...; docs/results/router/walker2d-A-s0, -s1, ...). For every budget that at least one seed
+has, by the authors' count (each state's top-1 expert by summed routing weight): each seed's
+JS divergence between the mixes at the lowest and the highest friction, the same network's at
+initialisation on the same states, the trained-minus-initial difference, and the JS between
+the second-lowest and the highest friction; the mean and 95% CI over seeds (Student's t) of
+each, and how many seeds reach the issue's goal (0.3 and 0.08 bits). Prints a Markdown table;
+--csv also writes one row per budget. Exit 2 with a message on a folder that is not a seed's.
+"""
+
+import csv
+import math
+import pathlib
+import re
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from benchlib import fail, mean_ci  # noqa: E402
+
+GOAL_LOW, GOAL_SECOND = 0.3, 0.08
+
+
+def read_budget(d):
+    """(JS low/high trained, initial, JS second/high, frictions) of one analysis folder."""
+    spec_path, act_path = d / "specialisation.csv", d / "expert_activation.csv"
+    if not spec_path.is_file() or not act_path.is_file():
+        fail(f"{d} has no specialisation.csv / expert_activation.csv: is it a `sacmoe analyze --out` folder?")
+    spec = {(r["router"], r["count"]): r for r in csv.DictReader(spec_path.open())}
+    if ("trained", "state_top1") not in spec or ("initial", "state_top1") not in spec:
+        fail(f"{spec_path} has no state_top1 rows for both routers: written by an older `sacmoe analyze`? rerun it")
+    act = [r for r in csv.DictReader(act_path.open()) if r["count"] == "state_top1"]
+    js_vs_highest = {float(r["friction"]): float(r["js_vs_highest_bits"]) for r in act}
+    frictions = sorted(js_vs_highest)
+    if len(frictions) < 3:
+        fail(f"{act_path} has {len(frictions)} frictions; the table needs at least three")
+    return (
+        float(spec[("trained", "state_top1")]["js_low_high_bits"]),
+        float(spec[("initial", "state_top1")]["js_low_high_bits"]),
+        js_vs_highest[frictions[1]],
+        frictions,
+    )
+
+
+def fmt(mean, half):
+    return f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}"
+
+
+def main():
+    args = sys.argv[1:]
+    if args[:1] in (["-h"], ["--help"]):
+        print(__doc__.strip())
+        return
+    csv_path = None
+    if args[:1] == ["--csv"]:
+        if len(args) < 2:
+            fail("--csv needs a file name")
+        csv_path, args = args[1], args[2:]
+    if not args:
+        fail("give one or more seed folders (docs/results/router/walker2d-A-s0 ...)")
+    seeds = {}
+    for d in map(pathlib.Path, args):
+        budgets = {int(m.group(1)): p for p in d.glob("*k") if (m := re.fullmatch(r"(\d+)k", p.name)) and p.is_dir()}
+        if not budgets:
+            fail(f"{d} has no budget folders (300k, 400k, ...): pass a seed's folder of analyses")
+        seeds[d.name] = {k: read_budget(p) for k, p in budgets.items()}
+    frictions = next(iter(next(iter(seeds.values())).values()))[3]
+    low, second, high = frictions[0], frictions[1], frictions[-1]
+    print(f"| steps | seeds | JS({low}, {high}) per seed | mean ± 95% CI | initial (mean) | trained - initial "
+          f"| JS({second}, {high}) per seed | mean ± 95% CI | seeds at >= {GOAL_LOW} / >= {GOAL_SECOND} |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for k in sorted({k for s in seeds.values() for k in s}):
+        at = [(name, s[k]) for name, s in seeds.items() if k in s]
+        trained = [v[0] for _, v in at]
+        initial = [v[1] for _, v in at]
+        diff = [t - i for t, i in zip(trained, initial)]
+        sec = [v[2] for _, v in at]
+        (tm, th), (im, _), (dm, dh), (sm, sh) = map(mean_ci, (trained, initial, diff, sec))
+        reach = (sum(t >= GOAL_LOW for t in trained), sum(s >= GOAL_SECOND for s in sec))
+        print(f"| {k}k | {len(at)} | {' / '.join(f'{t:.3f}' for t in trained)} | {fmt(tm, th)} | {im:.3f} "
+              f"| {fmt(dm, dh)} | {' / '.join(f'{s:.3f}' for s in sec)} | {fmt(sm, sh)} "
+              f"| {reach[0]} / {reach[1]} of {len(at)} |")
+        rows.append({
+            "steps": k * 1000, "seeds": " ".join(name for name, _ in at), "js_low_high_mean": tm,
+            "js_low_high_ci95": th, "initial_mean": im, "trained_minus_initial_mean": dm,
+            "trained_minus_initial_ci95": dh, "js_second_high_mean": sm, "js_second_high_ci95": sh,
+            "seeds_at_goal_low": reach[0], "seeds_at_goal_second": reach[1],
+        })
+    if csv_path:
+        with open(csv_path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
