@@ -1,8 +1,9 @@
 """What the bench scripts share: a clear error (exit 2, never a backtrace), JSON-lines files
 read with the line that is wrong named, and the mean with its 95% CI over seeds (Student's t,
-as crates/sacmoe-core/src/stats.rs). A script in experiments/ imports it as `benchlib` (Python
+as crates/sacmoe-core/src/stats.rs), the rows of an `analyze` folder. A script in experiments/ imports it as `benchlib` (Python
 puts the script's own folder first on the path)."""
 
+import csv
 import json
 import math
 import os
@@ -46,6 +47,19 @@ def read_jsonl(path, producer):
         except json.JSONDecodeError as e:
             fail(f"{path} line {n} is not JSON ({e.msg}): a run stopped mid-write? remove that line and rerun")
     return rows
+
+
+def read_analysis(d):
+    """The rows of a `sacmoe analyze --out` folder `d` (a pathlib.Path): specialisation.csv's
+    all, expert_activation.csv's by the authors' count (`state_top1`); or a clear error."""
+    spec_path, act_path = d / "specialisation.csv", d / "expert_activation.csv"
+    if not spec_path.is_file() or not act_path.is_file():
+        fail(f"{d} has no specialisation.csv / expert_activation.csv: is it a `sacmoe analyze --out` folder?")
+    with spec_path.open() as f:
+        spec = list(csv.DictReader(f))
+    with act_path.open() as f:
+        act = [r for r in csv.DictReader(f) if r["count"] == "state_top1"]
+    return spec, act
 
 
 def out_folder(doc):

@@ -19,24 +19,22 @@ import re
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from benchlib import fail, mean_ci  # noqa: E402
+from benchlib import fail, mean_ci, read_analysis  # noqa: E402
 
 GOAL_LOW, GOAL_SECOND = 0.3, 0.08
 
 
 def read_budget(d):
     """(JS low/high trained, initial, JS second/high, frictions) of one analysis folder."""
-    spec_path, act_path = d / "specialisation.csv", d / "expert_activation.csv"
-    if not spec_path.is_file() or not act_path.is_file():
-        fail(f"{d} has no specialisation.csv / expert_activation.csv: is it a `sacmoe analyze --out` folder?")
-    spec = {(r["router"], r["count"]): r for r in csv.DictReader(spec_path.open())}
+    rows, act = read_analysis(d)
+    spec = {(r["router"], r["count"]): r for r in rows}
     if ("trained", "state_top1") not in spec or ("initial", "state_top1") not in spec:
-        fail(f"{spec_path} has no state_top1 rows for both routers: written by an older `sacmoe analyze`? rerun it")
-    act = [r for r in csv.DictReader(act_path.open()) if r["count"] == "state_top1"]
+        fail(f"{d / 'specialisation.csv'} has no state_top1 rows for both routers: written by an older "
+             "`sacmoe analyze`? rerun it")
     js_vs_highest = {float(r["friction"]): float(r["js_vs_highest_bits"]) for r in act}
     frictions = sorted(js_vs_highest)
     if len(frictions) < 3:
-        fail(f"{act_path} has {len(frictions)} frictions; the table needs at least three")
+        fail(f"{d / 'expert_activation.csv'} has {len(frictions)} frictions; the table needs at least three")
     return (
         float(spec[("trained", "state_top1")]["js_low_high_bits"]),
         float(spec[("initial", "state_top1")]["js_low_high_bits"]),

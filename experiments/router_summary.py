@@ -13,18 +13,14 @@ import pathlib
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from benchlib import fail  # noqa: E402
+from benchlib import fail, read_analysis  # noqa: E402
 
 
 def main():
     if len(sys.argv) < 2:
         fail("give one or more folders written by `sacmoe analyze --out`")
     for d in map(pathlib.Path, sys.argv[1:]):
-        spec_path, act_path = d / "specialisation.csv", d / "expert_activation.csv"
-        if not spec_path.is_file() or not act_path.is_file():
-            fail(f"{d} has no specialisation.csv / expert_activation.csv: is it a `sacmoe analyze --out` folder?")
-        spec = list(csv.DictReader(spec_path.open()))
-        act = [r for r in csv.DictReader(act_path.open()) if r["count"] == "state_top1"]
+        spec, act = read_analysis(d)
         print(f"== {d.name}")
         for r in spec:
             print(f"  {r['router']:>9} {r['count']:>10}: JS(low, high) {float(r['js_low_high_bits']):.3f}  "

@@ -19,19 +19,15 @@ seed=$1 out=$2
 shift 2
 table="$root/configs/tables/router-walker2d.toml"
 cell="$out/walker2d/runs/sac-moe-A/seed_$seed" long="$out/walker2d-long/seed_$seed" name="walker-A-s$seed"
-"$bin" reproduce --table "$table" --preset medium --seeds $((seed + 1)) --out "$out/walker2d" --threads 1 \
-    --task "sac-moe-A/$seed"
+repro=("$bin" reproduce --table "$table" --preset medium --seeds $((seed + 1)) --out "$out/walker2d" --threads 1)
+# One cell's seed is a Slurm array task's work (`--task`), which runs in the folders a
+# submission lays out: a dry run lays them out without submitting anything.
+[ -d "$cell" ] || "${repro[@]}" --slurm --dry-run > /dev/null
+"${repro[@]}" --task "sac-moe-A/$seed"
 later=()
 for k in "$@"; do
     if [ "$k" = 300 ]; then
-        snap="$out/snaps/$name-300k"
-        if [ ! -f "$snap/checkpoint.ckpt" ]; then
-            mkdir -p "$snap" "$out/analysis"
-            cp "$cell"/{checkpoint.ckpt,config.toml,meta.json,progress.csv,eval.csv,monitor.csv} "$snap/"
-            "$bin" analyze --run "$snap" --contexts walker-eval:0.01 --contexts walker-eval:0.05 \
-                --contexts walker-eval:0.3 --contexts walker-eval:0.5 --contexts walker-eval:1.0 --episodes 20 \
-                --out "$out/analysis/$name-300k" > "$out/analysis/$name-300k.log" 2>&1
-        fi
+        SACMOE_BIN="$bin" "$root/experiments/router_snapshots.sh" "$cell" "$name" "$out" 300
     else
         later+=("$k")
     fi

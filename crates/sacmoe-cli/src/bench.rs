@@ -490,6 +490,8 @@ fn report_updates(r: &mut Report, args: &BenchArgs, peers: &Peers, w: Workload, 
     let (obs, act, threads) = (w.obs, w.act, w.threads);
     let key = format!("obs{obs}_act{act}_{threads}t");
     let (sb3, sbx, sb3_moe) = (median(s.sb3), median(s.sbx), median(s.sb3_moe));
+    // The networks', not the number format's: one key for every precision.
+    r.insert(format!("sac_moe_gathered_products_ratio_{key}"), s.moe_products_ratio);
     for (i, &precision) in args.precision.iter().enumerate() {
         let sfx = suffix(precision);
         let (u, g) = (median(s.sac[i].clone()), median(s.gflops[i].clone()));
@@ -511,7 +513,6 @@ fn report_updates(r: &mut Report, args: &BenchArgs, peers: &Peers, w: Workload, 
         let (m, ratio) = (median(s.moe[i].clone()), median(s.moe_ratio[i].clone()));
         r.insert(format!("sac_moe_gathered_updates_per_s_{key}{sfx}"), m);
         r.insert(format!("sac_moe_gathered_time_ratio_{key}{sfx}"), ratio);
-        r.insert(format!("sac_moe_gathered_products_ratio_{key}"), s.moe_products_ratio);
         r.headline(&format!("sac_moe_updates_per_s{sfx}"), m);
         let vs_sb3 = if peers.py.is_some() {
             format!("; SB3 with the same MoE actor in PyTorch {sb3_moe:.1}, ratio {:.2}x", m / sb3_moe)

@@ -980,7 +980,7 @@ fn bench_reports_every_workload_and_its_device() {
     ] {
         assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
     }
-    // The MoE actor has more multiply-adds than SB3's MLP actor at both sizes.
+    // SAC-MoE's update has more multiply-adds than SAC's at both sizes (1.26x and 1.14x).
     for key in ["sac_moe_gathered_products_ratio_obs17_act6_1t", "sac_moe_gathered_products_ratio_obs288_act2_1t"] {
         assert!(v[key].as_f64().is_some_and(|x| x > 1.0 && x < 2.0), "{key}: {v}");
     }
