@@ -20,9 +20,7 @@ shift 2
 table="$root/configs/tables/router-walker2d.toml"
 cell="$out/walker2d/runs/sac-moe-A/seed_$seed" long="$out/walker2d-long/seed_$seed" name="walker-A-s$seed"
 repro=("$bin" reproduce --table "$table" --preset medium --seeds $((seed + 1)) --out "$out/walker2d" --threads 1)
-# One cell's seed is a Slurm array task's work (`--task`), which runs in the folders a
-# submission lays out: a dry run lays them out without submitting anything.
-[ -d "$cell" ] || "${repro[@]}" --slurm --dry-run > /dev/null
+# One cell's seed is a Slurm array task's work (`--task`), run here by hand.
 "${repro[@]}" --task "sac-moe-A/$seed"
 later=()
 for k in "$@"; do

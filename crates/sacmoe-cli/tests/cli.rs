@@ -456,6 +456,26 @@ fn a_cell_may_run_fewer_seeds_than_the_table() {
     assert_clean_error(&sacmoe(&args("2")), &["cell a has seeds = 0"]);
 }
 
+/// `--task` by hand on an OUT no submission has laid out (a script that runs one cell's seed):
+/// the task makes its run folder, trains, evaluates and records its state there.
+#[test]
+fn a_task_runs_in_a_fresh_out() {
+    let d = tempfile::tempdir().unwrap();
+    common::write_table_base(d.path());
+    let path = d.path().join("t.toml");
+    std::fs::write(&path, three_cell_table(r#"[["a", "c"]]"#)).unwrap();
+    let out = d.path().join("fresh");
+    let o = sacmoe(&[
+        "reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", "1", "--out",
+        out.to_str().unwrap(), "--task", "c/0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = out.join("runs/c/seed_0");
+    assert!(run.join("finished.json").exists() && run.join("checkpoint.ckpt").exists());
+    let state = std::fs::read_to_string(run.join("slurm.json")).unwrap();
+    assert!(state.contains("\"done\"") && state.contains("\"exit_code\": 0"), "{state}");
+}
+
 /// `--status` on a local table: each run's state from its folder (done, running here while a
 /// process holds its lock, stopped at its last logged step, not started), and the table so far
 /// (`t-partial.md` / `.csv`): each cell over its evaluated seeds, the same numbers as the table

@@ -373,6 +373,8 @@ fn this_task() -> Option<String> {
 /// task.
 pub(crate) fn run_task(dir: &Path, work: super::Work<'_>) -> Result<()> {
     let job = this_task().unwrap_or_else(|| "local".into());
+    // A submission lays the run folders out; a task run by hand on a fresh OUT makes its own.
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     TaskState::new(State::Running, &job).write(dir)?;
     let (start, mut last) = (Instant::now(), Instant::now());
     let mut first: Option<usize> = None;
