@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
-# Issue 36 (docs/results/router/): one seed of Walker2d's SAC-MoE (curriculum A, the paper's
-# configuration: cell sac-moe-A of configs/tables/router-walker2d.toml) trained past the medium
-# budget towards the paper's 1M steps, and analysed on the authors' five frictions at the
-# given budgets (thousands of steps; 300 is the medium cell itself).
-#   experiments/router_walker_long.sh SEED OUT 300 400 500 ...
+# Issue 36 (docs/results/router/): one seed of a cell of configs/tables/router-walker2d.toml
+# (CELL; by default sac-moe-A, the paper's configuration with curriculum A; an ablation such as
+# CELL=obs-router otherwise) trained past the medium budget towards the paper's 1M steps, and
+# analysed on the authors' five frictions at the given budgets (thousands of steps; 300 is the
+# medium cell itself).
+#   [CELL=obs-router] experiments/router_walker_long.sh SEED OUT 300 400 500 ...
 # Resumable: rerunning the same command continues the training where it stopped and skips the
 # snapshots taken (a continued run equals an uninterrupted one). Layout in OUT:
-#   walker2d/runs/sac-moe-A/seed_SEED   the medium cell (300k), as `reproduce` makes it
-#   walker2d-long/seed_SEED             a copy of it continued to 1M (`train --resume`)
-#   snaps/walker-A-sSEED-<k>k, analysis/walker-A-sSEED-<k>k   (experiments/router_snapshots.sh)
+#   walker2d/runs/CELL/seed_SEED        the medium cell (300k), as `reproduce` makes it
+#   walker2d-long/seed_SEED             a copy of it continued to 1M (`train --resume`);
+#                                       walker2d-long/CELL/seed_SEED for another cell
+#   snaps/NAME-<k>k, analysis/NAME-<k>k (experiments/router_snapshots.sh), NAME walker-A-sSEED
+#                                       for sac-moe-A, walker-CELL-sSEED for another cell
 # Runs at the stop-watch of one core (--threads 1). SACMOE_BIN runs a given binary instead of
 # the launcher: give a copy outside the clone, so that rebuilding the clone changes no run.
 set -euo pipefail
@@ -18,10 +21,13 @@ bin=${SACMOE_BIN:-$root/sacmoe}
 seed=$1 out=$2
 shift 2
 table="$root/configs/tables/router-walker2d.toml"
-cell="$out/walker2d/runs/sac-moe-A/seed_$seed" long="$out/walker2d-long/seed_$seed" name="walker-A-s$seed"
+unit=${CELL:-sac-moe-A}
+grep -q "^name = \"$unit\"$" "$table" || { echo "$0: no cell $unit in $table" >&2; exit 2; }
+cell="$out/walker2d/runs/$unit/seed_$seed" long="$out/walker2d-long/seed_$seed" name="walker-A-s$seed"
+if [ "$unit" != sac-moe-A ]; then long="$out/walker2d-long/$unit/seed_$seed" name="walker-$unit-s$seed"; fi
 repro=("$bin" reproduce --table "$table" --preset medium --seeds $((seed + 1)) --out "$out/walker2d" --threads 1)
 # One cell's seed is a Slurm array task's work (`--task`), run here by hand.
-"${repro[@]}" --task "sac-moe-A/$seed"
+"${repro[@]}" --task "$unit/$seed"
 later=()
 for k in "$@"; do
     if [ "$k" = 300 ]; then
