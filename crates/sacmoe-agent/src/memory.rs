@@ -204,8 +204,7 @@ mod tests {
         assert!(err.contains("lower sac.batch_size"), "{err}");
         assert!(check(&RawConfig::default(), 294, 2, 16e9, false).is_ok());
         // An oversized MoE actor names its own keys, not the batch.
-        let mut cfg = RawConfig::default();
-        cfg.algo = sacmoe_core::config::Algo::SacMoe;
+        let mut cfg = RawConfig { algo: sacmoe_core::config::Algo::SacMoe, ..Default::default() };
         cfg.moe.tokens = 10_000_000;
         let err = check(&cfg, 3, 1, 16e9, false).unwrap_err();
         assert!(err.contains("lower moe.tokens"), "{err}");

@@ -642,13 +642,7 @@ fn expert_color(e: usize) -> RGBColor {
 
 /// The expert mixes per friction, one panel per count; `friction` names the axis (where it
 /// is measured).
-fn activation_png(
-    out: &std::path::Path,
-    panels: &[(Count, Vec<(String, Vec<f64>)>)],
-    experts: usize,
-    set: &str,
-    friction: &str,
-) -> Result<()> {
+fn activation_png(out: &std::path::Path, panels: &[Panel], experts: usize, set: &str, friction: &str) -> Result<()> {
     init_fonts();
     let root = BitMapBackend::new(out, (1400, 900)).into_drawing_area();
     let err = draw_error(out);
@@ -907,7 +901,7 @@ fn write_tsne(
         points.push((x, y, v.mu, dominant[i]));
     }
     sacmoe_core::logs::write_atomic(&out.join("tsne.csv"), ts.as_bytes())?;
-    tsne_png(&out.join("tsne.png"), &points, experts, &set)?;
+    tsne_png(&out.join("tsne.png"), &points, experts, set)?;
     Ok(())
 }
 

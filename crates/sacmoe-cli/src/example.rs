@@ -200,7 +200,7 @@ fn evaluate_in_workspace(
 ) -> Result<Vec<Evaluated>> {
     let mut row = Vec::new();
     for p in 0..=agents.len() {
-        let mut env = run_folder::make_env(&eval_cfg)?;
+        let mut env = run_folder::make_env(eval_cfg)?;
         let mut steps: Vec<([f64; 2], usize)> = Vec::new();
         let mut policy = |obs: &[f32], info: &Info| {
             let pos = [f64::from(obs[0]) * SIZE, f64::from(obs[1]) * SIZE];
@@ -243,13 +243,13 @@ fn write_outputs(
     seeds: u64,
     components: &[(usize, f64)],
 ) -> Result<String> {
-    write_returns_csv(&out.join("returns.csv"), &names, &results)?;
-    let md = summary(&spec.title, &names, &spec.policy, &results, &walls, &preset, seeds);
+    write_returns_csv(&out.join("returns.csv"), names, results)?;
+    let md = summary(&spec.title, names, &spec.policy, results, walls, preset, seeds);
     write_atomic(&out.join("switching.md"), md.as_bytes())?;
-    box_plot(&out.join("returns.png"), &names, &results)?;
+    box_plot(&out.join("returns.png"), names, results)?;
     let sw = names.len() - 1;
     let opt = spec.policy.iter().position(|p| p.mode.is_none()).unwrap_or(0);
-    trajectories(&out.join("trajectories.png"), &out.join("trajectories.csv"), &names, &results[0], &[sw, opt])?;
+    trajectories(&out.join("trajectories.png"), &out.join("trajectories.csv"), names, &results[0], &[sw, opt])?;
     let worst = (0..results[0][sw].returns.len())
         .min_by(|&i, &j| results[0][sw].returns[i].total_cmp(&results[0][sw].returns[j]))
         .unwrap_or(0);

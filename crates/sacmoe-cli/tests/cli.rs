@@ -465,10 +465,9 @@ fn a_task_runs_in_a_fresh_out() {
     let path = d.path().join("t.toml");
     std::fs::write(&path, three_cell_table(r#"[["a", "c"]]"#)).unwrap();
     let out = d.path().join("fresh");
-    let o = sacmoe(&[
-        "reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", "1", "--out",
-        out.to_str().unwrap(), "--task", "c/0",
-    ]);
+    let mut args = vec!["reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", "1"];
+    args.extend(["--out", out.to_str().unwrap(), "--task", "c/0"]);
+    let o = sacmoe(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     let run = out.join("runs/c/seed_0");
     assert!(run.join("finished.json").exists() && run.join("checkpoint.ckpt").exists());

@@ -211,7 +211,8 @@ fn files_a_resume_reads_are_checked_against_the_checkpoint() {
 
     let cut = |text: &str| text[..text.len() - 7].to_string();
     let swapped = |text: &str| text.replacen("eval/mean_reward,eval/std_reward", "eval/std_reward,eval/mean_reward", 1);
-    let edits: [(&str, &dyn Fn(&str) -> String, &str); 2] = [
+    type Edit<'a> = (&'a str, &'a dyn Fn(&str) -> String, &'a str);
+    let edits: [Edit; 2] = [
         ("progress.csv", &cut, "2 whole lines where the checkpoint counts 3"),
         ("eval.csv", &swapped, "its header is not this run's"),
     ];

@@ -403,12 +403,12 @@ pub(crate) fn training_tasks<'a>(
         if finished(&dir, steps)?.is_some() {
             continue;
         }
-        if !disk_each.contains_key(&i) {
+        if let std::collections::btree_map::Entry::Vacant(e) = disk_each.entry(i) {
             let env = run_folder::make_env(&configs[i])?;
             let (obs, act) = (env.observation_space().dim(), env.action_space().dim());
             // A SAC-Sw run holds one training per mode.
             let members = (train_steps(&configs[i]) / configs[i].train.steps.max(1)).max(1) as f64;
-            disk_each.insert(i, members * crate::limits::run_disk_bytes(&configs[i], obs, act));
+            e.insert(members * crate::limits::run_disk_bytes(&configs[i], obs, act));
         }
         need += disk_each[&i];
         pending.push((i, seed, dir, name));
