@@ -161,6 +161,56 @@ pub(crate) fn repair_meta(out: &Path, cfg: &Config, seed: u64) -> Result<(), Tra
     sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
 }
 
+/// Records in `meta.json` a resume (at step `step`) on another machine type, device or thread
+/// count than the run started with, and warns that from there on the run is not bit-identical
+/// to an uninterrupted one (`resumed_on`: one entry per such resume). A meta.json from before
+/// the machine was recorded says nothing to compare with.
+pub(crate) fn note_resume(out: &Path, step: usize, opts: &crate::train::RunOptions) -> Result<(), TrainError> {
+    let path = out.join("meta.json");
+    let Ok(serde_json::Value::Object(mut meta)) =
+        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&path).unwrap_or_default())
+    else {
+        return Ok(());
+    };
+    let Some(started) = meta.get("machine").cloned() else { return Ok(()) };
+    let now = serde_json::json!({
+        "machine": crate::device::machine_type(),
+        "device": format!("{:?}", opts.device),
+        "threads": opts.threads,
+    });
+    let was = serde_json::json!({ "machine": started, "device": meta["device"], "threads": meta["threads"] });
+    if now == was {
+        return Ok(());
+    }
+    let describe = |v: &serde_json::Value| {
+        let features: Vec<&str> =
+            v["machine"]["cpu_features"].as_array().into_iter().flatten().filter_map(|f| f.as_str()).collect();
+        format!(
+            "{} ({}), {}, {} thread(s)",
+            v["machine"]["cpu"].as_str().unwrap_or("?"),
+            features.join(" "),
+            v["device"].as_str().unwrap_or("?"),
+            v["threads"]
+        )
+    };
+    eprintln!(
+        "sacmoe: warning: {} started on {} and continues at step {step} on {}: from here on it is not bit-identical to an uninterrupted run",
+        out.display(),
+        describe(&was),
+        describe(&now)
+    );
+    let mut entry = now;
+    entry["step"] = step.into();
+    match meta.get_mut("resumed_on").and_then(serde_json::Value::as_array_mut) {
+        Some(list) => list.push(entry),
+        None => {
+            meta.insert("resumed_on".into(), serde_json::Value::Array(vec![entry]));
+        }
+    }
+    let text = serde_json::to_string_pretty(&serde_json::Value::Object(meta)).unwrap_or_default();
+    sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
+}
+
 /// The agent of a run's config as its seed initialises it, before any training (the
 /// baseline of `sacmoe analyze`).
 pub fn initial_agent(cfg: &Config, seed: u64, dims: (usize, usize), device: tch::Device) -> Sac {

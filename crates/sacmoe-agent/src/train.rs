@@ -12,8 +12,8 @@ use crate::error::io;
 pub use crate::error::TrainError;
 use crate::eval::{eval_seed_base, evaluate, EvalResult};
 use crate::run_folder::{
-    check_machine, clean_run_folder, holds_run, initial_agent, make_env, repair_meta, restartable, run_seed, unix_now,
-    CHECKPOINT_FILE,
+    check_machine, clean_run_folder, holds_run, initial_agent, make_env, note_resume, repair_meta, restartable,
+    run_seed, unix_now, CHECKPOINT_FILE,
 };
 use crate::sac::Sac;
 use crate::update::{DeviceBatch, UpdateStats, UpdateValues};
@@ -616,6 +616,7 @@ pub fn resume_with(
     }
     crate::device::set_threads(opts.threads);
     repair_meta(&out, &cfg, st.seed)?;
+    note_resume(&out, st.steps, &opts)?;
     let contexts = hooks.contexts(&cfg)?;
     if contexts.is_some() != st.schedule.is_some() {
         return Err(TrainError::Resume(format!(
@@ -737,6 +738,8 @@ fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
         "seed": opts.seed,
         "threads": opts.threads,
         "device": format!("{:?}", opts.device),
+        "precision": cfg.raw.sac.precision.name(),
+        "machine": crate::device::machine_type(),
         "algo": cfg.algo.name(),
         "env": cfg.env.name,
         "started_unix": unix_now(),

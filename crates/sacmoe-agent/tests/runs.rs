@@ -51,6 +51,34 @@ fn same_seed_gives_bit_identical_logs() {
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["sacmoe_version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(meta["seed"], 3);
+    // And what its numbers are bit-identical across: the precision and the machine type.
+    assert_eq!(meta["precision"], "f32");
+    assert_eq!(meta["machine"], sacmoe_agent::device::machine_type());
+    assert!(!meta["machine"]["cpu"].as_str().unwrap().is_empty() && meta["machine"]["cpu_features"].is_array());
+}
+
+/// A resume with another thread count (or on another machine type or device) than the run
+/// started with is recorded in meta.json with its step; one like the start records nothing.
+#[test]
+fn a_resume_elsewhere_is_recorded_in_meta() {
+    let d = tempfile::tempdir().unwrap();
+    let meta = |dir: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("meta.json")).unwrap()).unwrap()
+    };
+    let (same, other) = (d.path().join("same"), d.path().join("other"));
+    for dir in [&same, &other] {
+        train::train(small(250), opts(dir, 1), &mut |_| {}).unwrap();
+    }
+    train::resume(opts(&same, 0), Some(400), &mut |_| {}).unwrap();
+    assert!(meta(&same).get("resumed_on").is_none(), "{}", meta(&same));
+    let two = train::RunOptions { threads: 2, ..opts(&other, 0) };
+    train::resume(two, Some(400), &mut |_| {}).unwrap();
+    let m = meta(&other);
+    assert_eq!(m["threads"], 1, "the start's entries are kept");
+    let resumed = m["resumed_on"].as_array().expect("resumed_on");
+    assert_eq!(resumed.len(), 1, "{m}");
+    assert_eq!((resumed[0]["step"].clone(), resumed[0]["threads"].clone()), (250.into(), 2.into()));
+    assert_eq!(resumed[0]["machine"], m["machine"]);
 }
 
 #[test]
