@@ -211,6 +211,30 @@ pub(crate) fn note_resume(out: &Path, step: usize, opts: &crate::train::RunOptio
     sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
 }
 
+/// What a run's numbers are bit-identical across, from its meta.json, in words: "f32, 1
+/// thread, Cpu on AMD EPYC 7B13 (avx2)"; "resumed elsewhere" where a resume was on another
+/// machine type, device or thread count; None for a run from before meta.json recorded it.
+pub fn provenance(run: &Path) -> Option<String> {
+    let meta: serde_json::Value = std::fs::read_to_string(run.join("meta.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let (precision, cpu) = (meta["precision"].as_str()?, meta["machine"]["cpu"].as_str()?);
+    let features: Vec<&str> =
+        meta["machine"]["cpu_features"].as_array().into_iter().flatten().filter_map(|f| f.as_str()).collect();
+    let threads = meta["threads"].as_u64().unwrap_or(0);
+    let mut s = format!(
+        "{precision}, {threads} thread{}, {} on {cpu} ({})",
+        if threads == 1 { "" } else { "s" },
+        meta["device"].as_str().unwrap_or("?"),
+        features.join(" ")
+    );
+    if meta["resumed_on"].as_array().is_some_and(|r| !r.is_empty()) {
+        s.push_str(", resumed elsewhere");
+    }
+    Some(s)
+}
+
 /// The agent of a run's config as its seed initialises it, before any training (the
 /// baseline of `sacmoe analyze`).
 pub fn initial_agent(cfg: &Config, seed: u64, dims: (usize, usize), device: tch::Device) -> Sac {

@@ -442,6 +442,7 @@ impl Table {
     /// seeds that are trained and evaluated, cells with none left out.
     fn write_results(&self, a: &ReproduceArgs, partial: bool) -> Result<()> {
         let (mut rows, mut runs) = (Vec::new(), Vec::new());
+        let mut machines = BTreeMap::<Option<String>, usize>::new();
         for cell in 0..self.spec.cell.len() {
             // The cell's runs that count, each with the values of each set.
             let first = runs.len();
@@ -468,6 +469,7 @@ impl Table {
                 }
                 if sets.len() == self.spec.eval_sets.len() {
                     runs.push(SeedRow { cell, seed, sets, wall });
+                    *machines.entry(run_folder::provenance(&dir)).or_default() += 1;
                 }
             }
             let of_cell: &[SeedRow] = &runs[first..];
@@ -488,7 +490,7 @@ impl Table {
             eprintln!("no cell has a trained and evaluated run yet: {} not written", md_path.display());
             return Ok(());
         }
-        let md = markdown(&self.spec, a, &self.preset, &rows, partial);
+        let md = markdown(&self.spec, a, &self.preset, &rows, partial) + &trained_on(&machines);
         let csv = csv_table(&self.spec, &rows);
         write_atomic(&md_path, md.as_bytes())?;
         write_atomic(&csv_path, csv.as_bytes())?;
@@ -732,6 +734,21 @@ fn entry(spec: &TableSpec, c: &Cell, best: &[f64]) -> String {
     let ci = |m: &MeanCi, d: usize| if m.ci95.is_nan() { "-".to_string() } else { format!("{:.*}", d, m.ci95) };
     let cis: Vec<String> = spec.metrics.iter().zip(&c.values).map(|(m, v)| ci(v, m.digits)).collect();
     format!("{} <sub>±{}</sub>", means.join(" / "), cis.join(" / "))
+}
+
+/// The line under a table that says where its runs were trained (`machines`: each
+/// [`run_folder::provenance`] and how many runs have it, None for runs that do not record it),
+/// and that runs of different machine types are not bit-identical.
+fn trained_on(machines: &BTreeMap<Option<String>, usize>) -> String {
+    let runs = |n: usize| if n == 1 { "1 run".to_string() } else { format!("{n} runs") };
+    let name = |m: &Option<String>| m.clone().unwrap_or_else(|| "a way not recorded (older runs)".into());
+    match machines.len() {
+        1 => format!("\nTrained in {}.\n", machines.keys().next().map(name).unwrap_or_default()),
+        n => {
+            let list: Vec<String> = machines.iter().map(|(m, &k)| format!("{} ({})", name(m), runs(k))).collect();
+            format!("\nTrained in {n} ways, whose runs are not bit-identical to each other: {}.\n", list.join("; "))
+        }
+    }
 }
 
 /// The table in Markdown; `partial`: the table so far.

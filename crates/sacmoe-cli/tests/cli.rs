@@ -451,6 +451,17 @@ fn a_cell_may_run_fewer_seeds_than_the_table() {
     let md = std::fs::read_to_string(out.join("t-partial.md")).unwrap();
     assert!(md.contains("3 of 4 runs trained") && md.contains("| SAC (1 of 1 seed) | A |"), "{md}");
     assert!(md.contains("| SAC (2 of 3 seeds) | C |"), "{md}");
+    // Under the table, where its runs were trained: one way here, two once a run says it was
+    // trained on another CPU.
+    assert!(md.contains("\nTrained in f32, 1 thread, Cpu on "), "{md}");
+    let meta_path = out.join("runs/c/seed_1/meta.json");
+    let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+    meta["machine"]["cpu"] = "Another CPU".into();
+    std::fs::write(&meta_path, meta.to_string()).unwrap();
+    assert!(sacmoe(&[&args("3")[..], &["--status"]].concat()).status.success());
+    let md = std::fs::read_to_string(out.join("t-partial.md")).unwrap();
+    assert!(md.contains("Trained in 2 ways, whose runs are not bit-identical to each other: "), "{md}");
+    assert!(md.contains("Cpu on Another CPU (") && md.contains(" (1 run)") && md.contains(" (2 runs)"), "{md}");
     assert_clean_error(&sacmoe(&[&args("2")[..], &["--task", "a/1"]].concat()), &["cell a runs only seeds 0..1"]);
     std::fs::write(&path, table("0")).unwrap();
     assert_clean_error(&sacmoe(&args("2")), &["cell a has seeds = 0"]);
