@@ -90,8 +90,9 @@ enum Command {
     /// Learning curves of runs (mean and 95% CI over seed_* folders) from progress.csv or
     /// eval.csv, as PNG and CSV.
     Plot(plot::PlotArgs),
-    /// Router analysis of a SAC-MoE racetrack run: expert activations per friction, traces,
-    /// the trajectory coloured by the dominant expert (PNG and CSV).
+    /// Router analysis of a SAC-MoE run (racetrack or Walker2d): expert activations per
+    /// friction counted four ways beside the untrained network's, probes of the friction,
+    /// traces, on the racetrack the trajectory coloured by the dominant expert (PNG and CSV).
     Analyze(analyze::AnalyzeArgs),
     /// Serve one environment over a JSON line protocol on stdin/stdout (the bridge that
     /// experiments/sacmoe_bridge.py wraps as a Gymnasium environment for stable-baselines3).
