@@ -53,9 +53,11 @@ enum Router {
 }
 
 /// Trains SAC-MoE on the bandit for `updates` gradient steps; returns I(expert; mode) in bits
-/// of its clean routing on 2000 held-out states, and the mean reward of its deterministic
-/// actions there.
-fn train(router: Router, updates: usize, seed: u64) -> (f64, f64) {
+/// of its clean routing on 2000 held-out states, the mean reward of its deterministic actions
+/// there, and I(expert; mode) of the trained network with its router as initialised (what
+/// `sacmoe analyze` reports as `untrained_router`: what the router learned, beyond what the
+/// trained tokens carry).
+fn train(router: Router, updates: usize, seed: u64) -> (f64, f64, f64) {
     sacmoe_agent::device::set_threads(1);
     let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
     raw.sac.critic_hidden = vec![64, 64];
@@ -90,12 +92,16 @@ fn train(router: Router, updates: usize, seed: u64) -> (f64, f64) {
     let mut held = stream(seed, "held-out");
     let states: Vec<(f32, [f32; OBS])> = (0..2000).map(|_| observation(&mut held)).collect();
     let flat: Vec<f32> = states.iter().flat_map(|s| s.1).collect();
-    let mixes = state_mixes(&sac.routing(&flat).unwrap(), Count::StateTop1);
-    let mut table = ModeTable::new();
-    for ((m, _), mix) in states.iter().zip(&mixes) {
-        let row = table.entry(*m as i64).or_insert_with(|| vec![0.0; 4]);
-        row.iter_mut().zip(mix).for_each(|(x, y)| *x += y);
-    }
+    let mode_information = |sac: &Sac| {
+        let mixes = state_mixes(&sac.routing(&flat).unwrap(), Count::StateTop1);
+        let mut table = ModeTable::new();
+        for ((m, _), mix) in states.iter().zip(&mixes) {
+            let row = table.entry(*m as i64).or_insert_with(|| vec![0.0; 4]);
+            row.iter_mut().zip(mix).for_each(|(x, y)| *x += y);
+        }
+        mode_dependence(&table).unwrap().mutual_information_bits
+    };
+    let trained = mode_information(&sac);
     let acts = sac.act_batch(&flat);
     let reward = states
         .iter()
@@ -103,7 +109,11 @@ fn train(router: Router, updates: usize, seed: u64) -> (f64, f64) {
         .map(|(i, (m, _))| -(0..2).map(|j| (acts[2 * i + j] - m * TARGET[j]).powi(2)).sum::<f32>() as f64)
         .sum::<f64>()
         / states.len() as f64;
-    (mode_dependence(&table).unwrap().mutual_information_bits, reward)
+    let fresh = Sac::from_config(OBS, 2, &raw, &mut stream(seed, "init"), Device::Cpu);
+    for name in ["router.weight", "router.bias"] {
+        sac.actor.params().set(name, fresh.actor.params().by_name(name).unwrap()).unwrap();
+    }
+    (trained, reward, mode_information(&sac))
 }
 
 #[test]
@@ -111,12 +121,12 @@ fn a_working_router_routes_by_mode_and_a_noise_only_router_does_not() {
     // Measured when the threshold was set (3 seeds, 400 updates): working 0.85-1.0 bits (the
     // same networks at initialisation 0.0-0.24), noise-only 0.000.
     for seed in 0..3 {
-        let (initial, _) = train(Router::Working, 0, seed);
-        let (working, reward) = train(Router::Working, 400, seed);
-        let (broken, broken_reward) = train(Router::NoiseOnly, 400, seed);
+        let (initial, _, _) = train(Router::Working, 0, seed);
+        let (working, reward, untrained_router) = train(Router::Working, 400, seed);
+        let (broken, broken_reward, _) = train(Router::NoiseOnly, 400, seed);
         eprintln!(
-            "seed {seed}: I(expert; mode) initial {initial:.3} bits, working {working:.3} (reward {reward:.3}), \
-             noise-only {broken:.3} ({broken_reward:.3})"
+            "seed {seed}: I(expert; mode) initial {initial:.3} bits, working {working:.3} (reward {reward:.3}; with its \
+             router as initialised {untrained_router:.3}), noise-only {broken:.3} ({broken_reward:.3})"
         );
         assert!(reward > -0.15, "seed {seed}: the task is learned: mean reward {reward}");
         assert!(working > 0.7, "seed {seed}: a working router splits the modes: I(expert; mode) = {working} bits");

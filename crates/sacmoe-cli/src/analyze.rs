@@ -271,7 +271,7 @@ pub fn cmd_analyze(a: AnalyzeArgs) -> Result<()> {
         return Ok(());
     }
     println!("router specialisation over {} runs (mean ± 95% CI):", rows.len());
-    for (router, count) in [Router::Trained, Router::Initial].into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
+    for (router, count) in Router::ALL.into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
         let of = |f: fn(&Specialisation) -> f64| {
             let pick = |s: &&Specialisation| s.count == count && s.router == router;
             MeanCi::of(&rows.iter().flat_map(|r| r.1.iter().filter(pick).map(f)).collect::<Vec<_>>())
@@ -358,7 +358,7 @@ fn specialisation_csv(rows: &[(String, Vec<Specialisation>)], over: bool) -> Str
         }
     }
     if over {
-        for (router, count) in [Router::Trained, Router::Initial].into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
+        for (router, count) in Router::ALL.into_iter().flat_map(|r| Count::ALL.map(|c| (r, c))) {
             let pick = |s: &&Specialisation| s.count == count && s.router == router;
             let all: Vec<Vec<f64>> =
                 rows.iter().flat_map(|r| r.1.iter().filter(pick).map(|s| values(s).to_vec())).collect();
@@ -411,6 +411,19 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
         trained.mixes[&Count::StateTop1].iter().map(|m| m.iter().position(|&x| x == 1.0).unwrap_or(0)).collect();
     let (mut specs, panels, csv) = specialisations(&visits, &trained, on_track, experts, Router::Trained)?;
     specs.extend(specialisations(&visits, &initial, on_track, experts, Router::Initial)?.0);
+    // The trained network with untrained routers: the run's seed's initial router, then
+    // others drawn from seeds of a named stream.
+    let mut draw_seeds = sacmoe_core::seed::stream(seed, "analyze-untrained-routers");
+    let mut draws = Vec::with_capacity(UNTRAINED_ROUTERS);
+    for i in 0..UNTRAINED_ROUTERS {
+        let other = (i > 0).then(|| {
+            let s = rand::Rng::random::<u64>(&mut draw_seeds);
+            sacmoe_agent::run_folder::initial_agent(&cfg, s, (sac.obs_dim, sac.act_dim), tch::Device::Cpu)
+        });
+        let routed = route_visits(&with_router_of(run, other.as_ref().unwrap_or(&fresh))?, &visits)?;
+        draws.push(specialisations(&visits, &routed, on_track, experts, Router::UntrainedRouter)?.0);
+    }
+    specs.extend(mean_specialisations(&draws, Router::UntrainedRouter));
     sacmoe_core::logs::write_atomic(&out.join("expert_activation.csv"), csv.as_bytes())?;
     let mut tokens = String::from("count,token,expert,fraction\n");
     for (count, rows) in &trained.by_token {
@@ -536,21 +549,59 @@ fn probes_csv(rows: &[(String, RunProbes)], over: bool) -> String {
     sacmoe_core::logs::csv_text(&head, &records)
 }
 
-/// Which router a [`Specialisation`] counts: the run's, or the same network as the run's seed
-/// initialised it (the baseline: what routing by the states alone shows).
+/// Which router a [`Specialisation`] counts: the run's; the same network as the run's seed
+/// initialised it (the baseline: what routing by the states alone shows); or the trained
+/// network with an untrained router, its tokens routed by [`UNTRAINED_ROUTERS`] routers as
+/// initialised (the run's seed's and others), the mean of their counts (the baseline of what
+/// the router learned: what any router makes of the trained tokens).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Router {
     Trained,
     Initial,
+    UntrainedRouter,
 }
 
 impl Router {
+    const ALL: [Router; 3] = [Router::Trained, Router::Initial, Router::UntrainedRouter];
+
     fn name(self) -> &'static str {
         match self {
             Router::Trained => "trained",
             Router::Initial => "initial",
+            Router::UntrainedRouter => "untrained_router",
         }
     }
+}
+
+/// How many untrained routers [`Router::UntrainedRouter`] averages over.
+const UNTRAINED_ROUTERS: usize = 5;
+
+/// The trained agent `sac` of the run in `run` with the router of `init` (an agent as some seed
+/// initialised it) in place of its own.
+fn with_router_of(run: &Path, init: &sacmoe_agent::sac::Sac) -> Result<sacmoe_agent::sac::Sac> {
+    let (_, agent, _) = load_agent(run, tch::Device::Cpu)?;
+    for name in ["router.weight", "router.bias"] {
+        let values = init.actor.params().by_name(name).with_context(|| format!("the actor has no {name}"))?;
+        agent.actor.params().set(name, values).map_err(anyhow::Error::msg)?;
+    }
+    Ok(agent)
+}
+
+/// The mean of several routers' [`Specialisation`]s of the same states (one per count each).
+fn mean_specialisations(draws: &[Vec<Specialisation>], router: Router) -> Vec<Specialisation> {
+    let n = draws.len() as f64;
+    let mean = |i: usize, f: fn(&Specialisation) -> f64| draws.iter().map(|d| f(&d[i])).sum::<f64>() / n;
+    (0..draws[0].len())
+        .map(|i| Specialisation {
+            router,
+            js_low_high_bits: mean(i, |s| s.js_low_high_bits),
+            mi_friction_bits: mean(i, |s| s.mi_friction_bits),
+            mi_token_bits: mean(i, |s| s.mi_token_bits),
+            mi_given_stretch_bits: mean(i, |s| s.mi_given_stretch_bits),
+            js_within_stretch_bits: mean(i, |s| s.js_within_stretch_bits),
+            ..draws[0][i]
+        })
+        .collect()
 }
 
 /// A policy's routing of the visited states: each state's mix under every count, the per-token

@@ -694,7 +694,9 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     assert!(row[5] >= 0.0 && row[5].is_finite(), "a within-stretch dependence on the racetrack: {spec}");
     assert_eq!(row[7] as usize, visited);
     assert!(row_of(&spec, "trained", "slots")[4] >= 0.0, "I(expert; token) for slots: {spec}");
-    assert_eq!(spec.lines().count(), 1 + 2 * 4, "trained and initial routers, four counts each: {spec}");
+    assert_eq!(spec.lines().count(), 1 + 3 * 4, "trained, initial and untrained routers, four counts each: {spec}");
+    let untrained = row_of(&spec, "untrained_router", "state_top1");
+    assert!(untrained[2] >= 0.0 && untrained[2].is_finite() && untrained[7] as usize == visited, "{spec}");
     // probes.csv: three feature sets, scores between 0 and 1.
     let probes = std::fs::read_to_string(figs.join("probes.csv")).unwrap();
     let names: Vec<&str> = probes.lines().skip(1).map(|l| l.split(',').nth(1).unwrap()).collect();
@@ -727,13 +729,31 @@ fn analyze_writes_expert_activations_that_sum_to_one_per_friction() {
     assert!(figs2.join("moe/expert_activation.png").exists() && figs2.join("moe2/tsne.png").exists());
     let spec2 = std::fs::read_to_string(figs2.join("specialisation.csv")).unwrap();
     let lines: Vec<&str> = spec2.lines().collect();
-    assert_eq!(lines.len(), 1 + 2 * 8 + 2 * 8, "header, 2 runs x 8, mean and ci95 x 8: {spec2}");
+    assert_eq!(lines.len(), 1 + 2 * 12 + 2 * 12, "header, 2 runs x 12, mean and ci95 x 12: {spec2}");
     let js_of = |l: &str| l.split(',').nth(5).unwrap().parse::<f64>().unwrap();
     let top1: Vec<&str> = lines.iter().copied().filter(|l| l.contains(",trained,state_top1,")).collect();
     assert_eq!(js_of(top1[0]), row[2], "the same run, the same numbers");
     assert!(top1[2].starts_with("mean,") && (js_of(top1[2]) - 0.5 * (js_of(top1[0]) + js_of(top1[1]))).abs() < 1e-12);
     let probes2 = std::fs::read_to_string(figs2.join("probes.csv")).unwrap();
     assert_eq!(probes2.lines().count(), 1, "3 episodes are too few to hold one in four out: {probes2}");
+    // The untrained routers are the routers as initialised: initialised at zero (every logit
+    // equal, so every state goes to expert 0) they depend on nothing, where the trained router,
+    // moved from zero by training, does.
+    let run3 = dir.path().join("zero-router");
+    let mut args = vec!["train", "--env", "racetrack-track1", "--algo", "sac-moe", "--steps", "200", "--seed", "2"];
+    args.extend(["--out", run3.to_str().unwrap(), "--set", "env.racetrack.observation=\"state\""]);
+    args.extend(small.iter().chain(&["moe.router_init_scale=0"]).flat_map(|s| ["--set", s]));
+    assert!(sacmoe(&args).status.success());
+    let figs3 = dir.path().join("figs3");
+    let (r3, f3) = (run3.to_str().unwrap(), figs3.to_str().unwrap());
+    let o = sacmoe(&["analyze", "--run", r3, "--contexts", "track1-eval:LMH", "--episodes", "3", "--out", f3]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let spec3 = std::fs::read_to_string(figs3.join("specialisation.csv")).unwrap();
+    for count in ["state_top1", "mass"] {
+        let (untrained, initial) = (row_of(&spec3, "untrained_router", count), row_of(&spec3, "initial", count));
+        assert_eq!((untrained[2], untrained[3], initial[2]), (0.0, 0.0, 0.0), "{count}: {spec3}");
+    }
+    assert!(row_of(&spec3, "trained", "mass")[2] > 0.0, "the trained router moved: {spec3}");
     // An MLP run has no router.
     let sac = dir.path().join("sac");
     let o = racetrack_train(&sac, "sac", "150", &["sac.actor_hidden=[16]", "sac.critic_hidden=[16]"]);
