@@ -7,8 +7,11 @@ subfolders (docs/results/router/track1-obs-router, track1-C, ...); every seed is
 `run` column of the specialisation.csv files (a file may hold several seeds' rows), and a seed
 found twice is an error. For every cell, by the authors' count (each state's top-1 expert by
 summed routing weight): each seed's JS divergence between the lowest and the highest friction's
-mixes, the same network's at initialisation, I(expert; friction | track stretch) (the position
-control), and the JS by routing mass; the mean and 95% CI over seeds (Student's t) of each.
+mixes, the same network's at initialisation, the trained network's with untrained routers
+(`untrained_router`, where the analysis has it: what any router makes of the trained tokens),
+I(expert; friction | track stretch) (the position control), and the JS by routing mass; the
+mean and 95% CI over seeds (Student's t) of each, the untrained routers' (and the trained
+router's lead over them, seed by seed) over the seeds that have them.
 Prints a Markdown table; --csv also writes one row per cell. Exit 2 with a message on a folder
 that holds no analysis.
 """
@@ -29,6 +32,8 @@ MEASURES = [
     ("stretch", "trained", "state_top1", "mi_friction_given_stretch_bits"),
     ("mass", "trained", "mass", "js_low_high_bits"),
 ]
+# Where the analysis has it (`sacmoe analyze` since the baseline was added).
+OPTIONAL = [("untrained_router", "untrained_router", "state_top1", "js_low_high_bits")]
 
 
 def read_cell(d):
@@ -54,7 +59,11 @@ def read_cell(d):
             if missing:
                 fail(f"{path} has no rows for {', '.join(missing)} (seed {seed}): written by an older "
                      "`sacmoe analyze`? rerun it")
-            seeds[seed] = {name: float(by[(router, count)][col]) for name, router, count, col in MEASURES}
+            seeds[seed] = {
+                name: float(by[(router, count)][col])
+                for name, router, count, col in MEASURES + OPTIONAL
+                if (router, count) in by
+            }
             source[seed] = path
     return seeds
 
@@ -77,18 +86,23 @@ def main():
         csv_path, args = args[1], args[2:]
     if not args:
         fail("give one or more cell folders (docs/results/router/track1-C ...)")
-    print("| cell | seeds | states' top-1: JS(low, high) | its initial network | I(· \\| stretch) | mass: JS(low, high) |")
-    print("|---|---|---|---|---|---|")
+    print("| cell | seeds | states' top-1: JS(low, high) | its initial network | its untrained routers (seeds) "
+          "| I(· \\| stretch) | mass: JS(low, high) |")
+    print("|---|---|---|---|---|---|---|")
     rows = []
     for d in map(pathlib.Path, args):
         seeds = read_cell(d)
         order = sorted(seeds)
-        col = {name: [seeds[s][name] for s in order] for name, *_ in MEASURES}
+        col = {name: [seeds[s][name] for s in order if name in seeds[s]] for name, *_ in MEASURES + OPTIONAL}
+        have = [s for s in order if "untrained_router" in seeds[s]]
+        diff = [seeds[s]["state_top1"] - seeds[s]["untrained_router"] for s in have]
+        untrained = f"{fmt(col['untrained_router'])}; trained - untrained {fmt(diff)} (seeds {' '.join(map(str, have))})" \
+            if have else "-"
         print(f"| {d.name} | {' '.join(map(str, order))} | {fmt(col['state_top1'])} | {mean_ci(col['initial'])[0]:.3f} "
-              f"| {fmt(col['stretch'])} | {fmt(col['mass'])} |")
-        row = {"cell": d.name, "seeds": " ".join(map(str, order))}
-        for name in col:
-            row[f"{name}_mean"], row[f"{name}_ci95"] = mean_ci(col[name])
+              f"| {untrained} | {fmt(col['stretch'])} | {fmt(col['mass'])} |")
+        row = {"cell": d.name, "seeds": " ".join(map(str, order)), "untrained_router_seeds": " ".join(map(str, have))}
+        for name, values in [*col.items(), ("trained_minus_untrained_router", diff)]:
+            row[f"{name}_mean"], row[f"{name}_ci95"] = mean_ci(values) if values else (math.nan, math.nan)
         rows.append(row)
     if csv_path:
         with open(csv_path, "w", newline="") as f:

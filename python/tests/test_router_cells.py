@@ -18,9 +18,14 @@ def test_each_cells_seeds_from_one_file_or_seed_folders(tmp_path):
     # The observation router: seed 0 in the cell's folder, seeds 1 and 2 in seed_N folders.
     row = next(line for line in lines if line.startswith("| track1-obs-router | 0 1 2 |"))
     assert row.endswith("| 0.016 ± 0.015 [0.023, 0.013, 0.013] |"), row
+    # Its seeds 1 and 2 have the untrained routers' baseline, and the trained router's lead
+    # over it seed by seed (0.036 - 0.021, 0.035 - 0.012); the paper's cell's analyses predate it.
+    assert "| 0.017 ± 0.058 [0.021, 0.012]; trained - untrained 0.019 ± 0.052 [0.015, 0.023] (seeds 1 2) |" in row, row
+    assert "| 0.001 | - |" in next(line for line in lines if line.startswith("| track1-C |"))
     rows = {r["cell"]: r for r in csv.DictReader(open(tmp_path / "cells.csv"))}
     assert abs(float(rows["track1-C"]["state_top1_mean"]) - 0.037) < 0.0005
     assert float(rows["track1-C"]["initial_mean"]) < float(rows["track1-C"]["state_top1_mean"])
+    assert rows["track1-obs-router"]["untrained_router_seeds"] == "1 2" and rows["track1-C"]["untrained_router_mean"] == "nan"
 
 
 def test_a_seed_found_twice_or_no_analysis_is_a_clear_error(tmp_path):
