@@ -31,3 +31,11 @@ def test_a_folder_without_budgets_is_a_clear_error(tmp_path):
     out = run_bench("router_seeds.py", tmp_path)
     assert out.returncode == 2 and "is it a `sacmoe analyze --out` folder" in out.stderr
     assert run_bench("router_seeds.py").returncode == 2
+
+
+def test_the_untrained_routers_baseline_where_the_analyses_have_it():
+    out = run_bench("router_seeds.py", ROUTER / "walker2d-A-s0", ROUTER / "walker2d-A-s2")
+    assert out.returncode == 0, out.stderr
+    # Seed 2 at 500k: trained 0.048, its untrained routers 0.060; seed 0's analysis predates them.
+    row = next(line for line in out.stdout.splitlines() if line.startswith("| 500k | 2 |"))
+    assert "| - / 0.060 | -0.012 |" in row, row
