@@ -165,7 +165,7 @@ pub(crate) fn repair_meta(out: &Path, cfg: &Config, seed: u64) -> Result<(), Tra
 /// count than the run started with, and warns that from there on the run is not bit-identical
 /// to an uninterrupted one (`resumed_on`: one entry per such resume). A meta.json from before
 /// the machine was recorded says nothing to compare with.
-pub(crate) fn note_resume(out: &Path, step: usize, opts: &crate::train::RunOptions) -> Result<(), TrainError> {
+pub(crate) fn note_resume(out: &Path, step: usize, device: tch::Device, threads: usize) -> Result<(), TrainError> {
     let path = out.join("meta.json");
     let Ok(serde_json::Value::Object(mut meta)) =
         serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&path).unwrap_or_default())
@@ -175,8 +175,8 @@ pub(crate) fn note_resume(out: &Path, step: usize, opts: &crate::train::RunOptio
     let Some(started) = meta.get("machine").cloned() else { return Ok(()) };
     let now = serde_json::json!({
         "machine": crate::device::machine_type(),
-        "device": format!("{:?}", opts.device),
-        "threads": opts.threads,
+        "device": format!("{device:?}"),
+        "threads": threads,
     });
     let was = serde_json::json!({ "machine": started, "device": meta["device"], "threads": meta["threads"] });
     if now == was {

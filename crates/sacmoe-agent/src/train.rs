@@ -616,7 +616,7 @@ pub fn resume_with(
     }
     crate::device::set_threads(opts.threads);
     repair_meta(&out, &cfg, st.seed)?;
-    note_resume(&out, st.steps, &opts)?;
+    note_resume(&out, st.steps, opts.device, opts.threads)?;
     let contexts = hooks.contexts(&cfg)?;
     if contexts.is_some() != st.schedule.is_some() {
         return Err(TrainError::Resume(format!(

@@ -421,9 +421,9 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
             sacmoe_agent::run_folder::initial_agent(&cfg, s, (sac.obs_dim, sac.act_dim), tch::Device::Cpu)
         });
         let routed = route_visits(&with_router_of(run, other.as_ref().unwrap_or(&fresh))?, &visits)?;
-        draws.push(specialisations(&visits, &routed, on_track, experts, Router::UntrainedRouter)?.0);
+        draws.push(specialisations(&visits, &routed, on_track, experts, Router::Untrained)?.0);
     }
-    specs.extend(mean_specialisations(&draws, Router::UntrainedRouter));
+    specs.extend(mean_specialisations(&draws, Router::Untrained));
     sacmoe_core::logs::write_atomic(&out.join("expert_activation.csv"), csv.as_bytes())?;
     let mut tokens = String::from("count,token,expert,fraction\n");
     for (count, rows) in &trained.by_token {
@@ -558,22 +558,22 @@ fn probes_csv(rows: &[(String, RunProbes)], over: bool) -> String {
 enum Router {
     Trained,
     Initial,
-    UntrainedRouter,
+    Untrained,
 }
 
 impl Router {
-    const ALL: [Router; 3] = [Router::Trained, Router::Initial, Router::UntrainedRouter];
+    const ALL: [Router; 3] = [Router::Trained, Router::Initial, Router::Untrained];
 
     fn name(self) -> &'static str {
         match self {
             Router::Trained => "trained",
             Router::Initial => "initial",
-            Router::UntrainedRouter => "untrained_router",
+            Router::Untrained => "untrained_router",
         }
     }
 }
 
-/// How many untrained routers [`Router::UntrainedRouter`] averages over.
+/// How many untrained routers [`Router::Untrained`] averages over.
 const UNTRAINED_ROUTERS: usize = 5;
 
 /// The trained agent `sac` of the run in `run` with the router of `init` (an agent as some seed
