@@ -62,6 +62,31 @@ def read_analysis(d):
     return spec, act
 
 
+def folders_and_csv(doc, hint):
+    """The arguments of a table script, `[--csv FILE] FOLDER [FOLDER ...]`: (FILE or None, the
+    folders); -h / --help prints `doc`; no folder is an error whose message gives `hint`."""
+    args = sys.argv[1:]
+    if args[:1] in (["-h"], ["--help"]):
+        print(doc.strip())
+        sys.exit(0)
+    csv_path = None
+    if args[:1] == ["--csv"]:
+        if len(args) < 2:
+            fail("--csv needs a file name")
+        csv_path, args = args[1], args[2:]
+    if not args:
+        fail(f"give one or more {hint}")
+    return csv_path, args
+
+
+def write_csv(path, rows):
+    """`rows` (dicts with the same keys, the first's order) as a CSV file with a header."""
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def out_folder(doc):
     """The one argument of a summary script, OUT; -h / --help prints `doc`."""
     if len(sys.argv) == 2 and sys.argv[1] in ("-h", "--help"):

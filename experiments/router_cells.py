@@ -23,7 +23,7 @@ import re
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from benchlib import fail, mean_ci  # noqa: E402
+from benchlib import fail, folders_and_csv, mean_ci, write_csv  # noqa: E402
 
 # (column of the output, router, count, column of specialisation.csv)
 MEASURES = [
@@ -75,17 +75,7 @@ def fmt(values):
 
 
 def main():
-    args = sys.argv[1:]
-    if args[:1] in (["-h"], ["--help"]):
-        print(__doc__.strip())
-        return
-    csv_path = None
-    if args[:1] == ["--csv"]:
-        if len(args) < 2:
-            fail("--csv needs a file name")
-        csv_path, args = args[1], args[2:]
-    if not args:
-        fail("give one or more cell folders (docs/results/router/track1-C ...)")
+    csv_path, args = folders_and_csv(__doc__, "cell folders (docs/results/router/track1-C ...)")
     print("| cell | seeds | states' top-1: JS(low, high) | its initial network | its untrained routers (seeds) "
           "| I(· \\| stretch) | mass: JS(low, high) |")
     print("|---|---|---|---|---|---|---|")
@@ -105,10 +95,7 @@ def main():
             row[f"{name}_mean"], row[f"{name}_ci95"] = mean_ci(values) if values else (math.nan, math.nan)
         rows.append(row)
     if csv_path:
-        with open(csv_path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        write_csv(csv_path, rows)
 
 
 if __name__ == "__main__":

@@ -14,14 +14,13 @@ t) of each, and how many seeds reach the issue's goal (0.3 and 0.08 bits). Print
 --csv also writes one row per budget. Exit 2 with a message on a folder that is not a seed's.
 """
 
-import csv
 import math
 import pathlib
 import re
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from benchlib import fail, mean_ci, read_analysis  # noqa: E402
+from benchlib import fail, folders_and_csv, mean_ci, read_analysis, write_csv  # noqa: E402
 
 GOAL_LOW, GOAL_SECOND = 0.3, 0.08
 
@@ -53,17 +52,7 @@ def fmt(mean, half):
 
 
 def main():
-    args = sys.argv[1:]
-    if args[:1] in (["-h"], ["--help"]):
-        print(__doc__.strip())
-        return
-    csv_path = None
-    if args[:1] == ["--csv"]:
-        if len(args) < 2:
-            fail("--csv needs a file name")
-        csv_path, args = args[1], args[2:]
-    if not args:
-        fail("give one or more seed folders (docs/results/router/walker2d-A-s0 ...)")
+    csv_path, args = folders_and_csv(__doc__, "seed folders (docs/results/router/walker2d-A-s0 ...)")
     seeds = {}
     for d in map(pathlib.Path, args):
         budgets = {int(m.group(1)): p for p in d.glob("*k") if (m := re.fullmatch(r"(\d+)k", p.name)) and p.is_dir()}
@@ -103,10 +92,7 @@ def main():
             "seeds_at_goal_low": reach[0], "seeds_at_goal_second": reach[1],
         })
     if csv_path:
-        with open(csv_path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        write_csv(csv_path, rows)
 
 
 if __name__ == "__main__":
