@@ -35,22 +35,20 @@ pub fn cpu_has_bf16() -> bool {
         .unwrap_or(false)
 }
 
-/// The CPU's model name (Linux's /proc/cpuinfo), or "unknown".
-pub fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines().find_map(|l| {
-                let (key, value) = l.split_once(':')?;
-                (key.trim() == "model name").then(|| value.trim().to_string())
-            })
+/// The CPU's model name in Linux's /proc/cpuinfo text `cpuinfo`, or "unknown".
+fn cpu_model(cpuinfo: &str) -> String {
+    cpuinfo
+        .lines()
+        .find_map(|l| {
+            let (key, value) = l.split_once(':')?;
+            (key.trim() == "model name").then(|| value.trim().to_string())
         })
         .unwrap_or_else(|| "unknown".into())
 }
 
 /// The vector instructions among which libtorch's kernels (MKL, oneDNN, its own) choose their
-/// code path, those this CPU has.
-pub fn cpu_features() -> Vec<&'static str> {
+/// code path, those this CPU has (AMX from the flags in `cpuinfo`).
+fn cpu_features(cpuinfo: &str) -> Vec<&'static str> {
     #[cfg(target_arch = "x86_64")]
     {
         let mut f = Vec::new();
@@ -63,21 +61,24 @@ pub fn cpu_features() -> Vec<&'static str> {
         if std::arch::is_x86_feature_detected!("avx512bf16") {
             f.push("avx512_bf16");
         }
-        let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-        if flags.split_whitespace().any(|w| w == "amx_bf16") {
+        if cpuinfo.split_whitespace().any(|w| w == "amx_bf16") {
             f.push("amx_bf16");
         }
         f
     }
     #[cfg(not(target_arch = "x86_64"))]
-    Vec::new()
+    {
+        let _ = cpuinfo;
+        Vec::new()
+    }
 }
 
 /// The machine type a run's numbers belong to: with the same config, seed, precision, device
 /// and thread count, a run is bit-identical on machines of the same CPU model and instruction
 /// sets (libtorch picks its kernels by them), and may differ in the last bits elsewhere.
 pub fn machine_type() -> serde_json::Value {
-    serde_json::json!({ "cpu": cpu_model(), "cpu_features": cpu_features() })
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    serde_json::json!({ "cpu": cpu_model(&cpuinfo), "cpu_features": cpu_features(&cpuinfo) })
 }
 
 /// Refuses bf16 products on a CPU without bfloat16 instructions (a GPU is not checked:

@@ -101,9 +101,7 @@ pub(crate) fn python_only(run: &Path, err: TrainError) -> TrainError {
     if !matches!(err, TrainError::Make(sacmoe_envs::MakeError::Unknown { .. })) {
         return err;
     }
-    let meta: Option<serde_json::Value> =
-        std::fs::read_to_string(run.join("meta.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
-    match meta.as_ref().and_then(|m| m["gymnasium"]["id"].as_str()) {
+    match read_meta(run).get("gymnasium").and_then(|g| g["id"].as_str()) {
         Some(id) => TrainError::PythonOnly { run: run.display().to_string(), id: id.to_string() },
         None => err,
     }
@@ -126,16 +124,34 @@ pub(crate) fn unix_now() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
-/// Makes `meta.json` say what the checkpoint says (the seed, the algorithm, the environment),
-/// the checkpoint being the record the run continues from: a file that is missing, unreadable
-/// or edited is rewritten, with a warning naming what changed. Its other entries are kept.
-pub(crate) fn repair_meta(out: &Path, cfg: &Config, seed: u64) -> Result<(), TrainError> {
-    let path = out.join("meta.json");
-    let text = std::fs::read_to_string(&path).unwrap_or_default();
-    let mut meta = match serde_json::from_str::<serde_json::Value>(&text) {
-        Ok(serde_json::Value::Object(m)) => m,
+/// A run folder's meta.json as a JSON object: empty where it is missing, unreadable or not an
+/// object.
+fn read_meta(dir: &Path) -> serde_json::Map<String, serde_json::Value> {
+    match std::fs::read_to_string(dir.join("meta.json")).map(|t| serde_json::from_str(&t)) {
+        Ok(Ok(serde_json::Value::Object(m))) => m,
         _ => serde_json::Map::new(),
-    };
+    }
+}
+
+/// Brings `meta.json` up to a resume at step `step` with `device` and `threads`, and rewrites
+/// it (once) if anything changed:
+/// - it says what the checkpoint says (the seed, the algorithm, the environment), the
+///   checkpoint being the record the run continues from: a file that is missing, unreadable or
+///   edited is mended, with a warning naming what changed; its other entries are kept;
+/// - a resume on another machine type, device or thread count than the run started with is
+///   recorded (`resumed_on`, one entry with its step per such resume), with a warning that from
+///   there on the run is not bit-identical to an uninterrupted one. A meta.json from before the
+///   machine was recorded says nothing to compare with.
+pub(crate) fn resume_meta(
+    out: &Path,
+    cfg: &Config,
+    seed: u64,
+    step: usize,
+    device: tch::Device,
+    threads: usize,
+) -> Result<(), TrainError> {
+    let path = out.join("meta.json");
+    let mut meta = read_meta(out);
     let truth =
         [("seed", serde_json::json!(seed)), ("algo", cfg.algo.name().into()), ("env", cfg.env.name.clone().into())];
     let mut changed = Vec::new();
@@ -149,85 +165,77 @@ pub(crate) fn repair_meta(out: &Path, cfg: &Config, seed: u64) -> Result<(), Tra
             }
         }
     }
-    if changed.is_empty() {
+    if !changed.is_empty() {
+        eprintln!(
+            "sacmoe: warning: {} did not match the checkpoint the run continues from; rewritten with {}",
+            path.display(),
+            changed.join(", ")
+        );
+    }
+    let resumed = match meta.get("machine") {
+        Some(started) => {
+            let now = serde_json::json!({
+                "machine": crate::device::machine_type(),
+                "device": format!("{device:?}"),
+                "threads": threads,
+            });
+            let was = serde_json::json!({ "machine": started, "device": meta["device"], "threads": meta["threads"] });
+            (now != was).then_some((was, now))
+        }
+        None => None,
+    };
+    if let Some((was, now)) = &resumed {
+        let describe = |v: &serde_json::Value| {
+            format!(
+                "{}, {}, {} thread(s)",
+                machine_words(&v["machine"]),
+                v["device"].as_str().unwrap_or("?"),
+                v["threads"]
+            )
+        };
+        eprintln!(
+            "sacmoe: warning: {} started on {} and continues at step {step} on {}: from here on it is not bit-identical to an uninterrupted run",
+            out.display(),
+            describe(was),
+            describe(now)
+        );
+        let mut entry = now.clone();
+        entry["step"] = step.into();
+        match meta.get_mut("resumed_on").and_then(serde_json::Value::as_array_mut) {
+            Some(list) => list.push(entry),
+            None => {
+                meta.insert("resumed_on".into(), serde_json::Value::Array(vec![entry]));
+            }
+        }
+    }
+    if changed.is_empty() && resumed.is_none() {
         return Ok(());
     }
-    eprintln!(
-        "sacmoe: warning: {} did not match the checkpoint the run continues from; rewritten with {}",
-        path.display(),
-        changed.join(", ")
-    );
     let text = serde_json::to_string_pretty(&serde_json::Value::Object(meta)).unwrap_or_default();
     sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
 }
 
-/// Records in `meta.json` a resume (at step `step`) on another machine type, device or thread
-/// count than the run started with, and warns that from there on the run is not bit-identical
-/// to an uninterrupted one (`resumed_on`: one entry per such resume). A meta.json from before
-/// the machine was recorded says nothing to compare with.
-pub(crate) fn note_resume(out: &Path, step: usize, device: tch::Device, threads: usize) -> Result<(), TrainError> {
-    let path = out.join("meta.json");
-    let Ok(serde_json::Value::Object(mut meta)) =
-        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&path).unwrap_or_default())
-    else {
-        return Ok(());
-    };
-    let Some(started) = meta.get("machine").cloned() else { return Ok(()) };
-    let now = serde_json::json!({
-        "machine": crate::device::machine_type(),
-        "device": format!("{device:?}"),
-        "threads": threads,
-    });
-    let was = serde_json::json!({ "machine": started, "device": meta["device"], "threads": meta["threads"] });
-    if now == was {
-        return Ok(());
-    }
-    let describe = |v: &serde_json::Value| {
-        let features: Vec<&str> =
-            v["machine"]["cpu_features"].as_array().into_iter().flatten().filter_map(|f| f.as_str()).collect();
-        format!(
-            "{} ({}), {}, {} thread(s)",
-            v["machine"]["cpu"].as_str().unwrap_or("?"),
-            features.join(" "),
-            v["device"].as_str().unwrap_or("?"),
-            v["threads"]
-        )
-    };
-    eprintln!(
-        "sacmoe: warning: {} started on {} and continues at step {step} on {}: from here on it is not bit-identical to an uninterrupted run",
-        out.display(),
-        describe(&was),
-        describe(&now)
-    );
-    let mut entry = now;
-    entry["step"] = step.into();
-    match meta.get_mut("resumed_on").and_then(serde_json::Value::as_array_mut) {
-        Some(list) => list.push(entry),
-        None => {
-            meta.insert("resumed_on".into(), serde_json::Value::Array(vec![entry]));
-        }
-    }
-    let text = serde_json::to_string_pretty(&serde_json::Value::Object(meta)).unwrap_or_default();
-    sacmoe_core::logs::write_atomic(&path, text.as_bytes()).map_err(io(&path))
+/// A machine type of meta.json ([`crate::device::machine_type`]) in words: "AMD EPYC 7B13
+/// (avx2)".
+fn machine_words(machine: &serde_json::Value) -> String {
+    let features: Vec<&str> =
+        machine["cpu_features"].as_array().into_iter().flatten().filter_map(|f| f.as_str()).collect();
+    format!("{} ({})", machine["cpu"].as_str().unwrap_or("?"), features.join(" "))
 }
 
 /// What a run's numbers are bit-identical across, from its meta.json, in words: "f32, 1
 /// thread, Cpu on AMD EPYC 7B13 (avx2)"; "resumed elsewhere" where a resume was on another
 /// machine type, device or thread count; None for a run from before meta.json recorded it.
 pub fn provenance(run: &Path) -> Option<String> {
-    let meta: serde_json::Value = std::fs::read_to_string(run.join("meta.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    let (precision, cpu) = (meta["precision"].as_str()?, meta["machine"]["cpu"].as_str()?);
-    let features: Vec<&str> =
-        meta["machine"]["cpu_features"].as_array().into_iter().flatten().filter_map(|f| f.as_str()).collect();
+    let meta = serde_json::Value::Object(read_meta(run));
+    let precision = meta["precision"].as_str()?;
+    meta["machine"]["cpu"].as_str()?;
     let threads = meta["threads"].as_u64().unwrap_or(0);
     let mut s = format!(
-        "{precision}, {threads} thread{}, {} on {cpu} ({})",
+        "{precision}, {threads} thread{}, {} on {}",
         if threads == 1 { "" } else { "s" },
         meta["device"].as_str().unwrap_or("?"),
-        features.join(" ")
+        machine_words(&meta["machine"])
     );
     if meta["resumed_on"].as_array().is_some_and(|r| !r.is_empty()) {
         s.push_str(", resumed elsewhere");

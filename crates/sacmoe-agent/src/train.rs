@@ -12,8 +12,8 @@ use crate::error::io;
 pub use crate::error::TrainError;
 use crate::eval::{eval_seed_base, evaluate, EvalResult};
 use crate::run_folder::{
-    check_machine, clean_run_folder, holds_run, initial_agent, make_env, note_resume, repair_meta, restartable,
-    run_seed, unix_now, CHECKPOINT_FILE,
+    check_machine, clean_run_folder, holds_run, initial_agent, make_env, restartable, resume_meta, run_seed, unix_now,
+    CHECKPOINT_FILE,
 };
 use crate::sac::Sac;
 use crate::update::{DeviceBatch, UpdateStats, UpdateValues};
@@ -615,8 +615,7 @@ pub fn resume_with(
         return Err(TrainError::AlreadyAt { dir: out.display().to_string(), step: st.steps });
     }
     crate::device::set_threads(opts.threads);
-    repair_meta(&out, &cfg, st.seed)?;
-    note_resume(&out, st.steps, opts.device, opts.threads)?;
+    resume_meta(&out, &cfg, st.seed, st.steps, opts.device, opts.threads)?;
     let contexts = hooks.contexts(&cfg)?;
     if contexts.is_some() != st.schedule.is_some() {
         return Err(TrainError::Resume(format!(

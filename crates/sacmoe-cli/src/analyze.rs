@@ -415,12 +415,15 @@ fn analyze_run(a: &AnalyzeArgs, run: &Path, out: &Path) -> Result<(Vec<Specialis
     // others drawn from seeds of a named stream.
     let mut draw_seeds = sacmoe_core::seed::stream(seed, "analyze-untrained-routers");
     let mut draws = Vec::with_capacity(UNTRAINED_ROUTERS);
+    // A second copy of the trained agent, whose router each draw overwrites.
+    let (_, swapped, _) = load_agent(run, tch::Device::Cpu)?;
     for i in 0..UNTRAINED_ROUTERS {
         let other = (i > 0).then(|| {
             let s = rand::Rng::random::<u64>(&mut draw_seeds);
             sacmoe_agent::run_folder::initial_agent(&cfg, s, (sac.obs_dim, sac.act_dim), tch::Device::Cpu)
         });
-        let routed = route_visits(&with_router_of(run, other.as_ref().unwrap_or(&fresh))?, &visits)?;
+        copy_router(other.as_ref().unwrap_or(&fresh), &swapped)?;
+        let routed = route_visits(&swapped, &visits)?;
         draws.push(specialisations(&visits, &routed, on_track, experts, Router::Untrained)?.0);
     }
     specs.extend(mean_specialisations(&draws, Router::Untrained));
@@ -576,15 +579,14 @@ impl Router {
 /// How many untrained routers [`Router::Untrained`] averages over.
 const UNTRAINED_ROUTERS: usize = 5;
 
-/// The trained agent `sac` of the run in `run` with the router of `init` (an agent as some seed
-/// initialised it) in place of its own.
-fn with_router_of(run: &Path, init: &sacmoe_agent::sac::Sac) -> Result<sacmoe_agent::sac::Sac> {
-    let (_, agent, _) = load_agent(run, tch::Device::Cpu)?;
+/// Overwrites the router of agent `to` with the router of `from` (an agent as some seed
+/// initialised it), leaving its other parameters as they are.
+fn copy_router(from: &sacmoe_agent::sac::Sac, to: &sacmoe_agent::sac::Sac) -> Result<()> {
     for name in ["router.weight", "router.bias"] {
-        let values = init.actor.params().by_name(name).with_context(|| format!("the actor has no {name}"))?;
-        agent.actor.params().set(name, values).map_err(anyhow::Error::msg)?;
+        let values = from.actor.params().by_name(name).with_context(|| format!("the actor has no {name}"))?;
+        to.actor.params().set(name, values).map_err(anyhow::Error::msg)?;
     }
-    Ok(agent)
+    Ok(())
 }
 
 /// The mean of several routers' [`Specialisation`]s of the same states (one per count each).

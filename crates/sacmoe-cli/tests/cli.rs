@@ -339,6 +339,14 @@ fn three_cell_table(cells: &str) -> String {
     )
 }
 
+/// The table base and a [`three_cell_table`] as `dir/t.toml`, whose path it returns.
+fn write_three_cell_table(dir: &Path, cells: &str) -> PathBuf {
+    common::write_table_base(dir);
+    let path = dir.join("t.toml");
+    std::fs::write(&path, three_cell_table(cells)).unwrap();
+    path
+}
+
 #[test]
 fn a_preset_runs_the_cells_it_names_group_by_group() {
     let d = tempfile::tempdir().unwrap();
@@ -472,9 +480,7 @@ fn a_cell_may_run_fewer_seeds_than_the_table() {
 #[test]
 fn a_task_runs_in_a_fresh_out() {
     let d = tempfile::tempdir().unwrap();
-    common::write_table_base(d.path());
-    let path = d.path().join("t.toml");
-    std::fs::write(&path, three_cell_table(r#"[["a", "c"]]"#)).unwrap();
+    let path = write_three_cell_table(d.path(), r#"[["a", "c"]]"#);
     let out = d.path().join("fresh");
     let mut args = vec!["reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", "1"];
     args.extend(["--out", out.to_str().unwrap(), "--task", "c/0"]);
@@ -493,9 +499,7 @@ fn a_task_runs_in_a_fresh_out() {
 #[test]
 fn status_reports_local_runs_and_writes_the_table_so_far() {
     let d = tempfile::tempdir().unwrap();
-    common::write_table_base(d.path());
-    let path = d.path().join("t.toml");
-    std::fs::write(&path, three_cell_table(r#"[["a", "c"]]"#)).unwrap();
+    let path = write_three_cell_table(d.path(), r#"[["a", "c"]]"#);
     let out = d.path().join("results");
     let args = |seeds: &str| {
         ["reproduce", "--table", path.to_str().unwrap(), "--preset", "smoke", "--seeds", seeds, "--out"]
