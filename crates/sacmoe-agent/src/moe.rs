@@ -489,6 +489,39 @@ impl MoeActor {
         (loss, grad)
     }
 
+    /// The router's mode loss (`moe.router_mode_loss` [ours], design §3) of a routing of `B`
+    /// states' tokens, given each state's target expert `experts [B]` (int64, from the true mode):
+    /// `-mean_b log m_b[c_b]`, `m_b = mean_t softmax(z_bt)` the state's routing mass on the clean
+    /// logits (what `analyze`'s `mass` count reads). Computed as `logsumexp_t log p_bt[c] - log T`
+    /// so that a mass near zero stays finite.
+    pub fn mode_loss(&self, r: &Routing, experts: &Tensor) -> Tensor {
+        self.mode_terms(r, experts).0
+    }
+
+    /// [`MoeActor::mode_loss`] (the same value) and `weight` times its gradient in the clean
+    /// logits `[N, E]`: `dL/dz_btj = w_bt (p_btj - [j = c_b]) / B`, with `w_bt = p_bt[c] /
+    /// (T m_b[c])` (a softmax over the state's tokens). Tested against autograd.
+    pub fn mode_loss_and_logit_grad(&self, r: &Routing, experts: &Tensor, weight: f64) -> (Tensor, Tensor) {
+        let (loss, logp, target, lpc) = self.mode_terms(r, experts);
+        let (n, b) = (logp.size()[0], experts.size()[0]);
+        let w = lpc.view([b, -1]).softmax(1, logp.kind()).view([n, 1]);
+        let onehot = logp.zeros_like().scatter_value(1, &target, 1.0);
+        let grad = w * (logp.exp() - onehot) * (weight / b as f64);
+        (loss, grad)
+    }
+
+    /// The loss, `log softmax(z) [N, E]`, each token's target `[N, 1]` and its log-probability
+    /// `[N, 1]`.
+    fn mode_terms(&self, r: &Routing, experts: &Tensor) -> (Tensor, Tensor, Tensor, Tensor) {
+        let t = self.cfg.tokens as i64;
+        let b = experts.size()[0];
+        let logp = r.logits.log_softmax(1, r.logits.kind());
+        let target = experts.repeat_interleave_self_int(t, Some(0), None).unsqueeze(1);
+        let lpc = logp.gather(1, &target, false);
+        let log_mass = lpc.view([b, t]).logsumexp([1], false) - (t as f64).ln();
+        (-log_mass.mean(logp.kind()), logp, target, lpc)
+    }
+
     /// `x = (z - thr) E / sqrt 2` `[N, E]` and each expert's load `(N + sum_n erf x) / 2` `[E]`:
     /// `Phi(x sqrt 2)` summed over the N tokens.
     fn load_of(&self, r: &Routing, thresholds: &Tensor) -> (Tensor, Tensor) {

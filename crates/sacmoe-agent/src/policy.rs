@@ -55,6 +55,14 @@ impl Policy {
         }
     }
 
+    /// The MoE actor when its router's mode loss is on (`moe.router_mode_loss > 0`).
+    pub fn mode_loss(&self) -> Option<&MoeActor> {
+        match self {
+            Policy::Moe(m) if m.cfg.router_mode_loss > 0.0 => Some(m),
+            _ => None,
+        }
+    }
+
     /// `lambda_load * L_load` of a routing, for the actor loss.
     pub fn weighted_load_loss(&self, routing: Option<&Routing>) -> Option<(Tensor, Tensor)> {
         match (self, routing) {

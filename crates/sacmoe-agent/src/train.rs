@@ -468,12 +468,33 @@ impl Setup {
         };
         let first_seed: u64 = seed::stream(opts.seed, streams::ENV).random();
         let obs = match &mut env {
-            Envs::One(e) => vec![e.reset(Some(first_seed), &options)?.0],
+            Envs::One(e) => {
+                let (obs, info) = e.reset(Some(first_seed), &options)?;
+                if mode_loss_on(cfg) && info.mode.is_none() {
+                    return Err(no_mode());
+                }
+                vec![obs]
+            }
             Envs::Vector(_) if contexts.is_some() => return Err(no_vec_curriculum()),
+            Envs::Vector(_) if mode_loss_on(cfg) => return Err(no_mode()),
             Envs::Vector(v) => v.reset(first_seed)?,
         };
         Ok(Self { contexts, env, eval_env, schedule, obs })
     }
+}
+
+/// Whether the run trains its router on the true mode (`moe.router_mode_loss`).
+fn mode_loss_on(cfg: &Config) -> bool {
+    cfg.algo == Algo::SacMoe && cfg.moe.router_mode_loss > 0.0
+}
+
+fn no_mode() -> TrainError {
+    TrainError::Resume(
+        "moe.router_mode_loss trains the router on the true mode each step reports, and this environment \
+         reports none (a vector or Python environment never does): set moe.router_mode_loss = 0, or train on \
+         one of sacmoe's own environments"
+            .into(),
+    )
 }
 
 fn no_vec_curriculum() -> TrainError {
@@ -709,8 +730,8 @@ pub fn resume_with(
         if saved.len() == saved.capacity() && saved.capacity() < st.steps {
             return Err(TrainError::Resume("the replay buffer has already wrapped; cannot grow it".into()));
         }
-        for (o, a, r, n, t, u) in saved.rows() {
-            buffer.push(&o, &a, r, &n, t, u)?;
+        for (k, (o, a, r, n, t, u)) in saved.rows().into_iter().enumerate() {
+            buffer.push_with_mode(&o, &a, r, &n, t, u, saved.mode(k))?;
         }
     }
     let logs = Logs::resume(&out, &cfg, contexts.as_ref(), &st)?;
@@ -905,7 +926,11 @@ impl Trainer {
             step => step.map_err(|err| TrainError::EnvAt { step: self.st.steps + 1, call: "env.step()", err })?,
         };
         // The stored successor is the step's own observation, also on truncation.
-        self.buffer.push(&self.st.obs, &action, step.reward as f32, &step.obs, step.terminated, step.truncated)?;
+        let (reward, mode) = (step.reward as f32, step.info.mode);
+        if mode.is_none() && mode_loss_on(&self.cfg) {
+            return Err(no_mode());
+        }
+        self.buffer.push_with_mode(&self.st.obs, &action, reward, &step.obs, step.terminated, step.truncated, mode)?;
         self.st.steps += 1;
         if step.done() {
             let ep = step.info.episode.as_ref().map_or((f64::NAN, 0), |e| (e.ret, e.len));

@@ -137,13 +137,15 @@ impl Phase {
 pub struct PhaseTimes(pub [f64; 9]);
 
 /// The minibatch on the agent's device: `obs [B, o]`, `actions [B, a]`, `rewards`,
-/// `terminated [B, 1]`, `next_obs [B, o]`.
+/// `terminated [B, 1]`, `next_obs [B, o]`; with `moe.router_mode_loss`, each transition's
+/// target expert from its true mode `[B]` (int64).
 pub struct DeviceBatch {
     pub obs: Tensor,
     pub actions: Tensor,
     pub rewards: Tensor,
     pub next_obs: Tensor,
     pub terminated: Tensor,
+    pub mode_experts: Option<Tensor>,
 }
 
 impl DeviceBatch {
@@ -157,6 +159,17 @@ impl DeviceBatch {
             rewards: t(&b.rewards, 1),
             next_obs: t(&b.next_obs, sac.obs_dim),
             terminated: t(&b.terminated, 1),
+            mode_experts: sac.actor.mode_loss().map(|m| {
+                let experts: Vec<i64> = b
+                    .modes
+                    .iter()
+                    .map(|mode| {
+                        let mode = mode.expect("the trainer stores a mode with every transition (moe.router_mode_loss)");
+                        m.cfg.mode_expert(f64::from(mode)) as i64
+                    })
+                    .collect();
+                Tensor::from_slice(&experts).to_device(sac.device)
+            }),
         }
     }
 }
@@ -269,18 +282,22 @@ impl Sac {
         0.5 * (q1.mse_loss(target, tch::Reduction::Mean) + q2.mse_loss(target, tch::Reduction::Mean))
     }
 
-    /// `mean(alpha log pi(a_pi|s) - min_j Q_j(s, a_pi)) + lambda_load L_load`, the load loss
-    /// (MoE) from this same forward pass's routing. Returns the loss and the unweighted load loss.
+    /// `mean(alpha log pi(a_pi|s) - min_j Q_j(s, a_pi)) + lambda_load L_load (+
+    /// router_mode_loss L_mode)`, the MoE's terms from this same forward pass's routing on
+    /// `batch.obs`. Returns the loss and the unweighted load loss.
     pub fn actor_loss(
         &self,
-        obs: &Tensor,
+        batch: &DeviceBatch,
         a_pi: &Tensor,
         log_pi: &Tensor,
         alpha: &Tensor,
         routing: Option<&Routing>,
     ) -> (Tensor, Option<Tensor>) {
-        let (q1p, q2p) = self.critic.forward(obs, a_pi);
-        let loss = (alpha * log_pi - q1p.minimum(&q2p)).mean(self.kind);
+        let (q1p, q2p) = self.critic.forward(&batch.obs, a_pi);
+        let mut loss = (alpha * log_pi - q1p.minimum(&q2p)).mean(self.kind);
+        if let (Some(m), Some(r), Some(c)) = (self.actor.mode_loss(), routing, &batch.mode_experts) {
+            loss += m.mode_loss(r, c) * m.cfg.router_mode_loss;
+        }
         match self.actor.weighted_load_loss(routing) {
             Some((weighted, raw)) => (loss + weighted, Some(raw)),
             None => (loss, None),
@@ -300,11 +317,11 @@ impl Sac {
     /// [`Actor::backward`]: crate::nets::Actor::backward
     pub fn actor_loss_and_grad(
         &self,
-        obs: &Tensor,
+        batch: &DeviceBatch,
         s: &ActorSample,
         alpha: &Tensor,
     ) -> (Tensor, Option<Tensor>, Tensor) {
-        let (min_q, dq_da) = self.critic.min_q_and_action_grad(obs, &s.a.detach());
+        let (min_q, dq_da) = self.critic.min_q_and_action_grad(&batch.obs, &s.a.detach());
         let bsz = s.a.size()[0] as f64;
         let loss = tch::no_grad(|| (alpha * s.log_pi.detach()).mean(self.kind) - min_q.mean(self.kind));
         if let Some(k) = &s.kept {
@@ -319,8 +336,17 @@ impl Sac {
                 }
                 (Pass::Moe(pass), Policy::Moe(m), Some(r)) => {
                     let lambda = m.cfg.lambda_load;
-                    let (raw, d_logits) = tch::no_grad(|| m.load_loss_and_logit_grad(r, lambda));
-                    let loss = tch::no_grad(|| &loss + &raw * lambda);
+                    let (raw, mut d_logits) = tch::no_grad(|| m.load_loss_and_logit_grad(r, lambda));
+                    let mut loss = tch::no_grad(|| &loss + &raw * lambda);
+                    if let (Some(c), true) = (&batch.mode_experts, m.cfg.router_mode_loss > 0.0) {
+                        let weight = m.cfg.router_mode_loss;
+                        let (mode, d_mode) = tch::no_grad(|| m.mode_loss_and_logit_grad(r, c, weight));
+                        loss = tch::no_grad(|| &loss + mode * weight);
+                        d_logits = Some(match d_logits {
+                            Some(d) => d + d_mode,
+                            None => d_mode,
+                        });
+                    }
                     return (loss, Some(raw), m.backward(pass, r, &d_mean, &d_log_std, d_logits.as_ref()));
                 }
                 _ => unreachable!("a kept pass is the actor's own"),
@@ -334,6 +360,11 @@ impl Sac {
             loss = &loss + weighted.detach();
             raw
         });
+        if let (Some(m), Some(r), Some(c)) = (self.actor.mode_loss(), s.routing.as_ref(), &batch.mode_experts) {
+            let weighted = m.mode_loss(r, c) * m.cfg.router_mode_loss;
+            surrogate = &surrogate + &weighted;
+            loss = &loss + weighted.detach();
+        }
         let params = self.actor.params();
         let grads = Tensor::run_backward(&[&surrogate], &params.grad_inputs(), false, false);
         (loss, load, params.flatten_grads(&grads))
@@ -381,7 +412,7 @@ impl Sac {
         // parameters only (SB3 also fills the critics' gradients here and discards them), with
         // the backward pass written out except through the MoE actor.
         // MoE: plus lambda_load * L_load from this forward pass (not from the target's).
-        let (actor_loss, load_loss, grads) = self.actor_loss_and_grad(&batch.obs, &sample, &alpha);
+        let (actor_loss, load_loss, grads) = self.actor_loss_and_grad(batch, &sample, &alpha);
         lap(Phase::ActorLoss);
         let params = self.actor.params();
         self.actor_opt.step(params.flat(), &grads);

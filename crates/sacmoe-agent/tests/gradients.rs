@@ -45,6 +45,8 @@ fn batch(sac: &Sac) -> DeviceBatch {
         rewards: v(B),
         next_obs: v(B * OBS),
         terminated: vec![0.0, 1.0, 0.0, 0.0, 1.0, 0.0],
+        // True modes for the router's mode loss (cuts [0.3, 0.7] give experts 0, 2, 1, ...).
+        modes: (0..B).map(|i| Some([0.1, 1.0, 0.5][i % 3])).collect(),
     };
     DeviceBatch::new(&b, sac)
 }
@@ -73,7 +75,7 @@ fn actor_loss_gradient_matches_finite_differences() {
     let alpha = Tensor::from_slice(&[0.3f64]);
     let loss = || {
         let (a, lp, _) = sac.sample_actions(&b.obs, &eps.pi, None);
-        sac.actor_loss(&b.obs, &a, &lp, &alpha, None).0
+        sac.actor_loss(&b, &a, &lp, &alpha, None).0
     };
     let grad = common::gradient(sac.actor.params(), &loss());
     common::check_gradient(sac.actor.params(), &grad, &|| tch::no_grad(|| loss().double_value(&[])), "critic loss");
@@ -292,6 +294,16 @@ fn the_actors_hand_written_backward_equals_autograd() {
         ("sac-moe f64, k = 1 softmax gate", moe64(&["moe.gate=\"softmax\"", "moe.top_k=1"]), 1e-12),
         ("sac-moe f64, observation router", moe64(&["moe.router_input=\"observation\""]), 1e-12),
         (
+            "sac-moe f64, router mode loss",
+            moe64(&["moe.router_mode_loss=0.7", "moe.router_mode_cuts=[0.3, 0.7]"]),
+            1e-12,
+        ),
+        (
+            "sac-moe f64, router mode loss, k = 1 softmax gate, no load loss",
+            moe64(&["moe.router_mode_loss=2.0", "moe.router_mode_cuts=[0.3]", "moe.gate=\"softmax\"", "moe.top_k=1", "moe.lambda_load=0.0"]),
+            1e-12,
+        ),
+        (
             "sac-moe f64, no routing noise, no load loss",
             moe64(&["moe.routing_noise=false", "moe.lambda_load=0.0"]),
             1e-12,
@@ -312,12 +324,12 @@ fn the_actors_hand_written_backward_equals_autograd() {
         let eps = eps_of(&sac);
         let alpha = Tensor::from_slice(&[0.3f64]).to_kind(sac.kind);
         let (a, lp, r) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
-        let (loss, load) = sac.actor_loss(&b.obs, &a, &lp, &alpha, r.as_ref());
+        let (loss, load) = sac.actor_loss(&b, &a, &lp, &alpha, r.as_ref());
         let auto = common::gradient(sac.actor.params(), &loss);
         let sample = sac.actor_sample(&b.obs, &eps.pi, eps.route_pi.as_ref());
         assert_eq!(tensor_to_vec(&sample.a), tensor_to_vec(&a), "{name}: actions");
         assert_eq!(tensor_to_vec(&sample.log_pi), tensor_to_vec(&lp), "{name}: log-probs");
-        let (manual_loss, manual_load, manual) = sac.actor_loss_and_grad(&b.obs, &sample, &alpha);
+        let (manual_loss, manual_load, manual) = sac.actor_loss_and_grad(&b, &sample, &alpha);
         let manual = tensor_to_vec(&manual);
         let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-30);
         assert!(rel(manual_loss.double_value(&[]), loss.double_value(&[])) < tol, "{name}: loss");

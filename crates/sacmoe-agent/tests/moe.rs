@@ -196,7 +196,7 @@ fn batch(sac: &Sac, n: usize) -> DeviceBatch {
     use rand::Rng as _;
     let mut r = stream(2, "data");
     let mut v = |k: usize| (0..k).map(|_| r.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
-    let b = Batch { obs: v(n * 3), actions: v(n * 2), rewards: v(n), next_obs: v(n * 3), terminated: vec![0.0; n] };
+    let b = Batch { obs: v(n * 3), actions: v(n * 2), rewards: v(n), next_obs: v(n * 3), terminated: vec![0.0; n], modes: vec![] };
     DeviceBatch::new(&b, sac)
 }
 
@@ -212,7 +212,7 @@ fn whole_actor_loss_gradient_matches_finite_differences() {
         let alpha = Tensor::from_slice(&[0.3f64]);
         let loss = || {
             let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
-            let (loss, load) = sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref());
+            let (loss, load) = sac.actor_loss(&b, &a, &lp, &alpha, routing.as_ref());
             assert!(load.is_some());
             loss
         };
@@ -230,7 +230,7 @@ fn dense_and_gathered_dispatch_agree() {
     let alpha = Tensor::from_slice(&[0.3f64]);
     let run = |sac: &Sac| {
         let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
-        let (loss, _) = sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref());
+        let (loss, _) = sac.actor_loss(&b, &a, &lp, &alpha, routing.as_ref());
         (tensor_to_vec(&a), common::gradient(sac.actor.params(), &loss))
     };
     let ((a1, g1), (a2, g2)) = (run(&dense), run(&gathered));
@@ -396,7 +396,7 @@ fn an_observation_router_routes_every_token_of_a_state_alike_and_its_gradient_ch
     let alpha = Tensor::from_slice(&[0.3f64]);
     let loss = || {
         let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
-        sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref()).0
+        sac.actor_loss(&b, &a, &lp, &alpha, routing.as_ref()).0
     };
     let g = common::gradient(sac.actor.params(), &loss());
     common::check_gradient(sac.actor.params(), &g, &|| tch::no_grad(|| loss().double_value(&[])), "actor loss");
@@ -427,7 +427,7 @@ fn with_one_expert_per_token_only_the_softmax_gate_trains_the_router() {
         let alpha = Tensor::from_slice(&[0.3f64]);
         let loss = || {
             let (a, lp, routing) = sac.sample_actions(&b.obs, &eps.pi, eps.route_pi.as_ref());
-            sac.actor_loss(&b.obs, &a, &lp, &alpha, routing.as_ref()).0
+            sac.actor_loss(&b, &a, &lp, &alpha, routing.as_ref()).0
         };
         let router = Tensor::run_backward(&[loss()], &m.router_params(), false, false);
         let size = |g: &Tensor| if g.defined() { g.abs().sum(Kind::Double).double_value(&[]) } else { 0.0 };
@@ -480,4 +480,47 @@ fn the_router_init_scale_scales_the_router_alone() {
     let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
     raw.moe.router_init_scale = -1.0;
     assert!(raw.validate().unwrap_err().to_string().contains("moe.router_init_scale"));
+}
+
+/// `moe.router_mode_loss` [ours] by hand: two states of two tokens each, the router the
+/// identity (token values are the logits), targets experts 2 and 0; the loss is minus the mean
+/// over states of the log of the state's softmax mass (averaged over its tokens) on its target.
+/// The cuts give each mode its expert, and bad cuts are refused by name.
+#[test]
+fn the_router_mode_loss_by_hand() {
+    let cfg = MoeConfig { tokens: 2, token_dim: 4, experts: 4, expert_hidden: 3, encoder_hidden: vec![5], ..MoeConfig::default() };
+    let m = MoeActor::new(2, 1, &cfg, (-20.0, 2.0), &mut stream(0, "init"), Device::Cpu, Kind::Double);
+    m.params.set("router.weight", &Tensor::eye(4, (Kind::Double, Device::Cpu))).unwrap();
+    m.params.set("router.bias", &Tensor::zeros([4], (Kind::Double, Device::Cpu))).unwrap();
+    let z = [[1.0, 3.0, 2.0, 0.5], [0.0, 0.0, 0.0, 0.0], [-1.0, 5.0, 5.0, 7.0], [2.0, -2.0, 1.0, 0.0]];
+    let h = t64(&z.concat(), &[4, 4]);
+    let r = m.route(&h, None);
+    let softmax = |row: &[f64; 4], j: usize| row[j].exp() / row.iter().map(|x| x.exp()).sum::<f64>();
+    let mass = |state: usize, j: usize| (softmax(&z[2 * state], j) + softmax(&z[2 * state + 1], j)) / 2.0;
+    let expected = -(mass(0, 2).ln() + mass(1, 0).ln()) / 2.0;
+    let targets = Tensor::from_slice(&[2i64, 0]);
+    let loss = m.mode_loss(&r, &targets).double_value(&[]);
+    assert!((loss - expected).abs() < 1e-12, "{loss} against {expected} by hand");
+    let (again, grad) = m.mode_loss_and_logit_grad(&r, &targets, 0.5);
+    assert_eq!(again.double_value(&[]), loss);
+    assert_eq!(grad.size(), vec![4, 4]);
+
+    let cuts = MoeConfig { router_mode_cuts: vec![0.2, 0.5, 0.8], ..MoeConfig::default() };
+    let experts: Vec<usize> = [0.01, 0.2, 0.3, 0.5, 0.79, 0.8, 1.0].iter().map(|&mu| cuts.mode_expert(mu)).collect();
+    assert_eq!(experts, vec![0, 1, 1, 2, 2, 3, 3]);
+    for (cuts, needle) in [
+        (vec![], "must give 1 to 3 frictions"),
+        (vec![0.1, 0.2, 0.3, 0.4], "must give 1 to 3 frictions"),
+        (vec![0.5, 0.2], "strictly ascending"),
+        (vec![f64::NAN], "finite"),
+    ] {
+        let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
+        raw.moe.router_mode_loss = 1.0;
+        raw.moe.router_mode_cuts = cuts;
+        let err = raw.validate().unwrap_err().to_string();
+        assert!(err.contains("moe.router_mode_cuts") && err.contains(needle), "{err}");
+    }
+    let mut raw = RawConfig { algo: Algo::SacMoe, ..RawConfig::default() };
+    raw.moe.router_mode_loss = -1.0;
+    assert!(raw.validate().unwrap_err().to_string().contains("moe.router_mode_loss"));
 }

@@ -50,6 +50,7 @@ fn batch(sac: &Sac, n: usize) -> DeviceBatch {
         rewards: v(n),
         next_obs: v(n * sac.obs_dim),
         terminated: vec![0.0; n],
+        modes: vec![],
     };
     DeviceBatch::new(&b, sac)
 }
@@ -120,11 +121,11 @@ fn bf16_products_differ_from_f32_by_rounding_only() {
                 "actor",
                 {
                     let (a, lp, r) = f.sample_actions(&bf.obs, &eps_f.pi, eps_f.route_pi.as_ref());
-                    f.actor_loss(&bf.obs, &a, &lp, &alpha, r.as_ref()).0
+                    f.actor_loss(&bf, &a, &lp, &alpha, r.as_ref()).0
                 },
                 {
                     let (a, lp, r) = h.sample_actions(&bh.obs, &eps_h.pi, eps_h.route_pi.as_ref());
-                    h.actor_loss(&bh.obs, &a, &lp, &alpha, r.as_ref()).0
+                    h.actor_loss(&bh, &a, &lp, &alpha, r.as_ref()).0
                 },
                 f.actor.params(),
                 h.actor.params(),

@@ -185,6 +185,7 @@ fn save_load_gives_the_same_actions() {
         rewards: vec![1.0; 4],
         next_obs: vec![0.3; 12],
         terminated: vec![0.0; 4],
+        modes: vec![],
     };
     let b = DeviceBatch::new(&b, &sac);
     let mut noise = stream(0, "update");
@@ -333,4 +334,37 @@ fn sac_sm_trains_on_single_mode_contexts_only_and_uptrue_observes_the_friction()
     assert_eq!(f64::from(*obs.last().unwrap()), info.mode.unwrap() as f32 as f64);
     let step = env.step(&[0.5, 0.0]).unwrap();
     assert_eq!(*step.obs.last().unwrap(), step.info.mode.unwrap() as f32);
+}
+
+/// `moe.router_mode_loss` [ours] through the trainer: each transition's true mode goes into the
+/// replay file with it, the loss changes the training (the same run without it differs), a run
+/// resumed mid-way equals an uninterrupted one, and an environment that reports no mode is
+/// refused before any step, naming the fix.
+#[test]
+fn the_router_mode_loss_trains_on_stored_modes_and_resumes_exactly() {
+    let with = |steps: usize| {
+        let mut raw = racetrack(steps, "sac-moe", "A").raw;
+        raw.moe.router_mode_loss = 1.0;
+        raw.moe.router_mode_cuts = vec![0.4, 0.7];
+        raw.validate().unwrap()
+    };
+    let d = tempfile::tempdir().unwrap();
+    let (full, split, off) = (d.path().join("full"), d.path().join("split"), d.path().join("off"));
+    train::train(with(500), opts(&full, 4), &mut |_| {}).unwrap();
+    train::train(racetrack(500, "sac-moe", "A"), opts(&off, 4), &mut |_| {}).unwrap();
+    assert_ne!(progress(&full), progress(&off), "the mode loss is part of the update");
+    train::train(with(250), opts(&split, 4), &mut |_| {}).unwrap();
+    train::resume(opts(&split, 0), Some(500), &mut |_| {}).unwrap();
+    assert_eq!(progress(&full), progress(&split));
+    let replay = sacmoe_core::replay::ReplayBuffer::load(&full.join("replay-500.bin")).unwrap();
+    let modes: Vec<f64> = (0..replay.len()).map(|k| replay.mode(k).expect("every step reports its mode")).collect();
+    assert!(modes.iter().all(|mu| (0.2..=1.0).contains(mu)), "track1-train's frictions: {modes:?}");
+    assert!(modes.iter().any(|&mu| mu < 0.4) && modes.iter().any(|&mu| mu >= 0.7), "more than one surface");
+
+    let mut raw = small_algo(50, "sac-moe").raw;
+    raw.moe.router_mode_loss = 1.0;
+    raw.moe.router_mode_cuts = vec![0.5];
+    let err = train::train(raw.validate().unwrap(), opts(&d.path().join("pendulum"), 0), &mut |_| {}).unwrap_err();
+    let err = err.to_string();
+    assert!(err.contains("reports none") && err.contains("moe.router_mode_loss = 0"), "{err}");
 }

@@ -150,6 +150,16 @@ pub struct MoeConfig {
     /// [ours] The router's initial weights and bias times this (1: PyTorch's default init, the
     /// paper's; 0: every expert equally likely at the start, the routing noise's alone).
     pub router_init_scale: f64,
+    /// [ours] Weight of the router's mode loss (0: off, the paper's): in training only, a
+    /// cross-entropy pulling each state's routing mass (the clean softmax averaged over its
+    /// tokens) towards the expert of the true mode the environment reported (privileged, as
+    /// SAC-UPTrue's observation; the policy never reads it). Tells a router that cannot find a
+    /// split from experts whose split does not help.
+    pub router_mode_loss: f64,
+    /// [ours] With `router_mode_loss`: the friction cuts that give each mode its expert (a mode
+    /// below `cuts[0]` goes to expert 0, one in `[cuts[i-1], cuts[i])` to expert i); 1 to E-1
+    /// ascending values.
+    pub router_mode_cuts: Vec<f64>,
 }
 
 impl Default for MoeConfig {
@@ -167,7 +177,16 @@ impl Default for MoeConfig {
             router_input: RouterInput::Tokens,
             gate: Gate::Renormalised,
             router_init_scale: 1.0,
+            router_mode_loss: 0.0,
+            router_mode_cuts: Vec::new(),
         }
+    }
+}
+
+impl MoeConfig {
+    /// The expert [`MoeConfig::router_mode_cuts`] give a mode.
+    pub fn mode_expert(&self, mode: f64) -> usize {
+        self.router_mode_cuts.iter().take_while(|&&c| mode >= c).count()
     }
 }
 
@@ -591,6 +610,25 @@ impl RawConfig {
                 &m.router_init_scale,
                 "must be a non-negative number (1: the default init)",
             );
+        }
+        if !(m.router_mode_loss >= 0.0 && m.router_mode_loss.is_finite()) {
+            return bad("moe.router_mode_loss", &m.router_mode_loss, "must be a non-negative number (0: off)");
+        }
+        let cuts = &m.router_mode_cuts;
+        let shown = format!("{cuts:?}");
+        if m.router_mode_loss > 0.0 && (cuts.is_empty() || cuts.len() >= m.experts) {
+            return bad(
+                "moe.router_mode_cuts",
+                &shown,
+                &format!(
+                    "must give 1 to {} frictions (moe.experts - 1) with moe.router_mode_loss > 0, e.g. [0.3] for the \
+                     floors 0.1 and 1.0",
+                    m.experts - 1
+                ),
+            );
+        }
+        if cuts.iter().any(|c| !c.is_finite()) || cuts.windows(2).any(|w| w[0] >= w[1]) {
+            return bad("moe.router_mode_cuts", &shown, "must be finite and strictly ascending");
         }
         Ok(())
     }

@@ -3,8 +3,14 @@
 //! observation of a truncated episode stored as `next_obs`. Sampling is uniform with replacement
 //! from a caller-supplied generator, so it is seeded and resumable.
 //!
+//! Each transition may carry the mode (friction) the environment reported after its step, for
+//! training signals that use the true mode (`moe.router_mode_loss`, design §3); NaN where none
+//! was reported. It is never part of what the networks read.
+//!
 //! File format (little endian): magic `SACMOERB`, u32 version, u64 obs_dim, act_dim, capacity,
-//! len, pos, then the `len` stored rows oldest first, then a CRC-32 of everything before it.
+//! len, pos, then the `len` stored rows oldest first (obs, action, reward, next_obs as f32, then
+//! in version 2 the mode as f32, then one byte of flags), then a CRC-32 of everything before it.
+//! Version 1 files (no mode) are read with every mode NaN.
 
 use std::io::Read;
 use std::path::Path;
@@ -15,7 +21,7 @@ use thiserror::Error;
 use crate::seed::Rng;
 
 const MAGIC: &[u8; 8] = b"SACMOERB";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 #[derive(Debug, Error)]
 pub enum ReplayError {
@@ -42,6 +48,8 @@ pub struct Batch {
     pub next_obs: Vec<f32>,
     /// 1.0 where the episode terminated after this transition (no bootstrap), else 0.0.
     pub terminated: Vec<f32>,
+    /// The mode reported after each transition's step, where one was.
+    pub modes: Vec<Option<f32>>,
 }
 
 /// One stored transition, borrowed: (obs, action, reward, next_obs, terminated, truncated).
@@ -61,6 +69,7 @@ pub struct ReplayBuffer {
     rewards: Vec<f32>,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
+    modes: Vec<f32>,
 }
 
 /// The checksum a replay file written by [`ReplayBuffer::save`] ends with (its last 4 bytes).
@@ -91,6 +100,7 @@ impl ReplayBuffer {
             rewards: vec![0.0; capacity],
             terminated: vec![false; capacity],
             truncated: vec![false; capacity],
+            modes: vec![f32::NAN; capacity],
         }
     }
 
@@ -121,6 +131,21 @@ impl ReplayBuffer {
         terminated: bool,
         truncated: bool,
     ) -> Result<(), ReplayError> {
+        self.push_with_mode(obs, action, reward, next_obs, terminated, truncated, None)
+    }
+
+    /// [`Self::push`] with the mode the environment reported after the step.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_with_mode(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminated: bool,
+        truncated: bool,
+        mode: Option<f64>,
+    ) -> Result<(), ReplayError> {
         if obs.len() != self.obs_dim || next_obs.len() != self.obs_dim || action.len() != self.act_dim {
             return Err(ReplayError::Shape {
                 obs: obs.len(),
@@ -137,6 +162,7 @@ impl ReplayBuffer {
         self.rewards[i] = reward;
         self.terminated[i] = terminated;
         self.truncated[i] = truncated;
+        self.modes[i] = mode.map_or(f32::NAN, |m| m as f32);
         self.pos = (self.pos + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         Ok(())
@@ -149,6 +175,15 @@ impl ReplayBuffer {
         }
         let i = (self.pos + self.capacity - self.len + k) % self.capacity;
         Some(self.row(i))
+    }
+
+    /// The mode stored with the `k`-th transition, oldest first (None where none was reported).
+    pub fn mode(&self, k: usize) -> Option<f64> {
+        if k >= self.len {
+            return None;
+        }
+        let m = self.modes[(self.pos + self.capacity - self.len + k) % self.capacity];
+        (!m.is_nan()).then_some(f64::from(m))
     }
 
     fn row(&self, i: usize) -> TransitionRef<'_> {
@@ -172,6 +207,7 @@ impl ReplayBuffer {
         out.rewards.clear();
         out.next_obs.clear();
         out.terminated.clear();
+        out.modes.clear();
         for _ in 0..batch {
             // Slots 0..len are exactly the filled ones (the ring only wraps once full).
             let i = rng.random_range(0..self.len);
@@ -181,6 +217,7 @@ impl ReplayBuffer {
             out.rewards.push(r);
             out.next_obs.extend_from_slice(n);
             out.terminated.push(if term { 1.0 } else { 0.0 });
+            out.modes.push(Some(self.modes[i]).filter(|m| !m.is_nan()));
         }
         Ok(())
     }
@@ -195,7 +232,7 @@ impl ReplayBuffer {
     /// file's checksum (what [`file_checksum`] reads back).
     pub fn save(&self, path: &Path) -> Result<u32, ReplayError> {
         let io = |err| ReplayError::Write { path: path.display().to_string(), err };
-        let mut bytes = Vec::with_capacity(64 + self.len * (2 * self.obs_dim + self.act_dim + 2) * 4);
+        let mut bytes = Vec::with_capacity(64 + self.len * (2 * self.obs_dim + self.act_dim + 3) * 4);
         bytes.extend_from_slice(MAGIC);
         bytes.extend_from_slice(&VERSION.to_le_bytes());
         for v in [self.obs_dim, self.act_dim, self.capacity, self.len, self.pos] {
@@ -203,7 +240,8 @@ impl ReplayBuffer {
         }
         for k in 0..self.len {
             let (o, a, r, n, term, trunc) = self.get(k).expect("k < len");
-            for v in o.iter().chain(a).chain(std::iter::once(&r)).chain(n) {
+            let mode = self.mode(k).map_or(f32::NAN, |m| m as f32);
+            for v in o.iter().chain(a).chain(std::iter::once(&r)).chain(n).chain(std::iter::once(&mode)) {
                 bytes.extend_from_slice(&v.to_le_bytes());
             }
             bytes.push(u8::from(term) | (u8::from(trunc) << 1));
@@ -230,12 +268,13 @@ impl ReplayBuffer {
             return Err(corrupt("checksum mismatch: the file is truncated or corrupted"));
         }
         let version = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes"));
-        if version != VERSION {
-            return Err(corrupt(&format!("format version {version}, this build reads version {VERSION}")));
+        if !(1..=VERSION).contains(&version) {
+            return Err(corrupt(&format!("format version {version}, this build reads versions 1 to {VERSION}")));
         }
+        let with_modes = version >= 2;
         let u = |k: usize| u64::from_le_bytes(body[12 + 8 * k..20 + 8 * k].try_into().expect("8 bytes")) as usize;
         let (obs_dim, act_dim, capacity, len) = (u(0), u(1), u(2), u(3));
-        let row = (2 * obs_dim + act_dim + 1) * 4 + 1;
+        let row = (2 * obs_dim + act_dim + 1 + usize::from(with_modes)) * 4 + 1;
         if obs_dim == 0 || act_dim == 0 || capacity == 0 || len > capacity || body.len() != 52 + len * row {
             return Err(corrupt("inconsistent header"));
         }
@@ -255,9 +294,11 @@ impl ReplayBuffer {
             let a = f32s(act_dim, &mut r);
             let rew = f32s(1, &mut r)[0];
             let n = f32s(obs_dim, &mut r);
+            let mode = if with_modes { f32s(1, &mut r)[0] } else { f32::NAN };
             let flags = r[0];
             r = &r[1..];
-            buf.push(&o, &a, rew, &n, flags & 1 != 0, flags & 2 != 0).expect("shapes match");
+            let mode = (!mode.is_nan()).then_some(f64::from(mode));
+            buf.push_with_mode(&o, &a, rew, &n, flags & 1 != 0, flags & 2 != 0, mode).expect("shapes match");
         }
         // Restore the ring position so that later pushes overwrite the same slots as before.
         let pos = u(4);
@@ -281,6 +322,7 @@ impl ReplayBuffer {
         self.rewards.rotate_right(shift);
         self.terminated.rotate_right(shift);
         self.truncated.rotate_right(shift);
+        self.modes.rotate_right(shift);
         self.pos = pos;
     }
 
@@ -364,6 +406,77 @@ mod tests {
             prop_assert_eq!(back.rows(), buf.rows());
             prop_assert_eq!(back.pos, buf.pos);
         }
+    }
+
+    fn push_moded(buf: &mut ReplayBuffer, k: u32) {
+        let r = row(k);
+        let mode = (!k.is_multiple_of(3)).then_some(f64::from(k) * 0.25);
+        buf.push_with_mode(&r.0, &r.1, r.2, &r.3, r.4, r.5, mode).unwrap();
+    }
+
+    fn expected_mode(k: u32) -> Option<f64> {
+        (!k.is_multiple_of(3)).then_some(f64::from(k) * 0.25)
+    }
+
+    #[test]
+    fn modes_follow_their_transitions_through_the_ring_files_and_samples() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("replay.bin");
+        // 11 pushes into 8 slots: wrapped, so the file's rows start mid-ring.
+        let mut buf = ReplayBuffer::new(2, 1, 8);
+        for k in 0..11 {
+            push_moded(&mut buf, k);
+        }
+        let first = 3;
+        let modes: Vec<Option<f64>> = (0..8).map(|k| buf.mode(k)).collect();
+        assert_eq!(modes, (first..11).map(expected_mode).collect::<Vec<_>>());
+        buf.save(&path).unwrap();
+        let mut back = ReplayBuffer::load(&path).unwrap();
+        assert_eq!((0..8).map(|k| back.mode(k)).collect::<Vec<_>>(), modes);
+        push_moded(&mut back, 11);
+        assert_eq!(back.mode(7), expected_mode(11));
+        // A sampled row's mode is its own row's (obs[0] is the row's k).
+        let b = back.sample(64, &mut stream(1, "buffer")).unwrap();
+        for j in 0..64 {
+            let k = b.obs[2 * j] as u32;
+            assert_eq!(b.modes[j].map(f64::from), expected_mode(k), "row {k}");
+        }
+    }
+
+    #[test]
+    fn version_1_files_are_read_without_modes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("replay.bin");
+        let mut buf = ReplayBuffer::new(2, 1, 8);
+        for k in 0..5 {
+            push(&mut buf, &row(k));
+        }
+        // A version 1 file, as earlier builds wrote it: no mode column.
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend_from_slice(&1u32.to_le_bytes());
+        for v in [2u64, 1, 8, 5, 5] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        for (o, a, r, n, t, u) in buf.rows() {
+            for v in o.iter().chain(&a).chain(std::iter::once(&r)).chain(&n) {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+            bytes.push(u8::from(t) | (u8::from(u) << 1));
+        }
+        let crc = crc32fast::hash(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let back = ReplayBuffer::load(&path).unwrap();
+        assert_eq!(back.rows(), buf.rows());
+        assert!((0..5).all(|k| back.mode(k).is_none()));
+        // Version 3 is refused by name.
+        bytes[8..12].copy_from_slice(&3u32.to_le_bytes());
+        let n = bytes.len() - 4;
+        let crc = crc32fast::hash(&bytes[..n]);
+        bytes[n..].copy_from_slice(&crc.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let err = ReplayBuffer::load(&path).unwrap_err().to_string();
+        assert!(err.contains("format version 3"), "{err}");
     }
 
     #[test]
