@@ -14,13 +14,15 @@
 #                                       for sac-moe-A, walker-CELL-sSEED for another cell
 # Runs at the stop-watch of one core (--threads 1). SACMOE_BIN runs a given binary instead of
 # the launcher: give a copy outside the clone, so that rebuilding the clone changes no run.
+# TABLE reads another copy of the table (one frozen beside that binary, which may not know the
+# settings of cells added to the clone's table since).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bin=${SACMOE_BIN:-$root/sacmoe}
 [ $# -ge 3 ] || { echo "usage: $0 SEED OUT K [K ...] (budgets in thousands of steps, from 300)" >&2; exit 2; }
 seed=$1 out=$2
 shift 2
-table="$root/configs/tables/router-walker2d.toml"
+table=${TABLE:-$root/configs/tables/router-walker2d.toml}
 unit=${CELL:-sac-moe-A}
 grep -q "^name = \"$unit\"$" "$table" || { echo "$0: no cell $unit in $table" >&2; exit 2; }
 cell="$out/walker2d/runs/$unit/seed_$seed" long="$out/walker2d-long/seed_$seed" name="walker-A-s$seed"
