@@ -3,7 +3,7 @@
 # each of the given budgets (thousands of steps) and analyse it on the authors' five frictions
 # as single surfaces, 20 episodes each. The run must checkpoint at least every 10k steps
 # (train.checkpoint_every = 10_000, as the router tables' medium preset sets), or have
-# finished at the budget (its final checkpoint).
+# finished or stopped at the budget (its final checkpoint).
 #   experiments/router_snapshots.sh RUN NAME OUT 300 400 500 ...
 # Snapshots go to OUT/snaps/NAME-<k>k, analyses to OUT/analysis/NAME-<k>k; rerunning skips
 # the snapshots taken. SACMOE_BIN runs a given binary instead of the launcher.
@@ -19,8 +19,10 @@ for k in "$@"; do
     while true; do
         last=$(tail -n 1 "$run/progress.csv" 2>/dev/null | cut -d, -f1)
         [ "${last:-0}" -ge $((n + 1000)) ] 2>/dev/null && break
-        # A run that finished at step n: its last checkpoint is that step's.
+        # A run that finished at step n (or stopped there: no training holds its lock, as when
+        # `train --resume` reached its --steps): its last checkpoint is that step's.
         [ -f "$run/finished.json" ] && [ "${last:-0}" -ge "$n" ] 2>/dev/null && break
+        [ "${last:-0}" -ge "$n" ] 2>/dev/null && flock -n "$run/.sacmoe.lock" true 2>/dev/null && break
         sleep 30
     done
     if [ "$last" -ge $((n + 10000)) ]; then echo "$name: missed the checkpoint of step $n" >&2; continue; fi

@@ -164,7 +164,8 @@ impl DeviceBatch {
                     .modes
                     .iter()
                     .map(|mode| {
-                        let mode = mode.expect("the trainer stores a mode with every transition (moe.router_mode_loss)");
+                        let mode =
+                            mode.expect("the trainer stores a mode with every transition (moe.router_mode_loss)");
                         m.cfg.mode_expert(f64::from(mode)) as i64
                     })
                     .collect();

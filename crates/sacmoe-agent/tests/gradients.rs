@@ -300,7 +300,13 @@ fn the_actors_hand_written_backward_equals_autograd() {
         ),
         (
             "sac-moe f64, router mode loss, k = 1 softmax gate, no load loss",
-            moe64(&["moe.router_mode_loss=2.0", "moe.router_mode_cuts=[0.3]", "moe.gate=\"softmax\"", "moe.top_k=1", "moe.lambda_load=0.0"]),
+            moe64(&[
+                "moe.router_mode_loss=2.0",
+                "moe.router_mode_cuts=[0.3]",
+                "moe.gate=\"softmax\"",
+                "moe.top_k=1",
+                "moe.lambda_load=0.0",
+            ]),
             1e-12,
         ),
         (

@@ -196,7 +196,14 @@ fn batch(sac: &Sac, n: usize) -> DeviceBatch {
     use rand::Rng as _;
     let mut r = stream(2, "data");
     let mut v = |k: usize| (0..k).map(|_| r.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
-    let b = Batch { obs: v(n * 3), actions: v(n * 2), rewards: v(n), next_obs: v(n * 3), terminated: vec![0.0; n], modes: vec![] };
+    let b = Batch {
+        obs: v(n * 3),
+        actions: v(n * 2),
+        rewards: v(n),
+        next_obs: v(n * 3),
+        terminated: vec![0.0; n],
+        modes: vec![],
+    };
     DeviceBatch::new(&b, sac)
 }
 
@@ -488,7 +495,14 @@ fn the_router_init_scale_scales_the_router_alone() {
 /// The cuts give each mode its expert, and bad cuts are refused by name.
 #[test]
 fn the_router_mode_loss_by_hand() {
-    let cfg = MoeConfig { tokens: 2, token_dim: 4, experts: 4, expert_hidden: 3, encoder_hidden: vec![5], ..MoeConfig::default() };
+    let cfg = MoeConfig {
+        tokens: 2,
+        token_dim: 4,
+        experts: 4,
+        expert_hidden: 3,
+        encoder_hidden: vec![5],
+        ..MoeConfig::default()
+    };
     let m = MoeActor::new(2, 1, &cfg, (-20.0, 2.0), &mut stream(0, "init"), Device::Cpu, Kind::Double);
     m.params.set("router.weight", &Tensor::eye(4, (Kind::Double, Device::Cpu))).unwrap();
     m.params.set("router.bias", &Tensor::zeros([4], (Kind::Double, Device::Cpu))).unwrap();
