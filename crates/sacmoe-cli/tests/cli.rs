@@ -1045,3 +1045,42 @@ fn bench_reports_every_workload_and_its_device() {
         assert_clean_error(&sacmoe(&["bench", "--device", "cuda"]), &["no CUDA GPU here"]);
     }
 }
+
+/// Every shipped table (configs/tables/*.toml) loads with every preset it defines: each cell's
+/// settings name keys this build knows and values it accepts, so that a typo in a cell shows
+/// here and not hours into a run (a Slurm dry run builds every task's config and submits nothing).
+#[test]
+fn every_shipped_table_builds_every_preset() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/tables");
+    let d = tempfile::tempdir().unwrap();
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let presets: Vec<&str> =
+            text.lines().filter_map(|l| l.strip_prefix("[preset.").and_then(|r| r.split(']').next())).collect();
+        assert!(!presets.is_empty(), "{} defines no preset", path.display());
+        for preset in presets {
+            let out = d.path().join(format!("{}-{preset}", path.file_stem().unwrap().to_string_lossy()));
+            let o = sacmoe(&[
+                "reproduce",
+                "--table",
+                path.to_str().unwrap(),
+                "--preset",
+                preset,
+                "--seeds",
+                "1",
+                "--out",
+                out.to_str().unwrap(),
+                "--slurm",
+                "--dry-run",
+            ]);
+            assert!(o.status.success(), "{} --preset {preset}: {}", path.display(), stderr(&o));
+            checked += 1;
+        }
+    }
+    assert!(checked >= 5, "{checked} table presets");
+}
