@@ -44,12 +44,16 @@ pub const PROGRESS_COLUMNS: &[&str] = &[
 ];
 /// The MoE actor's columns: the load loss, the fraction of token slots per expert, the mean
 /// entropy of the router's softmax, and the router's health on the row's last minibatch
-/// ([`crate::update::RouterHealth`], in its field order).
-pub fn moe_columns(experts: usize) -> Vec<String> {
+/// ([`crate::update::RouterHealth`], in its field order); with `moe.router_mode_loss` the
+/// mode loss after them.
+pub fn moe_columns(experts: usize, mode_loss: bool) -> Vec<String> {
     let mut c = vec!["train/load_loss".to_string()];
     c.extend((0..experts).map(|e| format!("moe/expert_frac_{e}")));
     c.push("moe/gate_entropy".into());
     c.extend(HEALTH_COLUMNS.iter().map(|s| s.to_string()));
+    if mode_loss {
+        c.push("train/mode_loss".into());
+    }
     c
 }
 
@@ -107,7 +111,7 @@ fn crossed(prev: usize, now: usize, k: usize) -> bool {
 pub fn progress_columns(cfg: &RawConfig, contexts: Option<&TrainContexts>) -> Vec<String> {
     let mut c: Vec<String> = PROGRESS_COLUMNS.iter().map(|s| s.to_string()).collect();
     if cfg.algo.is_moe() {
-        c.extend(moe_columns(cfg.moe.experts));
+        c.extend(moe_columns(cfg.moe.experts, cfg.moe.router_mode_loss > 0.0));
     }
     if let Some(tc) = contexts {
         c.push("curriculum/context".into());
@@ -1116,6 +1120,9 @@ impl Trainer {
                 h.map(|h| h.grad_load),
                 h.map(|h| h.expert_spread),
             ]);
+            if self.sac.actor.mode_loss().is_some() {
+                row.push(l.and_then(|l| l.mode_loss));
+            }
         }
         if let (Some(tc), Some(schedule)) = (&self.contexts, &self.st.schedule) {
             let cur = &schedule.curriculum;

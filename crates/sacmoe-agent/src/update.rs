@@ -22,6 +22,8 @@ pub struct UpdateStats {
     pub ent_coef_loss: Tensor,
     /// MoE only: the load loss (unweighted) and the routing of the actor-loss forward pass.
     pub moe: Option<(Tensor, RoutingSnapshot)>,
+    /// With `moe.router_mode_loss`: the mode loss (unweighted) of that forward pass.
+    pub mode_loss: Option<Tensor>,
     /// Set by the trainer at log rows ([`Sac::router_health`]).
     pub health: Option<RouterHealth>,
 }
@@ -44,6 +46,9 @@ pub struct UpdateValues {
     /// MoE only, at log rows: the router's health ([`Sac::router_health`]).
     #[serde(default)]
     pub health: Option<RouterHealth>,
+    /// With `moe.router_mode_loss`: the mode loss (unweighted).
+    #[serde(default)]
+    pub mode_loss: Option<f64>,
 }
 
 /// How a router is doing, measured on one minibatch ([`Sac::router_health`]): whether its
@@ -80,6 +85,7 @@ impl UpdateStats {
                 (l.double_value(&[]), fracs, entropy)
             }),
             health: self.health.clone(),
+            mode_loss: self.mode_loss.as_ref().map(|l| l.double_value(&[])),
         }
     }
 }
@@ -414,6 +420,10 @@ impl Sac {
         // the backward pass written out except through the MoE actor.
         // MoE: plus lambda_load * L_load from this forward pass (not from the target's).
         let (actor_loss, load_loss, grads) = self.actor_loss_and_grad(batch, &sample, &alpha);
+        let mode_loss = match (self.actor.mode_loss(), sample.routing.as_ref(), &batch.mode_experts) {
+            (Some(m), Some(r), Some(c)) => Some(tch::no_grad(|| m.mode_loss(r, c))),
+            _ => None,
+        };
         lap(Phase::ActorLoss);
         let params = self.actor.params();
         self.actor_opt.step(params.flat(), &grads);
@@ -432,6 +442,7 @@ impl Sac {
             moe: load_loss
                 .zip(sample.routing)
                 .map(|(l, r)| (l.detach(), RoutingSnapshot { mask: r.mask.detach(), noisy: r.noisy.detach() })),
+            mode_loss,
             health: None,
         }
     }

@@ -360,6 +360,14 @@ fn the_router_mode_loss_trains_on_stored_modes_and_resumes_exactly() {
     let modes: Vec<f64> = (0..replay.len()).map(|k| replay.mode(k).expect("every step reports its mode")).collect();
     assert!(modes.iter().all(|mu| (0.2..=1.0).contains(mu)), "track1-train's frictions: {modes:?}");
     assert!(modes.iter().any(|&mu| mu < 0.4) && modes.iter().any(|&mu| mu >= 0.7), "more than one surface");
+    // progress.csv logs the mode loss (and only a run with it on has the column).
+    let (cols, rows) = read_csv(&full.join("progress.csv")).unwrap();
+    let at = cols.iter().position(|c| c == "train/mode_loss").expect("a train/mode_loss column");
+    let logged: Vec<f64> = rows.iter().filter_map(|r| r[at]).collect();
+    assert!(logged.len() >= 2 && logged.iter().all(|l| l.is_finite() && *l > 0.0), "{logged:?}");
+    assert!(logged.last().unwrap() < logged.first().unwrap(), "the mode loss falls: {logged:?}");
+    let (off_cols, _) = read_csv(&off.join("progress.csv")).unwrap();
+    assert!(!off_cols.iter().any(|c| c == "train/mode_loss"));
 
     let mut raw = small_algo(50, "sac-moe").raw;
     raw.moe.router_mode_loss = 1.0;
