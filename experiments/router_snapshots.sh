@@ -17,7 +17,8 @@ for k in "$@"; do
     n=$((k * 1000)) snap="$out/snaps/$name-${k}k"
     [ -f "$snap/checkpoint.ckpt" ] && continue
     while true; do
-        last=$(tail -n 1 "$run/progress.csv" 2>/dev/null | cut -d, -f1)
+        # `|| true`: before the run has written progress.csv, pipefail would end the script.
+        last=$(tail -n 1 "$run/progress.csv" 2>/dev/null | cut -d, -f1 || true)
         [ "${last:-0}" -ge $((n + 1000)) ] 2>/dev/null && break
         # A run that finished at step n (or stopped there: no training holds its lock, as when
         # `train --resume` reached its --steps): its last checkpoint is that step's.

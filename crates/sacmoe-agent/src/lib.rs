@@ -9,6 +9,7 @@ pub mod error;
 pub mod eval;
 pub mod gaussian;
 mod host;
+pub mod kernels;
 pub mod memory;
 pub mod moe;
 pub mod nets;

@@ -19,6 +19,7 @@
 
 use tch::{Device, Kind, Tensor};
 
+use crate::kernels::KernelPath;
 use crate::nets::{Mlp, MlpPass};
 use crate::params::{ParamBuilder, ParamId, ParamStore};
 use sacmoe_core::config::{Dispatch, Gate, MoeConfig, RouterInput};
@@ -309,17 +310,20 @@ impl MoeActor {
         let e = self.cfg.experts as i64;
         // One gather, one split and one split per parameter, so the backward pass has a few
         // nodes rather than a few per expert (each costs more than the arithmetic at these sizes).
-        // Weights pre-transposed for addmm (what `linear` does per call, here once per parameter).
-        let w_in = p.get(self.expert_in.0).tr().chunk(e, 1); // [d, h] each
+        // libtorch's products whatever the path: each expert's share of the tokens changes from
+        // one batch to the next, and oneDNN builds a kernel for each new shape (twice MKL's
+        // time at these sizes, measured with the router's spread of counts).
+        let k = KernelPath::Mkl;
+        let w_in = p.get(self.expert_in.0).chunk(e, 0); // [h, d] each
         let b_in = p.get(self.expert_in.1).chunk(e, 0);
-        let w_out = p.get(self.expert_out.0).tr().chunk(e, 0); // [h, d] each
+        let w_out = p.get(self.expert_out.0).chunk(e, 1); // [d, h] each
         let b_out = p.get(self.expert_out.1).unbind(0);
         let inputs = h.index_select(0, &r.served).split_with_sizes(&r.counts, 0);
         let (mut hidden, mut outputs) = (Vec::new(), Vec::with_capacity(inputs.len()));
         for (x, he) in inputs.iter().enumerate() {
-            let mut u = b_in[x].addmm(he, &w_in[x]);
+            let mut u = k.linear(he, &w_in[x], Some(&b_in[x]));
             let _ = u.relu_();
-            outputs.push(b_out[x].addmm(&u, &w_out[x]));
+            outputs.push(k.linear(&u, &w_out[x], Some(&b_out[x])));
             if keep {
                 hidden.push(u);
             }
@@ -343,7 +347,8 @@ impl MoeActor {
 
     /// The head on the mixture's output `y [B, T d]`: the mean and the log_std before its clamp.
     fn head(&self, y: &Tensor) -> (Tensor, Tensor) {
-        let out = y.linear(self.params.get(self.head.0), Some(self.params.get(self.head.1)));
+        let p = &self.params;
+        let out = p.kernels().linear(y, p.get(self.head.0), Some(p.get(self.head.1)));
         let a = self.act_dim as i64;
         (out.narrow(1, 0, a), out.narrow(1, a, a))
     }
@@ -390,13 +395,13 @@ impl MoeActor {
         tch::no_grad(|| {
             let p = &self.params;
             let (e, d) = (self.cfg.experts as i64, self.cfg.token_dim as i64);
-            let kind = pass.y.kind();
+            let (kind, k) = (pass.y.kind(), p.kernels());
             // The head: out = y W^T + b.
             let d_out = Tensor::cat(&[d_mean, &(d_log_std * &pass.unclamped)], 1);
-            let g_head_w = d_out.tr().mm(&pass.y);
+            let g_head_w = k.mm_tn(&d_out, &pass.y);
             let g_head_b = d_out.sum_dim_intlist(0, false, kind);
             // Into the mixture's output, per token: [N, d].
-            let dy = d_out.mm(p.get(self.head.0)).view([-1, d]);
+            let dy = k.mm(&d_out, p.get(self.head.0)).view([-1, d]);
             // The experts: y = sum over the served (token, expert) pairs of w * expert(h).
             let ep = &pass.experts;
             let dy_served = dy.index_select(0, &r.served);
@@ -406,14 +411,16 @@ impl MoeActor {
             let w_out = p.get(self.expert_out.0).chunk(e, 1); // [d, h] each
             let (mut g_in_w, mut g_in_b, mut g_out_w, mut g_out_b, mut d_he) =
                 (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            // The experts' products on libtorch's path, as their forward ([`Self::gathered`]).
+            let k_experts = KernelPath::Mkl;
             for (x, d_ox) in d_o.iter().enumerate() {
                 let u = &ep.hidden[x];
-                g_out_w.push(d_ox.tr().mm(u)); // [d, h]
+                g_out_w.push(k_experts.mm_tn(d_ox, u)); // [d, h]
                 g_out_b.push(d_ox.sum_dim_intlist(0, false, kind));
-                let d_u = u.threshold_backward(&d_ox.mm(&w_out[x]), 0.0);
-                g_in_w.push(d_u.tr().mm(&ep.inputs[x])); // [h, d]
+                let d_u = u.threshold_backward(&k_experts.mm(d_ox, &w_out[x]), 0.0);
+                g_in_w.push(k_experts.mm_tn(&d_u, &ep.inputs[x])); // [h, d]
                 g_in_b.push(d_u.sum_dim_intlist(0, false, kind));
-                d_he.push(d_u.mm(&w_in[x]));
+                d_he.push(k_experts.mm(&d_u, &w_in[x]));
             }
             let mut dh = pass.h.zeros_like().index_add(0, &r.served, &Tensor::cat(&d_he, 0));
             // The weights, [E, N] as the router makes them (zero where not chosen).

@@ -39,7 +39,7 @@ impl Mlp {
         let last = self.layers.len() - 1;
         let mut inputs = vec![x.to_kind(p.compute())];
         for (i, &(w, b)) in self.layers.iter().enumerate() {
-            let z = inputs[i].linear(p.get_compute(w), Some(p.get_compute(b)));
+            let z = p.kernels().linear(&inputs[i], p.get_compute(w), Some(p.get_compute(b)));
             if i == last {
                 return (z.to_kind(x.kind()), inputs);
             }
@@ -61,16 +61,16 @@ impl Mlp {
     /// (weight, bias per layer), in `p`'s compute kind: for an MLP that is part of a network.
     pub fn gradients(&self, p: &ParamStore, pass: &MlpPass, d_out: &Tensor) -> Vec<Tensor> {
         tch::no_grad(|| {
-            let kind = p.compute();
+            let (kind, k) = (p.compute(), p.kernels());
             let mut g = d_out.to_kind(kind);
             let mut grads: Vec<Tensor> = Vec::with_capacity(2 * self.layers.len());
             for (i, &(w, _)) in self.layers.iter().enumerate().rev() {
                 let input = &pass.inputs[i];
                 grads.push(g.sum_dim_intlist(0, false, kind)); // bias [out]
-                grads.push(g.tr().mm(input)); // weight [out, in]
+                grads.push(k.mm_tn(&g, input)); // weight [out, in]
                 if i > 0 {
                     // Through the product and the ReLU that made this layer's input.
-                    g = input.threshold_backward(&g.mm(p.get_compute(w)), 0.0);
+                    g = input.threshold_backward(&k.mm(&g, p.get_compute(w)), 0.0);
                 }
             }
             // Collected last layer first, bias before weight: the store's order reversed.
@@ -212,14 +212,14 @@ impl TwinCritic {
     fn layers(&self, p: &ParamStore, obs: &Tensor, action: &Tensor) -> (Tensor, Vec<Tensor>, Tensor) {
         let x = Tensor::cat(&[obs, action], 1).to_kind(p.compute());
         let bsz = x.size()[0];
-        let w = |id: ParamId| p.get_compute(id);
+        let (w, k) = (|id: ParamId| p.get_compute(id), p.kernels());
         // [B, 2 h1] -> [2, B, h1]
-        let first = x.linear(w(self.first.0), Some(w(self.first.1))).relu();
+        let first = k.linear(&x, w(self.first.0), Some(w(self.first.1))).relu();
         let mut inputs = vec![first.view([bsz, 2, self.hidden[0] as i64]).transpose(0, 1)];
         let last = self.rest.len() - 1;
         let mut q = Tensor::new();
         for (i, &(wi, bi)) in self.rest.iter().enumerate() {
-            let z = w(bi).baddbmm(&inputs[i], &w(wi).transpose(1, 2), 1.0, 1.0);
+            let z = k.linear_stacked(&inputs[i], w(wi), w(bi));
             if i < last {
                 inputs.push(z.relu());
             } else {
@@ -242,7 +242,7 @@ impl TwinCritic {
     pub fn loss_and_grad(&self, obs: &Tensor, action: &Tensor, target: &Tensor) -> (Tensor, Tensor) {
         tch::no_grad(|| {
             let p = &self.params;
-            let kind = p.compute();
+            let (kind, k) = (p.compute(), p.kernels());
             let w = |id: ParamId| p.get_compute(id);
             let (x, inputs, q) = self.layers(p, obs, action);
             let (bsz, h1) = (x.size()[0], self.hidden[0] as i64);
@@ -255,13 +255,13 @@ impl TwinCritic {
             for (i, &(wi, _)) in self.rest.iter().enumerate().rev() {
                 let input = &inputs[i];
                 grads.push(g.sum_dim_intlist(1, true, kind)); // bias [2, 1, out]
-                grads.push(g.transpose(1, 2).bmm(input)); // weight [2, out, in]
-                                                          // Through the product and the ReLU that made this layer's input.
-                g = input.threshold_backward(&g.bmm(w(wi)), 0.0);
+                grads.push(k.bmm_tn(&g, input)); // weight [2, out, in]
+                                                 // Through the product and the ReLU that made this layer's input.
+                g = input.threshold_backward(&k.bmm(&g, w(wi)), 0.0);
             }
             let g = g.transpose(0, 1).reshape([bsz, 2 * h1]);
             grads.push(g.sum_dim_intlist(0, false, kind));
-            grads.push(g.tr().mm(&x));
+            grads.push(k.mm_tn(&g, &x));
             // Collected last layer first, bias before weight: the store's order reversed.
             grads.reverse();
             (loss, p.flatten_compute_grads(grads))
@@ -278,7 +278,7 @@ impl TwinCritic {
     pub fn min_q_and_action_grad(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
         tch::no_grad(|| {
             let p = &self.params;
-            let kind = p.compute();
+            let (kind, k) = (p.compute(), p.kernels());
             let w = |id: ParamId| p.get_compute(id);
             let (x, inputs, q) = self.layers(p, obs, action);
             let (bsz, h1, obs_dim) = (x.size()[0], self.hidden[0] as i64, obs.size()[1]);
@@ -288,12 +288,12 @@ impl TwinCritic {
             let second = 1.0 - &first;
             let mut g = Tensor::stack(&[first, second], 0).to_kind(kind);
             for (i, &(wi, _)) in self.rest.iter().enumerate().rev() {
-                g = inputs[i].threshold_backward(&g.bmm(w(wi)), 0.0);
+                g = inputs[i].threshold_backward(&k.bmm(&g, w(wi)), 0.0);
             }
             let g = g.transpose(0, 1).reshape([bsz, 2 * h1]);
             // Only the first layer's action columns: x = [obs, action].
             let w_action = w(self.first.0).narrow(1, obs_dim, self.inp as i64 - obs_dim);
-            (q1.minimum(&q2), g.mm(&w_action).to_kind(obs.kind()))
+            (q1.minimum(&q2), k.mm(&g, &w_action).to_kind(obs.kind()))
         })
     }
 

@@ -12,6 +12,7 @@ use tch::{Device, Kind, Tensor};
 use sacmoe_core::seed::Rng;
 
 use crate::host::{bf16_to_f32, elements, f32s, f32s_mut, is_host};
+use crate::kernels::KernelPath;
 
 pub struct ParamStore {
     flat: Tensor,
@@ -22,6 +23,8 @@ pub struct ParamStore {
     /// the products read. Refreshed after every change of `flat` (one cast for the whole
     /// network instead of one per weight per pass).
     shadow: Option<(Tensor, Vec<Tensor>)>,
+    /// The library of the f32 products over these parameters.
+    path: KernelPath,
 }
 
 /// Collects parameter shapes and initial values, then lays them out in one tensor.
@@ -130,7 +133,7 @@ impl ParamBuilder {
             views.push(v);
             offset += n;
         }
-        ParamStore { flat, names: self.names, views, shadow: None }
+        ParamStore { flat, names: self.names, views, shadow: None, path: KernelPath::Mkl }
     }
 }
 
@@ -183,6 +186,16 @@ impl ParamStore {
             let views = views_of(&copy, &self.views, true);
             self.shadow = Some((copy, views));
         }
+    }
+
+    /// The library that runs the f32 products over these parameters ([`KernelPath`]).
+    pub fn kernels(&self) -> KernelPath {
+        self.path
+    }
+
+    /// Runs the f32 products over these parameters through `path`.
+    pub fn set_kernels(&mut self, path: KernelPath) {
+        self.path = path;
     }
 
     /// Copies the parameters into their compute-kind copy; to be called after every change of
@@ -359,7 +372,7 @@ impl ParamStore {
             let views = views_of(&copy, v, false);
             (copy, views)
         });
-        ParamStore { flat, names: self.names.clone(), views, shadow }
+        ParamStore { flat, names: self.names.clone(), views, shadow, path: self.path }
     }
 }
 

@@ -138,7 +138,7 @@ fn read_meta(dir: &Path) -> serde_json::Map<String, serde_json::Value> {
 /// - it says what the checkpoint says (the seed, the algorithm, the environment), the
 ///   checkpoint being the record the run continues from: a file that is missing, unreadable or
 ///   edited is mended, with a warning naming what changed; its other entries are kept;
-/// - a resume on another machine type, device or thread count than the run started with is
+/// - a resume on another machine type, device, thread count or kernel path than the run started with is
 ///   recorded (`resumed_on`, one entry with its step per such resume), with a warning that from
 ///   there on the run is not bit-identical to an uninterrupted one. A meta.json from before the
 ///   machine was recorded says nothing to compare with.
@@ -174,12 +174,18 @@ pub(crate) fn resume_meta(
     }
     let resumed = match meta.get("machine") {
         Some(started) => {
+            let kernels = crate::kernels::KernelPath::resolve(cfg.raw.sac.kernels, device).name();
             let now = serde_json::json!({
                 "machine": crate::device::machine_type(),
                 "device": format!("{device:?}"),
                 "threads": threads,
+                "kernels": kernels,
             });
-            let was = serde_json::json!({ "machine": started, "device": meta["device"], "threads": meta["threads"] });
+            // A run from before meta.json recorded the kernel path took MKL's.
+            let was_kernels = meta.get("kernels").cloned().unwrap_or_else(|| "mkl".into());
+            let was = serde_json::json!({
+                "machine": started, "device": meta["device"], "threads": meta["threads"], "kernels": was_kernels,
+            });
             (now != was).then_some((was, now))
         }
         None => None,
@@ -187,10 +193,11 @@ pub(crate) fn resume_meta(
     if let Some((was, now)) = &resumed {
         let describe = |v: &serde_json::Value| {
             format!(
-                "{}, {}, {} thread(s)",
+                "{}, {}, {} thread(s), {} products",
                 machine_words(&v["machine"]),
                 v["device"].as_str().unwrap_or("?"),
-                v["threads"]
+                v["threads"],
+                v["kernels"].as_str().unwrap_or("?")
             )
         };
         eprintln!(
@@ -223,16 +230,18 @@ fn machine_words(machine: &serde_json::Value) -> String {
     format!("{} ({})", machine["cpu"].as_str().unwrap_or("?"), features.join(" "))
 }
 
-/// What a run's numbers are bit-identical across, from its meta.json, in words: "f32, 1
-/// thread, Cpu on AMD EPYC 7B13 (avx2)"; "resumed elsewhere" where a resume was on another
+/// What a run's numbers are bit-identical across, from its meta.json, in words: "f32 (onednn),
+/// 1 thread, Cpu on AMD EPYC 7B13 (avx2)"; "resumed elsewhere" where a resume was on another
 /// machine type, device or thread count; None for a run from before meta.json recorded it.
 pub fn provenance(run: &Path) -> Option<String> {
     let meta = serde_json::Value::Object(read_meta(run));
     let precision = meta["precision"].as_str()?;
     meta["machine"]["cpu"].as_str()?;
     let threads = meta["threads"].as_u64().unwrap_or(0);
+    // Runs from before meta.json recorded the kernel path took MKL's.
+    let kernels = meta["kernels"].as_str().unwrap_or("mkl");
     let mut s = format!(
-        "{precision}, {threads} thread{}, {} on {}",
+        "{precision} ({kernels}), {threads} thread{}, {} on {}",
         if threads == 1 { "" } else { "s" },
         meta["device"].as_str().unwrap_or("?"),
         machine_words(&meta["machine"])

@@ -5,6 +5,7 @@ use rand_distr::{Distribution, StandardNormal};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
+use crate::kernels::KernelPath;
 use crate::moe::MoeActor;
 use crate::nets::{Actor, TwinCritic};
 use crate::params::{tensor_to_vec, ParamBuilder, ParamStore};
@@ -113,6 +114,9 @@ impl Sac {
             actor.params_mut().set_compute(Kind::BFloat16);
             critic.params.set_compute(Kind::BFloat16);
         }
+        let path = KernelPath::resolve(cfg.kernels, device);
+        actor.params_mut().set_kernels(path);
+        critic.params.set_kernels(path);
         let critic_target = critic.params.duplicate();
         let mut b = ParamBuilder::new();
         b.value("log_alpha", &[1], &[cfg.ent_coef_init.ln() as f32]);

@@ -763,6 +763,7 @@ fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
         "threads": opts.threads,
         "device": format!("{:?}", opts.device),
         "precision": cfg.raw.sac.precision.name(),
+        "kernels": crate::kernels::KernelPath::resolve(cfg.raw.sac.kernels, opts.device).name(),
         "machine": crate::device::machine_type(),
         "algo": cfg.algo.name(),
         "env": cfg.env.name,

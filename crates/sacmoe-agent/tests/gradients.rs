@@ -174,6 +174,8 @@ fn the_critics_hand_written_backward_equals_autograd() {
         (Kind::Float, vec![32], 1e-5, 1e-5),
         (Kind::Float, vec![16, 24, 8], 1e-5, 1e-5),
         (Kind::BFloat16, vec![64, 64], 2e-2, 2e-2),
+        // On oneDNN (the written-out passes; autograd's stay libtorch's): 256-wide, batch 256.
+        (Kind::Float, vec![256, 256], 1e-5, 1e-5),
     ];
     for (kind, hidden, loss_tol, grad_tol) in cases {
         let store_kind = if kind == Kind::Double { Kind::Double } else { Kind::Float };
@@ -181,8 +183,12 @@ fn the_critics_hand_written_backward_equals_autograd() {
         if kind == Kind::BFloat16 {
             critic.params.set_compute(Kind::BFloat16);
         }
+        let bsz = if hidden[0] == 256 { 256 } else { 33 };
+        if bsz == 256 {
+            critic.params.set_kernels(sacmoe_agent::kernels::KernelPath::Onednn);
+        }
         let o = (store_kind, Device::Cpu);
-        let (obs, act, y) = (Tensor::randn([33, 5], o), Tensor::randn([33, 3], o), Tensor::randn([33, 1], o));
+        let (obs, act, y) = (Tensor::randn([bsz, 5], o), Tensor::randn([bsz, 3], o), Tensor::randn([bsz, 1], o));
         let (q1, q2) = critic.forward(&obs, &act);
         let loss = 0.5 * (q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean));
         let inputs = critic.params.grad_inputs();
@@ -227,6 +233,17 @@ fn the_actors_hand_written_backward_equals_autograd() {
             ])
             .unwrap();
         raw.sac.precision = precision;
+        Sac::from_config(OBS, ACT, &raw, &mut stream(8, "init"), Device::Cpu)
+    };
+    // 256-wide layers: products over oneDNN's threshold even on a batch of B (6 x 256 x 256).
+    let wide = |algo: &str| {
+        let raw = RawConfig::default()
+            .with_overrides(&[
+                format!("algo={algo:?}"),
+                "moe.encoder_hidden=[256]".into(),
+                "sac.kernels=\"onednn\"".into(),
+            ])
+            .unwrap();
         Sac::from_config(OBS, ACT, &raw, &mut stream(8, "init"), Device::Cpu)
     };
     let eps_of = |sac: &Sac| sac.draw_noise(B, &mut stream(3, "update"));
@@ -324,6 +341,10 @@ fn the_actors_hand_written_backward_equals_autograd() {
         ("sac-moe f32", small("sac-moe", Precision::F32), 1e-5),
         ("sac bf16", small("sac", Precision::Bf16), 2e-2),
         ("sac-moe bf16", small("sac-moe", Precision::Bf16), 2e-2),
+        // The hand-written passes on oneDNN, autograd's on libtorch's own products (the
+        // operator has no backward): the same actions and gradients to f32 rounding.
+        ("sac f32 onednn", wide("sac"), 1e-5),
+        ("sac-moe f32 onednn", wide("sac-moe"), 1e-5),
     ];
     for (name, sac, tol) in cases {
         let b = batch(&sac);
@@ -333,8 +354,13 @@ fn the_actors_hand_written_backward_equals_autograd() {
         let (loss, load) = sac.actor_loss(&b, &a, &lp, &alpha, r.as_ref());
         let auto = common::gradient(sac.actor.params(), &loss);
         let sample = sac.actor_sample(&b.obs, &eps.pi, eps.route_pi.as_ref());
-        assert_eq!(tensor_to_vec(&sample.a), tensor_to_vec(&a), "{name}: actions");
-        assert_eq!(tensor_to_vec(&sample.log_pi), tensor_to_vec(&lp), "{name}: log-probs");
+        if name.ends_with("onednn") {
+            assert!(sample.a.allclose(&a, 1e-5, 1e-5, false), "{name}: actions");
+            assert!(sample.log_pi.allclose(&lp, 1e-4, 1e-4, false), "{name}: log-probs");
+        } else {
+            assert_eq!(tensor_to_vec(&sample.a), tensor_to_vec(&a), "{name}: actions");
+            assert_eq!(tensor_to_vec(&sample.log_pi), tensor_to_vec(&lp), "{name}: log-probs");
+        }
         let (manual_loss, manual_load, manual) = sac.actor_loss_and_grad(&b, &sample, &alpha);
         let manual = tensor_to_vec(&manual);
         let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-30);

@@ -111,6 +111,37 @@ fn sac_moe_runs_are_deterministic_resumable_and_log_routing() {
     assert!(sac.routing(&[0.1, 0.2, 0.3]).is_some(), "the checkpoint restores an MoE actor");
 }
 
+/// The f32 products on oneDNN (`sac.kernels`, 256-wide layers so that they are over its
+/// threshold): the same seed gives the same run, a resume continues it exactly, meta.json
+/// records the path, and MKL's run differs (another summation order), so the path is taken.
+#[test]
+fn each_kernel_path_is_deterministic_and_resumes_exactly() {
+    let cfg = |steps: usize, kernels: &str| {
+        let mut raw = small_algo(steps, "sac-moe").raw;
+        raw.sac.actor_hidden = vec![256, 256];
+        raw.sac.critic_hidden = vec![256, 256];
+        raw.moe.encoder_hidden = vec![256];
+        raw.sac.kernels = kernels.parse().unwrap();
+        raw.validate().unwrap()
+    };
+    let d = tempfile::tempdir().unwrap();
+    let dir = |name: &str| d.path().join(name);
+    train::train(cfg(300, "onednn"), opts(&dir("a"), 2), &mut |_| {}).unwrap();
+    train::train(cfg(300, "onednn"), opts(&dir("b"), 2), &mut |_| {}).unwrap();
+    train::train(cfg(200, "onednn"), opts(&dir("split"), 2), &mut |_| {}).unwrap();
+    train::resume(opts(&dir("split"), 0), Some(300), &mut |_| {}).unwrap();
+    train::train(cfg(300, "mkl"), opts(&dir("mkl"), 2), &mut |_| {}).unwrap();
+    assert_eq!(progress(&dir("a")), progress(&dir("b")));
+    assert_eq!(progress(&dir("a")), progress(&dir("split")));
+    assert_eq!(eval_rows(&dir("a")), eval_rows(&dir("split")));
+    assert_ne!(progress(&dir("a")), progress(&dir("mkl")), "oneDNN's products are MKL's to rounding only");
+    let meta = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir(name).join("meta.json")).unwrap()).unwrap()
+    };
+    assert_eq!((meta("a")["kernels"].clone(), meta("mkl")["kernels"].clone()), ("onednn".into(), "mkl".into()));
+    assert!(meta("split").get("resumed_on").is_none(), "the same path on resume");
+}
+
 #[test]
 fn resume_equals_an_uninterrupted_run() {
     let d = tempfile::tempdir().unwrap();

@@ -13,10 +13,11 @@ use serde_json::{json, Value};
 use tch::Device;
 
 use sacmoe_agent::device::{parse_device, set_threads};
+use sacmoe_agent::kernels::KernelPath;
 use sacmoe_agent::train::{self, RunOptions};
 use sacmoe_agent::update::{DeviceBatch, Phase, PhaseTimes};
 use sacmoe_agent::Sac;
-use sacmoe_core::config::{Algo, Dispatch, Precision, RawConfig};
+use sacmoe_core::config::{Algo, Dispatch, Kernels, Precision, RawConfig};
 use sacmoe_core::replay::ReplayBuffer;
 use sacmoe_core::seed::{stream, Rng};
 
@@ -48,6 +49,10 @@ pub struct BenchArgs {
     /// Thread counts to measure.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
+    /// The library of our f32 products on the CPU (auto, mkl, onednn), as `sac.kernels`; auto
+    /// is what training takes on this machine (oneDNN on AMD, MKL elsewhere).
+    #[arg(long, default_value = "auto", value_parser = str::parse::<Kernels>)]
+    kernels: Kernels,
     /// Where our networks (and SB3's) run: cpu, cuda or cuda:N. On a GPU, SBX is left out (its
     /// JAX is pinned to the CPU) and the matmul peak is the GPU's.
     #[arg(long, default_value = "cpu")]
@@ -84,34 +89,23 @@ fn sync(device: Device) {
     }
 }
 
-/// GFLOP/s of an `n^3` f32 product (the best of a few) on `device`: libtorch's `matmul`
-/// (MKL's sgemm on the CPU), or with `onednn` oneDNN's f32 linear on oneDNN-layout tensors
-/// (the other f32 path the same libtorch has on the CPU; on some AMD cores MKL runs at about
-/// half of it). Products run until 0.2 s have passed, at least 3 times.
-fn product_gflops(threads: usize, device: Device, n: i64, onednn: bool) -> f64 {
+/// GFLOP/s of an `n^3` f32 product `x w^T` (the best of a few) on `device` through `path`
+/// (the networks' `linear`: libtorch's, which is MKL's sgemm on an x86 CPU, or oneDNN's f32
+/// linear on the same dense tensors). Products run until 0.2 s have passed, at least 3 times.
+fn product_gflops(threads: usize, device: Device, n: i64, path: KernelPath) -> f64 {
     set_threads(threads);
-    let a = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
-    let b = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
-    let (am, bm) = if onednn { (a.g_to_mkldnn(None), b.g_to_mkldnn(None)) } else { (a.shallow_clone(), b) };
-    let product = || if onednn { am.mkldnn_linear(&bm, None::<tch::Tensor>) } else { am.matmul(&bm) };
-    let _ = product();
+    let x = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
+    let w = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
+    let _ = tch::no_grad(|| path.linear(&x, &w, None));
     let (mut best, start, mut runs) = (0.0f64, Instant::now(), 0);
     while runs < 3 || start.elapsed().as_secs_f64() < 0.2 {
         let t = Instant::now();
-        let c = product();
-        if !onednn {
-            let _ = c.double_value(&[0, 0]);
-        }
+        let y = tch::no_grad(|| path.linear(&x, &w, None));
+        let _ = y.double_value(&[0, 0]);
         best = best.max(2.0 * (n * n * n) as f64 / t.elapsed().as_secs_f64() / 1e9);
         runs += 1;
     }
     best
-}
-
-/// GFLOP/s of a 2048^3 f32 matmul (the best of a few) on `device`: the peak the report
-/// measures updates against (the path our products take).
-fn matmul_peak(threads: usize, device: Device) -> f64 {
-    product_gflops(threads, device, 2048, false)
 }
 
 /// Our update on a replay buffer of random transitions, as the benchmark drives it.
@@ -131,11 +125,13 @@ impl UpdateBench {
         threads: usize,
         moe: Option<Dispatch>,
         precision: Precision,
+        kernels: Kernels,
         device: Device,
     ) -> Self {
         set_threads(threads);
         let mut raw = RawConfig::default();
         raw.sac.precision = precision;
+        raw.sac.kernels = kernels;
         if let Some(dispatch) = moe {
             raw.algo = Algo::SacMoe;
             raw.moe.dispatch = dispatch;
@@ -168,20 +164,22 @@ impl UpdateBench {
     }
 }
 
-/// What one measurement of ours runs: the sizes, the threads, the number format and the device.
+/// What one measurement of ours runs: the sizes, the threads, the number format, the f32
+/// products' library and the device.
 #[derive(Clone, Copy)]
 struct Workload {
     obs: usize,
     act: usize,
     threads: usize,
     precision: Precision,
+    kernels: Kernels,
     device: Device,
 }
 
 /// (updates/s, GFLOP/s, multiply-adds of one update's products) of `n` of our SAC updates;
 /// with `moe`, SAC-MoE's with that expert dispatch.
 fn our_updates(w: Workload, n: usize, moe: Option<Dispatch>) -> (f64, f64, usize) {
-    let mut bench = UpdateBench::new(w.obs, w.act, w.threads, moe, w.precision, w.device);
+    let mut bench = UpdateBench::new(w.obs, w.act, w.threads, moe, w.precision, w.kernels, w.device);
     let mut times = PhaseTimes::default();
     let t = Instant::now();
     for _ in 0..n {
@@ -202,8 +200,9 @@ fn our_breakdown(
     rounds: usize,
     moe: Option<Dispatch>,
     precision: Precision,
+    kernels: Kernels,
 ) -> Vec<f64> {
-    let mut bench = UpdateBench::new(obs, act, 1, moe, precision, Device::Cpu);
+    let mut bench = UpdateBench::new(obs, act, 1, moe, precision, kernels, Device::Cpu);
     let per_round: Vec<PhaseTimes> = (0..rounds)
         .map(|_| {
             let mut times = PhaseTimes::default();
@@ -223,7 +222,7 @@ fn breakdown(args: &BenchArgs) -> Result<ExitCode> {
     for &precision in &args.precision {
         for &(obs, act) in SIZES {
             for (name, moe) in [("sac", None), ("sac_moe", Some(Dispatch::Gathered))] {
-                let us = our_breakdown(obs, act, args.updates, args.rounds, moe, precision);
+                let us = our_breakdown(obs, act, args.updates, args.rounds, moe, precision, args.kernels);
                 let phases: serde_json::Map<String, Value> =
                     Phase::ALL.iter().zip(&us).map(|(p, v)| (p.name().to_string(), json!(v))).collect();
                 report.insert(format!("{name}_obs{obs}_act{act}_{}_us", precision.name()), Value::Object(phases));
@@ -262,7 +261,7 @@ fn breakdown(args: &BenchArgs) -> Result<ExitCode> {
 }
 
 /// Training steps/s on Pendulum, after learning_starts and a warm-up, through the real loop.
-fn our_train(threads: usize, n: usize, precision: Precision, device: Device) -> Result<f64> {
+fn our_train(threads: usize, n: usize, precision: Precision, kernels: Kernels, device: Device) -> Result<f64> {
     let dir = tempfile_dir()?;
     let run = |steps: usize, out: PathBuf| -> Result<f64> {
         let raw = RawConfig::default().with_overrides(&[
@@ -272,6 +271,7 @@ fn our_train(threads: usize, n: usize, precision: Precision, device: Device) -> 
             "train.eval_episodes=1".into(),
             "train.save_replay=false".into(),
             format!("sac.precision={:?}", precision.name()),
+            format!("sac.kernels={:?}", kernels.name()),
         ])?;
         let opts = RunOptions { out, seed: 0, device, threads, command_line: "bench".into() };
         let t = Instant::now();
@@ -553,7 +553,7 @@ fn bench_training(r: &mut Report, args: &BenchArgs, peers: &Peers, threads: usiz
     let (mut ours, mut theirs, mut sbx) = (vec![vec![]; np], vec![], vec![]);
     for _ in 0..args.rounds {
         for (i, &precision) in args.precision.iter().enumerate() {
-            ours[i].push(our_train(threads, args.train_steps, precision, device)?);
+            ours[i].push(our_train(threads, args.train_steps, precision, args.kernels, device)?);
         }
         if let Some(py) = &peers.py {
             let a =
@@ -606,8 +606,12 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
     let peers = Peers::set_up(args.peers, gpu)?;
     let mut r = Report::default();
     r.json.insert("device".into(), json!(torch_device_name(device)));
+    let path = KernelPath::resolve(args.kernels, device);
+    r.json.insert("kernels".into(), json!(path.name()));
     for &threads in &args.threads {
-        let peak = matmul_peak(threads, device);
+        // The peak the updates are measured against: a 2048^3 product through the path our
+        // products take.
+        let peak = product_gflops(threads, device, 2048, path);
         r.insert(format!("matmul_peak_gflops_{threads}t"), peak);
         r.headline("matmul_peak_gflops", peak);
         let on = if gpu { format!(" on {}", torch_device_name(device)) } else { String::new() };
@@ -615,19 +619,20 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         if !gpu {
             // The f32 paths of this libtorch side by side, at the peak's size and at the
             // networks' (256^3: a 256-wide layer on a batch of 256).
-            let mkl_256 = product_gflops(threads, device, 256, false);
-            let (dnn, dnn_256) =
-                (product_gflops(threads, device, 2048, true), product_gflops(threads, device, 256, true));
-            r.insert(format!("onednn_f32_peak_gflops_{threads}t"), dnn);
-            r.insert(format!("mkl_f32_256_gflops_{threads}t"), mkl_256);
-            r.insert(format!("onednn_f32_256_gflops_{threads}t"), dnn_256);
-            line.push_str(&format!(
-                " (MKL, the path our products take; at 256^3 {mkl_256:.1}); oneDNN's f32 linear beside it: {dnn:.1}, at 256^3 {dnn_256:.1}"
-            ));
+            let mut beside = Vec::new();
+            for other in KernelPath::ALL {
+                let (big, small) =
+                    (product_gflops(threads, device, 2048, other), product_gflops(threads, device, 256, other));
+                r.insert(format!("{}_f32_peak_gflops_{threads}t", other.name()), big);
+                r.insert(format!("{}_f32_256_gflops_{threads}t", other.name()), small);
+                let used = if other == path { ", the path our products take" } else { "" };
+                beside.push(format!("{} {big:.1}, at 256^3 {small:.1}{used}", other.name()));
+            }
+            line.push_str(&format!(" ({})", beside.join("; ")));
         }
         r.lines.push(line);
         for &(obs, act) in SIZES {
-            let at = |precision| Workload { obs, act, threads, precision, device };
+            let at = |precision| Workload { obs, act, threads, precision, kernels: args.kernels, device };
             let samples = measure_updates(&args, &peers, at)?;
             report_updates(&mut r, &args, &peers, at(Precision::F32), peak, samples);
         }

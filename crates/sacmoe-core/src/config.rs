@@ -89,6 +89,43 @@ impl std::str::FromStr for Precision {
     }
 }
 
+/// Which library runs the networks' f32 products on the CPU (design §2, "Kernel paths" [ours]).
+/// Both compute the same products in different summation orders: results are bit-identical for
+/// a given machine type, precision, path and thread count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Kernels {
+    /// oneDNN on AMD CPUs (where MKL runs at about half the core's peak), libtorch's default
+    /// (MKL) elsewhere.
+    #[default]
+    Auto,
+    /// libtorch's default: MKL on x86.
+    Mkl,
+    /// oneDNN's f32 linear, from the same libtorch.
+    Onednn,
+}
+
+impl Kernels {
+    pub const ALL: [Kernels; 3] = [Kernels::Auto, Kernels::Mkl, Kernels::Onednn];
+
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernels::Auto => "auto",
+            Kernels::Mkl => "mkl",
+            Kernels::Onednn => "onednn",
+        }
+    }
+}
+
+impl std::str::FromStr for Kernels {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Kernels::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| format!("{s:?}: use auto, mkl or onednn"))
+    }
+}
+
 /// How the MoE actor evaluates its experts; both give the same result.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -386,6 +423,8 @@ pub struct SacConfig {
     pub critic_hidden: Vec<usize>,
     /// The number format of the matrix products (`--precision` sets it).
     pub precision: Precision,
+    /// The library of the f32 products on the CPU (`--kernels` sets it) [ours].
+    pub kernels: Kernels,
 }
 
 impl Default for SacConfig {
@@ -406,6 +445,7 @@ impl Default for SacConfig {
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
             precision: Precision::F32,
+            kernels: Kernels::Auto,
         }
     }
 }
