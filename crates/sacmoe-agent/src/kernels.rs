@@ -53,16 +53,18 @@ impl KernelPath {
         }
     }
 
-    /// The path `kernels` asks for on `device`: `auto` is oneDNN on an AMD CPU (where MKL runs
-    /// its AVX2 code at about half the core's peak: measured on Zen 1, 3, 4 and 5, docs/results/
-    /// speed) and libtorch's default elsewhere (on Intel MKL takes its AVX-512 / AMX paths;
-    /// on a GPU the products are cuBLAS's whichever is asked). Decided by the CPU's vendor, not
-    /// by a timing, so that two runs on one machine type take the same path.
+    /// The path `kernels` asks for on `device`: `auto` is oneDNN on an AMD CPU of family 26 or
+    /// later (Zen 5: full 512-bit vector units, where MKL runs its AVX2 code at about half the
+    /// core's peak) and libtorch's default elsewhere: on Zen 1, 3 and 4 MKL's AVX2 code is at or
+    /// near the core's peak and leads oneDNN at most of our shapes, on Intel MKL takes its
+    /// AVX-512 / AMX paths, on a GPU the products are cuBLAS's whichever is asked (measured per
+    /// CPU in docs/results/speed). Decided by the CPU's vendor and family, not by a timing, so
+    /// that two runs on one machine type take the same path.
     pub fn resolve(kernels: Kernels, device: Device) -> KernelPath {
         match kernels {
             Kernels::Mkl => KernelPath::Mkl,
             Kernels::Onednn => KernelPath::Onednn,
-            Kernels::Auto if device == Device::Cpu && cpu_is_amd() => KernelPath::Onednn,
+            Kernels::Auto if device == Device::Cpu && cpu_prefers_onednn() => KernelPath::Onednn,
             Kernels::Auto => KernelPath::Mkl,
         }
     }
@@ -141,10 +143,26 @@ impl KernelPath {
     }
 }
 
-/// Whether the CPU is AMD's (Linux's /proc/cpuinfo vendor_id).
-pub fn cpu_is_amd() -> bool {
-    std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|s| s.lines().any(|l| l.contains("AuthenticAMD")))
+/// Whether `auto` takes oneDNN on this CPU: AMD's (Linux's /proc/cpuinfo `vendor_id`), of
+/// family 26 (Zen 5) or later.
+pub fn cpu_prefers_onednn() -> bool {
+    std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|s| prefers_onednn(&s))
 }
+
+/// [`cpu_prefers_onednn`] for the text of /proc/cpuinfo (its first processor's fields).
+fn prefers_onednn(cpuinfo: &str) -> bool {
+    let field = |name: &str| {
+        cpuinfo.lines().find_map(|l| {
+            let (key, value) = l.split_once(':')?;
+            (key.trim() == name).then(|| value.trim().to_string())
+        })
+    };
+    field("vendor_id").as_deref() == Some("AuthenticAMD")
+        && field("cpu family").and_then(|f| f.parse::<u32>().ok()).is_some_and(|f| f >= ZEN5_FAMILY)
+}
+
+/// AMD's CPU family of Zen 5 (0x1A); Zen 3 and 4 are 25, Zen 1 and 2 are 23.
+const ZEN5_FAMILY: u32 = 26;
 
 /// oneDNN's `x w^T (+ b)`; panics with oneDNN's message where libtorch refuses the product (a
 /// shape error, as torch's own `linear` panics in tch).
@@ -252,5 +270,21 @@ mod tests {
         let x = Tensor::randn([256, 64], (Kind::Double, Device::Cpu));
         let w = Tensor::randn([32, 64], (Kind::Double, Device::Cpu));
         assert!(KernelPath::Onednn.linear(&x, &w, None).equal(&x.linear::<Tensor>(&w, None)));
+    }
+    #[test]
+    fn auto_takes_onednn_on_amd_zen5_only() {
+        let cpu = |vendor: &str, family: u32| {
+            format!("processor\t: 0\nvendor_id\t: {vendor}\ncpu family\t: {family}\nmodel\t\t: 2\n")
+        };
+        // Zen 5 and later; not Zen 1-2 (23) or Zen 3-4 (25), where MKL leads; never Intel (6).
+        assert!(prefers_onednn(&cpu("AuthenticAMD", 26)));
+        assert!(prefers_onednn(&cpu("AuthenticAMD", 27)));
+        assert!(!prefers_onednn(&cpu("AuthenticAMD", 25)));
+        assert!(!prefers_onednn(&cpu("AuthenticAMD", 23)));
+        assert!(!prefers_onednn(&cpu("GenuineIntel", 26)));
+        assert!(!prefers_onednn("vendor_id\t: AuthenticAMD\n"));
+        assert_eq!(KernelPath::resolve(Kernels::Auto, Device::Cuda(0)), KernelPath::Mkl);
+        assert_eq!(KernelPath::resolve(Kernels::Onednn, Device::Cpu), KernelPath::Onednn);
+        assert_eq!(KernelPath::resolve(Kernels::Mkl, Device::Cpu), KernelPath::Mkl);
     }
 }

@@ -50,7 +50,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
     /// The library of our f32 products on the CPU (auto, mkl, onednn), as `sac.kernels`; auto
-    /// is what training takes on this machine (oneDNN on AMD, MKL elsewhere).
+    /// is what training takes on this machine (oneDNN on AMD Zen 5 and later, MKL elsewhere).
     #[arg(long, default_value = "auto", value_parser = str::parse::<Kernels>)]
     kernels: Kernels,
     /// Where our networks (and SB3's) run: cpu, cuda or cuda:N. On a GPU, SBX is left out (its

@@ -95,8 +95,8 @@ impl std::str::FromStr for Precision {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Kernels {
-    /// oneDNN on AMD CPUs (where MKL runs at about half the core's peak), libtorch's default
-    /// (MKL) elsewhere.
+    /// oneDNN on AMD Zen 5 and later (where MKL runs at about half the core's peak),
+    /// libtorch's default (MKL) elsewhere.
     #[default]
     Auto,
     /// libtorch's default: MKL on x86.
