@@ -1,6 +1,6 @@
 // oneDNN's f32 linear for tch tensors (docs/design.md §2, "Kernel paths"): libtorch's `mm` and
-// `addmm` run f32 products on MKL, which on AMD cores takes its AVX2 code path at about half
-// the core's peak; the same wheel's oneDNN (the `mkldnn::_linear_pointwise` operator that
+// `addmm` run f32 products on MKL, which on AMD cores takes its AVX2 code path (on Zen 5 about
+// half the core's peak); the same wheel's oneDNN (the `mkldnn::_linear_pointwise` operator that
 // torch.compile's CPU backend calls) takes dense tensors and runs them at the core's peak.
 // The operator is registered by libtorch_cpu at load time; tch generates no binding for it,
 // so it is called here through the dispatcher. Errors come back as text, never as exceptions
@@ -48,10 +48,6 @@ at::Tensor *sacmoe_onednn_linear(const at::Tensor *x, const at::Tensor *w, const
         return nullptr;
     }
 }
-
-}  // extern "C"
-
-extern "C" {
 
 // Whether autograd records operations on this thread (the shim's operator has no backward, so
 // products that autograd must see go through libtorch's own).

@@ -35,15 +35,18 @@ pub fn cpu_has_bf16() -> bool {
         .unwrap_or(false)
 }
 
+/// The first value of the field `name` ("model name", "cpu family", ...) in Linux's
+/// /proc/cpuinfo text `cpuinfo`.
+pub(crate) fn cpuinfo_field(cpuinfo: &str, name: &str) -> Option<String> {
+    cpuinfo.lines().find_map(|l| {
+        let (key, value) = l.split_once(':')?;
+        (key.trim() == name).then(|| value.trim().to_string())
+    })
+}
+
 /// The CPU's model name in Linux's /proc/cpuinfo text `cpuinfo`, or "unknown".
 fn cpu_model(cpuinfo: &str) -> String {
-    cpuinfo
-        .lines()
-        .find_map(|l| {
-            let (key, value) = l.split_once(':')?;
-            (key.trim() == "model name").then(|| value.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into())
+    cpuinfo_field(cpuinfo, "model name").unwrap_or_else(|| "unknown".into())
 }
 
 /// The vector instructions among which libtorch's kernels (MKL, oneDNN, its own) choose their

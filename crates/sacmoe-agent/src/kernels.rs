@@ -69,24 +69,25 @@ impl KernelPath {
         }
     }
 
-    /// Whether the product of `x` with `w` (`macs` multiply-adds) takes oneDNN: f32 on the CPU,
-    /// outside autograd's graph, and large enough. oneDNN's call costs about 20 µs more than
+    /// Whether the product of `x` with `w` (plus `b`; `macs` multiply-adds) takes oneDNN: f32 on
+    /// the CPU, outside autograd's graph, and large enough. oneDNN's call costs about 20 µs more than
     /// MKL's (a batch-1 layer: 23 against 5 µs on Zen 5), which its speed repays from about a
     /// quarter of a million multiply-adds (a 256-wide layer on a batch of 256 is 65,536 per
     /// input column); the choice is by shape, so it is the same in every run.
-    fn onednn_for(self, x: &Tensor, w: &Tensor, macs: i64) -> bool {
+    fn onednn_for(self, x: &Tensor, w: &Tensor, b: Option<&Tensor>, macs: i64) -> bool {
+        let recorded = || x.requires_grad() || w.requires_grad() || b.is_some_and(Tensor::requires_grad);
         self == KernelPath::Onednn
             && macs >= ONEDNN_MIN_MACS
             && x.kind() == Kind::Float
             && w.kind() == Kind::Float
             && x.device() == Device::Cpu
-            && !(unsafe { sacmoe_grad_enabled() } && (x.requires_grad() || w.requires_grad()))
+            && !(unsafe { sacmoe_grad_enabled() } && recorded())
     }
 
     /// `x w^T (+ b)`: `x [m, k]`, `w [n, k]`, `b [n]` (torch's `linear`).
     pub fn linear(self, x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Tensor {
         let macs = x.size()[0] * x.size()[1] * w.size()[0];
-        if self.onednn_for(x, w, macs) && b.is_none_or(|b| !(unsafe { sacmoe_grad_enabled() } && b.requires_grad())) {
+        if self.onednn_for(x, w, b, macs) {
             onednn_linear(x, w, b)
         } else {
             x.linear(w, b)
@@ -95,7 +96,7 @@ impl KernelPath {
 
     /// `a b`: `a [m, k]`, `b [k, n]`.
     pub fn mm(self, a: &Tensor, b: &Tensor) -> Tensor {
-        if self.onednn_for(a, b, a.size()[0] * a.size()[1] * b.size()[1]) {
+        if self.onednn_for(a, b, None, a.size()[0] * a.size()[1] * b.size()[1]) {
             onednn_linear(a, &b.tr(), None)
         } else {
             a.mm(b)
@@ -104,7 +105,7 @@ impl KernelPath {
 
     /// `a^T b`: `a [k, m]`, `b [k, n]` (a weight's gradient: the batch is `k`).
     pub fn mm_tn(self, a: &Tensor, b: &Tensor) -> Tensor {
-        if self.onednn_for(a, b, a.size()[0] * a.size()[1] * b.size()[1]) {
+        if self.onednn_for(a, b, None, a.size()[0] * a.size()[1] * b.size()[1]) {
             onednn_linear(&a.tr(), &b.tr(), None)
         } else {
             a.tr().mm(b)
@@ -113,7 +114,7 @@ impl KernelPath {
 
     /// `x_j w_j^T + b_j` for each of a stack: `x [s, m, k]`, `w [s, n, k]`, `b [s, 1, n]`.
     pub fn linear_stacked(self, x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
-        if self.onednn_for(x, w, x.size()[1] * x.size()[2] * w.size()[1]) {
+        if self.onednn_for(x, w, Some(b), x.size()[1] * x.size()[2] * w.size()[1]) {
             self.stack(x.size()[0], |j| onednn_linear(&x.get(j), &w.get(j), Some(&b.get(j).view([-1]))))
         } else {
             b.baddbmm(x, &w.transpose(1, 2), 1.0, 1.0)
@@ -122,7 +123,7 @@ impl KernelPath {
 
     /// `a_j b_j` for each of a stack: `a [s, m, k]`, `b [s, k, n]`.
     pub fn bmm(self, a: &Tensor, b: &Tensor) -> Tensor {
-        if self.onednn_for(a, b, a.size()[1] * a.size()[2] * b.size()[2]) {
+        if self.onednn_for(a, b, None, a.size()[1] * a.size()[2] * b.size()[2]) {
             self.stack(a.size()[0], |j| onednn_linear(&a.get(j), &b.get(j).tr(), None))
         } else {
             a.bmm(b)
@@ -131,7 +132,7 @@ impl KernelPath {
 
     /// `a_j^T b_j` for each of a stack: `a [s, k, m]`, `b [s, k, n]`.
     pub fn bmm_tn(self, a: &Tensor, b: &Tensor) -> Tensor {
-        if self.onednn_for(a, b, a.size()[1] * a.size()[2] * b.size()[2]) {
+        if self.onednn_for(a, b, None, a.size()[1] * a.size()[2] * b.size()[2]) {
             self.stack(a.size()[0], |j| onednn_linear(&a.get(j).tr(), &b.get(j).tr(), None))
         } else {
             a.transpose(1, 2).bmm(b)
@@ -144,19 +145,16 @@ impl KernelPath {
 }
 
 /// Whether `auto` takes oneDNN on this CPU: AMD's (Linux's /proc/cpuinfo `vendor_id`), of
-/// family 26 (Zen 5) or later.
+/// family 26 (Zen 5) or later. Read once per process (every network, meta.json and a resume's
+/// check resolve the path).
 pub fn cpu_prefers_onednn() -> bool {
-    std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|s| prefers_onednn(&s))
+    static PREFERS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *PREFERS.get_or_init(|| std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|s| prefers_onednn(&s)))
 }
 
 /// [`cpu_prefers_onednn`] for the text of /proc/cpuinfo (its first processor's fields).
 fn prefers_onednn(cpuinfo: &str) -> bool {
-    let field = |name: &str| {
-        cpuinfo.lines().find_map(|l| {
-            let (key, value) = l.split_once(':')?;
-            (key.trim() == name).then(|| value.trim().to_string())
-        })
-    };
+    let field = |name: &str| crate::device::cpuinfo_field(cpuinfo, name);
     field("vendor_id").as_deref() == Some("AuthenticAMD")
         && field("cpu family").and_then(|f| f.parse::<u32>().ok()).is_some_and(|f| f >= ZEN5_FAMILY)
 }
@@ -236,11 +234,15 @@ mod tests {
         assert!(on.bmm(&g3, &w3).get(1).equal(&direct(&g3.get(1), &w3.get(1).tr())));
     }
 
+    /// Whether oneDNN's path gives libtorch's own bits for `x w^T` of the given kind and shapes.
+    fn stays_libtorchs(kind: Kind, x: &[i64], w: &[i64]) -> bool {
+        let (x, w) = (Tensor::randn(x, (kind, Device::Cpu)), Tensor::randn(w, (kind, Device::Cpu)));
+        KernelPath::Onednn.linear(&x, &w, None).equal(&x.linear::<Tensor>(&w, None))
+    }
+
     #[test]
     fn small_products_stay_libtorchs() {
-        let x = Tensor::randn([1, 17], (Kind::Float, Device::Cpu));
-        let w = Tensor::randn([256, 17], (Kind::Float, Device::Cpu));
-        assert!(KernelPath::Onednn.linear(&x, &w, None).equal(&x.linear::<Tensor>(&w, None)));
+        assert!(stays_libtorchs(Kind::Float, &[1, 17], &[256, 17]));
     }
 
     #[test]
@@ -267,10 +269,9 @@ mod tests {
 
     #[test]
     fn non_float_products_stay_libtorchs() {
-        let x = Tensor::randn([256, 64], (Kind::Double, Device::Cpu));
-        let w = Tensor::randn([32, 64], (Kind::Double, Device::Cpu));
-        assert!(KernelPath::Onednn.linear(&x, &w, None).equal(&x.linear::<Tensor>(&w, None)));
+        assert!(stays_libtorchs(Kind::Double, &[256, 64], &[32, 64]));
     }
+
     #[test]
     fn auto_takes_onednn_on_amd_zen5_only() {
         let cpu = |vendor: &str, family: u32| {
