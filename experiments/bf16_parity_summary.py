@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
 """The bf16 parity table from OUT/parity.jsonl (experiments/bf16_parity.sh): for each environment,
 algorithm, precision and evaluation set, every metric's mean over seeds with its 95% CI
-(Student t), as a Markdown table on stdout, and the rows as OUT/parity-summary.csv.
+(Student t), as a Markdown table on stdout, and the rows as OUT/parity-summary.csv. Then the
+issue's test, seed by seed: for every metric, each seed's bf16 - f32 (both runs of a seed share
+its named streams), their mean with its paired 95% CI, and whether every bf16 seed lies inside
+the f32 seeds' range; bf16 learns as well where every paired interval covers zero and every
+bf16 seed is inside that range (rows as OUT/parity-paired.csv).
 
     python3 experiments/bf16_parity_summary.py ~/.cache/sacmoe/experiments/bf16
 """
@@ -35,3 +39,27 @@ with open(os.path.join(out, "parity-summary.csv"), "w", newline="") as f:
     w = csv.writer(f)
     w.writerow(["env", "algo", "set", "precision", "seeds", "m1_mean", "m1_ci95", "m2_mean", "m2_ci95", "return_mean", "return_ci95"])
     w.writerows(rows)
+
+paired_rows = []
+print()
+print("| env | algo | set | metric | seeds | bf16 - f32 per seed | mean ± 95% CI (paired) | covers 0 | f32 range | bf16 inside |")
+print("|---|---|---|---|---|---|---|---|---|---|")
+for env, algo, s in sorted({(e, a, st) for (e, a, st, _) in groups}):
+    by_seed = {p: {r["seed"]: r for r in groups.get((env, algo, s, p), [])} for p in ("f32", "bf16")}
+    seeds = sorted(set(by_seed["f32"]) & set(by_seed["bf16"]))
+    if not seeds:
+        continue
+    for k in keys[env]:
+        diffs = [by_seed["bf16"][n][k] - by_seed["f32"][n][k] for n in seeds]
+        m, c = mean_ci(diffs)
+        lo, hi = min(by_seed["f32"][n][k] for n in seeds), max(by_seed["f32"][n][k] for n in seeds)
+        inside = all(lo <= by_seed["bf16"][n][k] <= hi for n in seeds)
+        covers = "" if math.isnan(c) else ("yes" if m - c <= 0 <= m + c else "no")
+        ci = f"{m:+.2f}" if math.isnan(c) else f"{m:+.2f} ± {c:.2f}"
+        per = " / ".join(f"{d:+.2f}" for d in diffs)
+        print(f"| {env} | {algo} | {s} | {k} | {len(seeds)} | {per} | {ci} | {covers} | {lo:.2f} - {hi:.2f} | {'yes' if inside else 'no'} |")
+        paired_rows.append([env, algo, s, k, len(seeds), m, c, covers, lo, hi, inside])
+with open(os.path.join(out, "parity-paired.csv"), "w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(["env", "algo", "set", "metric", "seeds", "diff_mean", "diff_ci95", "covers_zero", "f32_min", "f32_max", "bf16_inside"])
+    w.writerows(paired_rows)
