@@ -3,11 +3,11 @@
 algorithm, precision and evaluation set, every metric's mean over seeds with its 95% CI
 (Student t), and each run's training returns from its progress.csv (the last, and their mean
 from learning_starts on), as a Markdown table on stdout, and the rows as
-OUT/parity-summary.csv. Then the
-issue's test, seed by seed: for every metric, each seed's bf16 - f32 (both runs of a seed share
-its named streams), their mean with its paired 95% CI, and whether every bf16 seed lies inside
-the f32 seeds' range; bf16 learns as well where every paired interval covers zero and every
-bf16 seed is inside that range (rows as OUT/parity-paired.csv).
+OUT/parity-summary.csv. Then seed by seed, for every metric: each seed's bf16 - f32 (both runs
+of a seed share its named streams), their mean with its paired 95% CI and whether it covers
+zero (the test docs/results/speed reads), and whether every bf16 seed lies inside the f32
+seeds' range (the issue's rule, printed beside it: with three seeds a side it fails 4 times in
+5 even with no difference); rows as OUT/parity-paired.csv.
 
     python3 experiments/bf16_parity_summary.py ~/.cache/sacmoe/experiments/bf16
 """

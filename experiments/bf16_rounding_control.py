@@ -19,6 +19,7 @@ import tempfile
 import zlib
 
 from benchlib import fail, out_folder, read_jsonl
+from eval_row import metric_means
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SACMOE = os.environ.get("SACMOE", os.path.join(ROOT, "sacmoe"))
@@ -43,12 +44,12 @@ def swap_precision(path, frm, to):
 
 
 def evaluate(run, s):
+    """The metric means of 10 deterministic episodes of `run` on set `s` (eval_row's reading)."""
     r = subprocess.run([SACMOE, "eval", "--run", run, "--contexts", s, "--episodes", "10", "--json"],
                        capture_output=True, text=True)
     if r.returncode != 0:
         fail(f"sacmoe eval --run {run} failed: {r.stderr.strip()}")
-    v = json.loads(r.stdout)
-    return v["metrics"]["distance"]["mean"], v["mean_return"]
+    return metric_means(r.stdout, f"the output of sacmoe eval --run {run}")
 
 
 out = out_folder(__doc__)
@@ -64,14 +65,16 @@ with tempfile.TemporaryDirectory() as tmp:
             shutil.copy(os.path.join(src, f), run)
         swap_precision(os.path.join(run, "checkpoint.ckpt"), p, q)
         for s in SETS:
-            d, ret = evaluate(run, s)
-            rows.append({"algo": algo, "trained": p, "evaluated": q, "seed": seed, "set": s, "distance": d, "return": ret})
+            m = evaluate(run, s)
+            rows.append({"algo": algo, "trained": p, "evaluated": q, "seed": seed, "set": s,
+                         "distance": m["distance"], "return": m["return"]})
 with open(os.path.join(out, "rounding.jsonl"), "w") as f:
     f.writelines(json.dumps(r) + "\n" for r in rows)
 print("| algo | trained in | seed | set | distance, evaluated in its own format | in the other | moved by |")
 print("|---|---|---|---|---|---|---|")
+moved = []
 for r in rows:
     mine = own[(r["algo"], r["trained"], r["seed"], r["set"])]["distance"]
-    print(f"| {r['algo']} | {r['trained']} | {r['seed']} | {r['set']} | {mine:.2f} | {r['distance']:.2f} | {r['distance'] - mine:+.2f} |")
-moved = [abs(r["distance"] - own[(r["algo"], r["trained"], r["seed"], r["set"])]["distance"]) for r in rows]
-print(f"\nmean |moved by| {sum(moved) / len(moved):.2f} m over {len(moved)} evaluations", file=sys.stderr)
+    moved.append(r["distance"] - mine)
+    print(f"| {r['algo']} | {r['trained']} | {r['seed']} | {r['set']} | {mine:.2f} | {r['distance']:.2f} | {moved[-1]:+.2f} |")
+print(f"\nmean |moved by| {sum(map(abs, moved)) / len(moved):.2f} m over {len(moved)} evaluations", file=sys.stderr)

@@ -18,18 +18,23 @@ def label(value):
         return value
 
 
+def metric_means(text, source="stdin"):
+    """Each metric's mean (`crashed` as `crash_rate`) and the mean return (`return`) of the
+    output of `sacmoe eval --json` read from `source`, or a clear error naming it."""
+    try:
+        v = json.loads(text)
+        means = {("crash_rate" if k == "crashed" else k): m["mean"] for k, m in v["metrics"].items()}
+        return {**means, "return": v["mean_return"]}
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
+        fail(f"{source} is not the JSON of `sacmoe eval --json` (did the eval fail?)")
+
+
 def main():
     bad = [a for a in sys.argv[1:] if "=" not in a]
     if bad:
         fail(f"labels are KEY=VALUE, not {bad[0]!r}")
     row = {k: label(v) for k, v in (a.split("=", 1) for a in sys.argv[1:])}
-    try:
-        v = json.load(sys.stdin)
-        means = {("crash_rate" if k == "crashed" else k): m["mean"] for k, m in v["metrics"].items()}
-        mean_return = v["mean_return"]
-    except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
-        fail("stdin is not the JSON of `sacmoe eval --json` (did the eval fail?)")
-    print(json.dumps({**row, **means, "return": mean_return}))
+    print(json.dumps({**row, **metric_means(sys.stdin.read())}))
 
 
 if __name__ == "__main__":
