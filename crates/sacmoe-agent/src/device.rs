@@ -84,6 +84,17 @@ pub fn machine_type() -> serde_json::Value {
     serde_json::json!({ "cpu": cpu_model(&cpuinfo), "cpu_features": cpu_features(&cpuinfo) })
 }
 
+/// The number format a run with `precision` takes on `device`: `auto` is bf16 on a CPU with
+/// bfloat16 matrix instructions ([`cpu_has_bf16`]) and f32 elsewhere (GPUs included); never
+/// `Auto`.
+pub fn resolve_precision(precision: Precision, device: tch::Device) -> Precision {
+    match precision {
+        Precision::Auto if device == tch::Device::Cpu && cpu_has_bf16() => Precision::Bf16,
+        Precision::Auto => Precision::F32,
+        p => p,
+    }
+}
+
 /// Refuses bf16 products on a CPU without bfloat16 instructions (a GPU is not checked:
 /// libtorch runs bf16 on every CUDA GPU it supports).
 pub fn check_precision(precision: Precision, device: tch::Device) -> Result<(), DeviceError> {
@@ -165,6 +176,17 @@ pub fn flush_denormals() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_precision_is_bf16_on_a_bf16_cpu_only() {
+        let cpu = if cpu_has_bf16() { Precision::Bf16 } else { Precision::F32 };
+        assert_eq!(resolve_precision(Precision::Auto, tch::Device::Cpu), cpu);
+        assert_eq!(resolve_precision(Precision::Auto, tch::Device::Cuda(0)), Precision::F32);
+        for p in [Precision::F32, Precision::Bf16] {
+            assert_eq!(resolve_precision(p, tch::Device::Cpu), p, "an explicit format stays");
+        }
+        assert!(check_precision(Precision::Auto, tch::Device::Cpu).is_ok(), "auto is never refused");
+    }
 
     /// Asking for CUDA loads libtorch's CUDA half before asking libtorch for a GPU (without it
     /// libtorch sees none, GPU or not): wherever this libtorch has that library, it is in the

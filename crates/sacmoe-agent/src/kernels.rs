@@ -267,6 +267,25 @@ mod tests {
         assert!(g.allclose(&want, 1e-4, 1e-4, false));
     }
 
+    /// Every network's parameters require grad; the written-out passes run under `no_grad`, so
+    /// their products (the critics' stacked layers among them, weight and bias) take oneDNN.
+    #[test]
+    fn parameters_that_require_grad_take_onednn_outside_the_graph() {
+        tch::manual_seed(5);
+        let t = |s: &[i64]| Tensor::randn(s, (Kind::Float, Device::Cpu));
+        let (x, w, b) =
+            (t(&[2, 256, 256]), t(&[2, 64, 256]).set_requires_grad(true), t(&[2, 1, 64]).set_requires_grad(true));
+        let on = KernelPath::Onednn;
+        let member = |j: i64| onednn_linear(&x.get(j), &w.get(j).detach(), Some(&b.get(j).detach().view([-1])));
+        let y = tch::no_grad(|| on.linear_stacked(&x, &w, &b));
+        assert!(y.get(0).equal(&member(0)) && y.get(1).equal(&member(1)), "stacked layers take oneDNN");
+        let y = tch::no_grad(|| on.linear(&x.get(0), &w.get(0), Some(&b.get(0).view([-1]))));
+        assert!(y.equal(&member(0)), "linear takes oneDNN");
+        // Inside the graph the same product is libtorch's, and its gradients reach both.
+        let y = on.linear_stacked(&x, &w, &b);
+        assert!(y.requires_grad() && !y.get(0).equal(&member(0)));
+    }
+
     #[test]
     fn non_float_products_stay_libtorchs() {
         assert!(stays_libtorchs(Kind::Double, &[256, 64], &[32, 64]));

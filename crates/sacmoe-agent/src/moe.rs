@@ -235,6 +235,11 @@ impl MoeActor {
         self.act_dim
     }
 
+    /// The same actor over `params` (a store of the same layout: [`ParamStore::wide_view`]).
+    pub fn with_params(&self, params: ParamStore) -> Self {
+        Self { params, encoder: self.encoder.clone(), cfg: self.cfg.clone(), ..*self }
+    }
+
     /// `obs [B, o] -> tokens [B T, d]`.
     pub fn tokens(&self, obs: &Tensor) -> Tensor {
         self.encoder.forward(&self.params, obs).reshape([-1, self.cfg.token_dim as i64])

@@ -127,6 +127,11 @@ impl Actor {
         Self { params: b.build(device, kind), net, act_dim, log_std_min: log_std_range.0, log_std_max: log_std_range.1 }
     }
 
+    /// The same actor over `params` (a store of the same layout: [`ParamStore::wide_view`]).
+    pub fn with_params(&self, params: ParamStore) -> Self {
+        Self { params, net: self.net.clone(), ..*self }
+    }
+
     /// `obs: [B, obs_dim] -> (mean [B, A], log_std [B, A])`, log_std clamped.
     pub fn forward(&self, obs: &Tensor) -> (Tensor, Tensor) {
         let (mean, raw) = self.heads(&self.net.forward(&self.params, obs));

@@ -206,6 +206,20 @@ impl ParamStore {
         }
     }
 
+    /// A store over the same parameters (the same storage: every optimiser step, Polyak
+    /// update and load shows through it) whose products run in the parameters' own kind,
+    /// without the compute copy: what acting reads when the update runs in bf16 (design §2,
+    /// "Number formats").
+    pub fn wide_view(&self) -> ParamStore {
+        ParamStore {
+            flat: self.flat.shallow_clone(),
+            names: self.names.clone(),
+            views: self.views.iter().map(Tensor::shallow_clone).collect(),
+            shadow: None,
+            path: self.path,
+        }
+    }
+
     /// The compute-kind copy of the flat vector, if there is one (for tests).
     pub fn compute_flat(&self) -> Option<&Tensor> {
         self.shadow.as_ref().map(|(c, _)| c)

@@ -33,6 +33,15 @@ impl Policy {
         }
     }
 
+    /// The same policy over [`ParamStore::wide_view`] of its parameters: the products in the
+    /// parameters' own kind (f32) whatever the update's compute kind.
+    pub fn wide_view(&self) -> Policy {
+        match self {
+            Policy::Mlp(a) => Policy::Mlp(a.with_params(a.params.wide_view())),
+            Policy::Moe(m) => Policy::Moe(m.with_params(m.params.wide_view())),
+        }
+    }
+
     /// `obs [B, o]`; `routing_noise [B T, E]` (standard normal) only inside gradient updates.
     pub fn forward(&self, obs: &Tensor, routing_noise: Option<&Tensor>) -> PolicyOut {
         match self {

@@ -138,8 +138,8 @@ fn read_meta(dir: &Path) -> serde_json::Map<String, serde_json::Value> {
 /// - it says what the checkpoint says (the seed, the algorithm, the environment), the
 ///   checkpoint being the record the run continues from: a file that is missing, unreadable or
 ///   edited is mended, with a warning naming what changed; its other entries are kept;
-/// - a resume on another machine type, device, thread count or kernel path than the run started with is
-///   recorded (`resumed_on`, one entry with its step per such resume), with a warning that from
+/// - a resume on another machine type, device, thread count, number format (`auto` resolves
+///   per machine) or kernel path than the run started with is recorded (`resumed_on`, one entry with its step per such resume), with a warning that from
 ///   there on the run is not bit-identical to an uninterrupted one. A meta.json from before the
 ///   machine was recorded says nothing to compare with.
 pub(crate) fn resume_meta(
@@ -175,16 +175,19 @@ pub(crate) fn resume_meta(
     let resumed = match meta.get("machine") {
         Some(started) => {
             let kernels = crate::kernels::KernelPath::resolve(cfg.raw.sac.kernels, device).name();
+            let precision = crate::device::resolve_precision(cfg.raw.sac.precision, device).name();
             let now = serde_json::json!({
                 "machine": crate::device::machine_type(),
                 "device": format!("{device:?}"),
                 "threads": threads,
+                "precision": precision,
                 "kernels": kernels,
             });
             // A run from before meta.json recorded the kernel path took MKL's.
             let was_kernels = meta.get("kernels").cloned().unwrap_or_else(|| "mkl".into());
             let was = serde_json::json!({
-                "machine": started, "device": meta["device"], "threads": meta["threads"], "kernels": was_kernels,
+                "machine": started, "device": meta["device"], "threads": meta["threads"],
+                "precision": meta.get("precision").cloned().unwrap_or_else(|| precision.into()), "kernels": was_kernels,
             });
             (now != was).then_some((was, now))
         }
@@ -193,10 +196,11 @@ pub(crate) fn resume_meta(
     if let Some((was, now)) = &resumed {
         let describe = |v: &serde_json::Value| {
             format!(
-                "{}, {}, {} thread(s), {} products",
+                "{}, {}, {} thread(s), {} products ({})",
                 machine_words(&v["machine"]),
                 v["device"].as_str().unwrap_or("?"),
                 v["threads"],
+                v["precision"].as_str().unwrap_or("?"),
                 v["kernels"].as_str().unwrap_or("?")
             )
         };

@@ -21,6 +21,11 @@ pub struct Sac {
     pub obs_dim: usize,
     pub act_dim: usize,
     pub actor: Policy,
+    /// With bf16 products (`sac.precision = "bf16"`, or `auto` on a CPU with bf16 instructions):
+    /// the actor over its f32 parameters ([`Policy::wide_view`]),
+    /// which every action and routing read (rollouts, evaluation, analysis) while the update's
+    /// products run in bf16 (design §2, "Number formats").
+    acting: Option<Policy>,
     pub critic: TwinCritic,
     pub critic_target: ParamStore,
     /// `log_alpha`, one value.
@@ -110,13 +115,15 @@ impl Sac {
         kind: Kind,
     ) -> Self {
         let mut critic = TwinCritic::new(obs_dim, act_dim, &cfg.critic_hidden, init_rng, device, kind);
-        if cfg.precision == Precision::Bf16 {
+        let bf16 = crate::device::resolve_precision(cfg.precision, device) == Precision::Bf16;
+        if bf16 {
             actor.params_mut().set_compute(Kind::BFloat16);
             critic.params.set_compute(Kind::BFloat16);
         }
         let path = KernelPath::resolve(cfg.kernels, device);
         actor.params_mut().set_kernels(path);
         critic.params.set_kernels(path);
+        let acting = bf16.then(|| actor.wide_view());
         let critic_target = critic.params.duplicate();
         let mut b = ParamBuilder::new();
         b.value("log_alpha", &[1], &[cfg.ent_coef_init.ln() as f32]);
@@ -133,11 +140,21 @@ impl Sac {
             obs_dim,
             act_dim,
             actor,
+            acting,
             critic,
             critic_target,
             log_alpha,
             n_updates: 0,
         }
+    }
+
+    /// The actor that acts: [`Sac::actor`] itself, or in bf16 the same parameters with f32
+    /// products. An action is a batch-1 forward, where bf16 saves nothing, and its rounding
+    /// moves the MoE actor's top-k cut: evaluated with bf16 products, SAC-MoE policies trained
+    /// in f32 lost 0.53 m on Walker2d, while bf16-trained ones acting in f32 were level with the
+    /// f32-trained (docs/results/speed, "bf16 parity").
+    pub fn acting_policy(&self) -> &Policy {
+        self.acting.as_ref().unwrap_or(&self.actor)
     }
 
     pub fn alpha(&self) -> f64 {
@@ -149,7 +166,7 @@ impl Sac {
     pub fn act(&self, obs: &[f32], noise: Option<&mut Rng>) -> Vec<f32> {
         let (mean, log_std) = tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([1, obs.len() as i64]).to_kind(self.kind).to_device(self.device);
-            let out = self.actor.forward(&x, None);
+            let out = self.acting_policy().forward(&x, None);
             (tensor_to_vec(&out.mean), tensor_to_vec(&out.log_std))
         });
         match noise {
@@ -169,7 +186,7 @@ impl Sac {
     /// MLP actor: for each observation and token, the chosen experts (best first) and their
     /// renormalised weights. The router analysis builds on this.
     pub fn routing(&self, obs: &[f32]) -> Option<TokenRouting> {
-        let Policy::Moe(m) = &self.actor else { return None };
+        let Policy::Moe(m) = self.acting_policy() else { return None };
         tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
             let h = m.tokens(&x);
@@ -194,7 +211,7 @@ impl Sac {
     pub fn act_batch(&self, obs: &[f32]) -> Vec<f32> {
         tch::no_grad(|| {
             let x = Tensor::from_slice(obs).view([-1, self.obs_dim as i64]).to_kind(self.kind).to_device(self.device);
-            tensor_to_vec(&self.actor.forward(&x, None).mean.tanh())
+            tensor_to_vec(&self.acting_policy().forward(&x, None).mean.tanh())
         })
     }
 

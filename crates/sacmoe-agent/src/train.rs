@@ -762,7 +762,7 @@ fn write_run_files(cfg: &Config, opts: &RunOptions) -> Result<(), TrainError> {
         "seed": opts.seed,
         "threads": opts.threads,
         "device": format!("{:?}", opts.device),
-        "precision": cfg.raw.sac.precision.name(),
+        "precision": crate::device::resolve_precision(cfg.raw.sac.precision, opts.device).name(),
         "kernels": crate::kernels::KernelPath::resolve(cfg.raw.sac.kernels, opts.device).name(),
         "machine": crate::device::machine_type(),
         "algo": cfg.algo.name(),

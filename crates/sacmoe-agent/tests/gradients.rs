@@ -242,6 +242,7 @@ fn the_actors_hand_written_backward_equals_autograd() {
                 format!("algo={algo:?}"),
                 "moe.encoder_hidden=[256]".into(),
                 "sac.kernels=\"onednn\"".into(),
+                "sac.precision=\"f32\"".into(),
             ])
             .unwrap();
         Sac::from_config(OBS, ACT, &raw, &mut stream(8, "init"), Device::Cpu)

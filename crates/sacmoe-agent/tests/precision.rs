@@ -1,5 +1,5 @@
-//! `sac.precision = "bf16"`: the products really run in bfloat16 (the values move, by about
-//! bf16's rounding and no more), gradients reach the f32 parameters, reruns are bit-identical,
+//! `sac.precision = "bf16"`: the update's products really run in bfloat16 (the values move, by
+//! about bf16's rounding and no more) while acting stays f32, gradients reach the f32 parameters, reruns are bit-identical,
 //! resume and save -> load hold, and the agents still learn. Skipped (with a line saying so)
 //! on a CPU without bf16 instructions, where training refuses bf16.
 
@@ -89,13 +89,13 @@ fn bf16_products_differ_from_f32_by_rounding_only() {
                 // switch experts (the mixture is discontinuous there), but few do.
                 let d = max_rel_diff(&tensor_to_vec(&mf.tokens(&bf.obs)), &tensor_to_vec(&mh.tokens(&bh.obs)));
                 assert!(d > 0.0 && d < 0.03, "{algo}: tokens differ by {d}");
-                let obs = tensor_to_vec(&bf.obs);
-                let (rf, rh) = (f.routing(&obs).unwrap(), h.routing(&obs).unwrap());
-                let same = rf.experts.iter().zip(&rh.experts).filter(|(x, y)| x == y).count();
+                // The update's routing in bf16 moves by rounding: few tokens switch experts.
+                let (rf, rh) = (mf.route(&mf.tokens(&bf.obs), None), mh.route(&mh.tokens(&bh.obs), None));
+                let same = rf.topk.eq_tensor(&rh.topk).sum(Kind::Int64).int64_value(&[]);
                 assert!(
-                    same as f64 > 0.95 * rf.experts.len() as f64,
+                    same > 0 && same as f64 > 0.95 * rf.topk.numel() as f64,
                     "{algo}: {same} of {} choices agree",
-                    rf.experts.len()
+                    rf.topk.numel()
                 );
             }
             _ => {
@@ -105,6 +105,14 @@ fn bf16_products_differ_from_f32_by_rounding_only() {
                 assert!(d > 0.0 && d < 0.03, "{algo}: actor means differ by {d}");
             }
         }
+        // Acting reads the f32 parameters with f32 products: actions (deterministic and
+        // sampled) and the analysis's routing are the f32 agent's, bit for bit.
+        let obs = tensor_to_vec(&bf.obs);
+        assert_eq!(f.act_batch(&obs), h.act_batch(&obs), "{algo}: deterministic actions in f32");
+        let one = &obs[..f.obs_dim];
+        let (mut nf, mut nh) = (stream(8, "rollout"), stream(8, "rollout"));
+        assert_eq!(f.act(one, Some(&mut nf)), h.act(one, Some(&mut nh)), "{algo}: sampled action in f32");
+        assert_eq!(f.routing(&obs), h.routing(&obs), "{algo}: the analysis's routing in f32");
         // Gradients flow through the casts into the f32 parameters and point the same way.
         let eps_f = f.draw_noise(256, &mut stream(7, "update"));
         let eps_h = h.draw_noise(256, &mut stream(7, "update"));
@@ -208,7 +216,9 @@ fn bf16_runs_are_deterministic_and_resumable() {
     assert_eq!(progress(&a), progress(&b));
     assert_eq!(progress(&a), progress(&split));
     let f32_run = d.path().join("f32");
-    train::train(common::small(400), opts(&f32_run, 2), &mut |_| {}).unwrap();
+    let mut f32_cfg = common::small(400);
+    f32_cfg.raw.sac.precision = Precision::F32;
+    train::train(f32_cfg, opts(&f32_run, 2), &mut |_| {}).unwrap();
     assert_ne!(progress(&a), progress(&f32_run), "bf16 is a different computation from f32");
 }
 

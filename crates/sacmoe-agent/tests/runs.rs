@@ -51,8 +51,10 @@ fn same_seed_gives_bit_identical_logs() {
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["sacmoe_version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(meta["seed"], 3);
-    // And what its numbers are bit-identical across: the precision and the machine type.
-    assert_eq!(meta["precision"], "f32");
+    // And what its numbers are bit-identical across: the precision (`auto`, the default, as it
+    // resolves here) and the machine type.
+    let here = sacmoe_agent::device::resolve_precision(sacmoe_core::config::Precision::Auto, tch::Device::Cpu);
+    assert_eq!(meta["precision"], here.name());
     assert_eq!(meta["machine"], sacmoe_agent::device::machine_type());
     assert!(!meta["machine"]["cpu"].as_str().unwrap().is_empty() && meta["machine"]["cpu_features"].is_array());
 }
@@ -122,6 +124,8 @@ fn each_kernel_path_is_deterministic_and_resumes_exactly() {
         raw.sac.critic_hidden = vec![256, 256];
         raw.moe.encoder_hidden = vec![256];
         raw.sac.kernels = kernels.parse().unwrap();
+        // The kernel paths are f32's (bf16 products are oneDNN's inside libtorch on either).
+        raw.sac.precision = sacmoe_core::config::Precision::F32;
         raw.validate().unwrap()
     };
     let d = tempfile::tempdir().unwrap();

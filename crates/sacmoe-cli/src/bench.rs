@@ -43,7 +43,9 @@ pub struct BenchArgs {
     /// rounds) for SAC and SAC-MoE at both sizes, one thread.
     #[arg(long, conflicts_with = "peers")]
     breakdown: bool,
-    /// The number formats of our products to measure (f32, bf16); bf16 keys and lines say so.
+    /// The number formats of our products to measure (auto, f32, bf16; auto is what training
+    /// takes on this machine: bf16 on a CPU with bf16 instructions, else f32); bf16 keys and
+    /// lines say so.
     #[arg(long, value_delimiter = ',', default_value = "f32", value_parser = str::parse::<Precision>)]
     precision: Vec<Precision>,
     /// Thread counts to measure.
@@ -588,8 +590,16 @@ fn bench_training(r: &mut Report, args: &BenchArgs, peers: &Peers, threads: usiz
     Ok(())
 }
 
-pub fn run(args: BenchArgs) -> Result<ExitCode> {
+pub fn run(mut args: BenchArgs) -> Result<ExitCode> {
     let device = parse_device(&args.device)?;
+    // `auto` is measured as what training takes here; each format once.
+    let mut formats = Vec::new();
+    for p in args.precision.iter().map(|&p| sacmoe_agent::device::resolve_precision(p, device)) {
+        if !formats.contains(&p) {
+            formats.push(p);
+        }
+    }
+    args.precision = formats;
     for &precision in &args.precision {
         sacmoe_agent::device::check_precision(precision, device)?;
     }

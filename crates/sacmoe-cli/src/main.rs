@@ -122,9 +122,10 @@ struct TrainArgs {
     /// Run folder to create.
     #[arg(long, required_unless_present = "resume")]
     out: Option<PathBuf>,
-    /// Number format of the networks' matrix products: f32, or bf16 (f32 accumulation; needs
-    /// AMX-BF16 or AVX512-BF16, or a GPU); sets sac.precision.
-    #[arg(long, value_parser = ["f32", "bf16"])]
+    /// Number format of the update's matrix products: auto (the default: bf16 on a CPU with
+    /// AMX-BF16 or AVX512-BF16, f32 elsewhere), f32, or bf16 (f32 accumulation; needs such a
+    /// CPU, or a GPU); sets sac.precision. Actions are taken in f32 either way.
+    #[arg(long, value_parser = ["auto", "f32", "bf16"])]
     precision: Option<String>,
     /// Continue the run in this folder from its checkpoint (to --steps, or its configured total).
     #[arg(long, conflicts_with_all = ["env", "algo", "config", "sets", "out", "precision"])]

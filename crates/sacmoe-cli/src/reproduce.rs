@@ -161,8 +161,8 @@ pub fn cmd_reproduce(a: ReproduceArgs) -> Result<()> {
     };
     let t = Table::load(table, &a)?;
     match mode {
-        Mode::Local | Mode::Submit => t.check_settings(Changed::refuse_unless(a.keep_changed_runs))?,
-        Mode::Status => t.check_settings(Changed::Report)?,
+        Mode::Local | Mode::Submit => t.check_settings(Changed::refuse_unless(a.keep_changed_runs), machine.device)?,
+        Mode::Status => t.check_settings(Changed::Report, machine.device)?,
         Mode::Task { .. } => {}
     }
     match mode {
@@ -281,8 +281,9 @@ impl Table {
     /// The runs in OUT whose settings (their config.toml) differ from what their cell gives
     /// now, each difference named: refused, kept with a warning, or reported ([`Changed`]). A
     /// finished run of another step count is [`finished`]'s error; an unfinished one continues
-    /// to the preset's steps.
-    fn check_settings(&self, then: Changed) -> Result<()> {
+    /// to the preset's steps. `sac.precision` is compared as it resolves on `device` here
+    /// (`auto` and `f32` are the same setting on a CPU without bf16 instructions).
+    fn check_settings(&self, then: Changed, device: tch::Device) -> Result<()> {
         let mut changed = Vec::new();
         for &(cell, seed) in &self.order {
             let dir = self.run_dir(cell, seed);
@@ -291,7 +292,7 @@ impl Table {
             let Ok(text) = std::fs::read_to_string(&path) else { continue };
             let theirs = RawConfig::from_toml(&text, &path.display().to_string())
                 .with_context(|| format!("{} is damaged: delete the run folder to train it again", path.display()))?;
-            let diff = config_diff(&theirs, &self.configs[cell].raw);
+            let diff = config_diff(&theirs, &self.configs[cell].raw, device);
             if !diff.is_empty() {
                 changed.push(format!("{} ({})", dir.display(), diff.join(", ")));
             }
@@ -573,8 +574,8 @@ impl Changed {
 }
 
 /// The keys whose values differ between two configs, as `key: theirs -> ours`, apart from
-/// `train.steps`.
-fn config_diff(theirs: &RawConfig, ours: &RawConfig) -> Vec<String> {
+/// `train.steps`; the number formats compared as they resolve on `device`.
+fn config_diff(theirs: &RawConfig, ours: &RawConfig, device: tch::Device) -> Vec<String> {
     fn walk(prefix: &str, a: &toml::Value, b: &toml::Value, out: &mut Vec<String>) {
         match (a, b) {
             (toml::Value::Table(x), toml::Value::Table(y)) => {
@@ -594,7 +595,11 @@ fn config_diff(theirs: &RawConfig, ours: &RawConfig) -> Vec<String> {
     fn show(v: Option<&toml::Value>) -> String {
         v.map_or("(unset)".into(), |v| v.to_string())
     }
-    let value = |c: &RawConfig| toml::Value::try_from(c).unwrap_or(toml::Value::Table(Default::default()));
+    let value = |c: &RawConfig| {
+        let mut c = c.clone();
+        c.sac.precision = sacmoe_agent::device::resolve_precision(c.sac.precision, device);
+        toml::Value::try_from(&c).unwrap_or(toml::Value::Table(Default::default()))
+    };
     let mut out = Vec::new();
     walk("", &value(theirs), &value(ours), &mut out);
     out.retain(|d| !d.starts_with("train.steps:"));
@@ -865,4 +870,27 @@ fn csv_table(spec: &TableSpec, rows: &[Row]) -> String {
         }
     }
     csv_text(&head, &records)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sacmoe_core::config::Precision;
+
+    /// A run made with `f32` is a run of a cell that now says `auto` exactly where `auto`
+    /// resolves to f32: on a CPU without bf16 instructions, or a GPU.
+    #[test]
+    fn number_formats_are_compared_as_they_resolve_here() {
+        let with = |p: Precision| {
+            let mut c = RawConfig::default();
+            c.sac.precision = p;
+            c
+        };
+        let (auto, f32, bf16) = (with(Precision::Auto), with(Precision::F32), with(Precision::Bf16));
+        let here = sacmoe_agent::device::cpu_has_bf16();
+        assert_eq!(config_diff(&f32, &auto, tch::Device::Cpu).is_empty(), !here);
+        assert_eq!(config_diff(&bf16, &auto, tch::Device::Cpu).is_empty(), here);
+        assert!(config_diff(&f32, &auto, tch::Device::Cuda(0)).is_empty());
+        assert_eq!(config_diff(&f32, &bf16, tch::Device::Cpu), vec!["sac.precision: \"f32\" -> \"bf16\"".to_string()]);
+    }
 }

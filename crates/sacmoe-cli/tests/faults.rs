@@ -676,7 +676,16 @@ fn bf16_on_a_cpu_without_bf16_instructions_is_refused_before_the_run_folder_exis
     assert!(!out.exists(), "no run folder is left");
     let o = sacmoe(&["train", "--env", "pendulum", "--precision", "f16", "--out", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("possible values: f32, bf16"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("possible values: auto, f32, bf16"), "{}", stderr(&o));
+    // The default, auto, is not refused there: it trains in f32, and meta.json says so.
+    let o = Command::new(env!("CARGO_BIN_EXE_sacmoe"))
+        .args(pendulum_train_args(&out, 300, 0, &[]))
+        .env("SACMOE_TEST_NO_BF16", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let meta = std::fs::read_to_string(out.join("meta.json")).unwrap();
+    assert!(meta.contains("\"precision\": \"f32\""), "{meta}");
 }
 
 /// `serve-env` answers a bad request with an error reply and goes on: reset seeds that are not

@@ -118,9 +118,10 @@ fn the_smoke_table_1_through_slurm_equals_the_local_table() {
     assert_eq!(numbers(&cluster, "table2"), numbers(&local, "table2"));
 }
 
-/// A table of one SAC cell on Track 1 long enough to be stopped mid-training, and a second
-/// cell whose runs ask for bf16 (refused on a node without bf16 instructions, which the tasks
-/// are told they are on).
+/// A table of one SAC cell on Track 1 long enough to be stopped mid-training (in f32: `auto`
+/// would resolve by what each task is told its node has, so a run stopped on a node without
+/// bf16 and resumed on one with it would change format), and a second cell whose runs ask for
+/// bf16 (refused on a node without bf16 instructions, which the tasks are told they are on).
 fn long_table(dir: &Path, steps: usize) -> PathBuf {
     write_table_base(dir);
     let table = dir.join("long.toml");
@@ -135,6 +136,7 @@ name = "sac-C"
 label = "SAC"
 algo = "sac"
 curriculum = "C"
+set = ['sac.precision = "f32"']
 [[cell]]
 name = "sac-bf16"
 label = "SAC bf16"

@@ -56,25 +56,30 @@ impl Algo {
     }
 }
 
-/// The number format of the networks' matrix products (design §2 [ours]). Parameters, Adam
-/// moments, losses, log-probabilities, the router and the entropy coefficient stay in f32
-/// either way, and checkpoints hold f32.
+/// The number format of the networks' matrix products (design §2, "Number formats" [ours]).
+/// Parameters, Adam moments, losses, log-probabilities, the router and the entropy coefficient
+/// stay in f32 either way, every action is taken with f32 products, and checkpoints hold f32.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
+    /// bf16 on a CPU with bfloat16 matrix instructions (AMX-BF16 or AVX512-BF16), where it
+    /// learns as f32 does at twice the speed; f32 elsewhere, GPUs included (where bf16's
+    /// parity is not measured). Resolved once per run; meta.json records the result.
+    Auto,
     /// Every product in f32.
     F32,
-    /// The MLP products (the critics, the SAC actor, the MoE encoder) in bfloat16 with f32
-    /// accumulation; needs a CPU with AMX-BF16 or AVX512-BF16, or a GPU.
+    /// The update's MLP products (the critics, the SAC actor, the MoE encoder) in bfloat16
+    /// with f32 accumulation; needs a CPU with AMX-BF16 or AVX512-BF16, or a GPU.
     Bf16,
 }
 
 impl Precision {
-    pub const ALL: [Precision; 2] = [Precision::F32, Precision::Bf16];
+    pub const ALL: [Precision; 3] = [Precision::Auto, Precision::F32, Precision::Bf16];
 
     /// The name in configs and on the command line.
     pub fn name(self) -> &'static str {
         match self {
+            Precision::Auto => "auto",
             Precision::F32 => "f32",
             Precision::Bf16 => "bf16",
         }
@@ -85,7 +90,7 @@ impl std::str::FromStr for Precision {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
-        Precision::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("{s:?}: use f32 or bf16"))
+        Precision::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("{s:?}: use auto, f32 or bf16"))
     }
 }
 
@@ -421,7 +426,7 @@ pub struct SacConfig {
     pub log_std_max: f64,
     pub actor_hidden: Vec<usize>,
     pub critic_hidden: Vec<usize>,
-    /// The number format of the matrix products (`--precision` sets it).
+    /// The number format of the matrix products (`--precision` sets it; `auto` by default).
     pub precision: Precision,
     /// The library of the f32 products on the CPU (`--kernels` sets it) [ours].
     pub kernels: Kernels,
@@ -444,7 +449,7 @@ impl Default for SacConfig {
             log_std_max: 2.0,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
-            precision: Precision::F32,
+            precision: Precision::Auto,
             kernels: Kernels::Auto,
         }
     }

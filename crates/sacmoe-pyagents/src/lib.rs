@@ -974,7 +974,7 @@ impl Model {
                 .view([shape[0] as i64, shape[1] as i64])
                 .to_kind(self.sac.kind)
                 .to_device(self.sac.device);
-            let out = self.sac.actor.forward(&x, None);
+            let out = self.sac.acting_policy().forward(&x, None);
             (sacmoe_agent::params::tensor_to_vec(&out.mean), sacmoe_agent::params::tensor_to_vec(&out.log_std))
         });
         let a = self.act.dim();
