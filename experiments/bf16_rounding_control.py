@@ -6,6 +6,9 @@ episodes per set as the parity runs. How far a policy's evaluation moves when on
 rounding of its products changes is the scale on which a bf16 - f32 difference of trained
 runs means nothing. One JSON line per run and set into OUT/rounding.jsonl (trained=,
 evaluated=), then the table on stdout: per run, distance in its own format and in the other.
+Since actions are taken with f32 products whatever the format (docs/design.md §2, "Number
+formats"; the change this control led to), the swap changes nothing for a binary of that
+change or later: the control measures binaries before it (a frozen copy given as SACMOE).
 
     python3 experiments/bf16_rounding_control.py ~/.cache/sacmoe/experiments/bf16
 """
