@@ -3,7 +3,8 @@
 # (CELL; by default sac-moe-A, the paper's configuration with curriculum A; an ablation such as
 # CELL=obs-router otherwise) trained past the medium budget towards the paper's 1M steps, and
 # analysed on the authors' five frictions at the given budgets (thousands of steps; 300 is the
-# medium cell itself).
+# medium cell itself: given alone, the seed stops there, as the paired comparison with the told
+# router needs).
 #   [CELL=obs-router] experiments/router_walker_long.sh SEED OUT 300 400 500 ...
 # Resumable: rerunning the same command continues the training where it stopped and skips the
 # snapshots taken (a continued run equals an uninterrupted one). Layout in OUT:
@@ -38,12 +39,12 @@ for k in "$@"; do
         later+=("$k")
     fi
 done
+# Only the medium budget asked for: nothing to continue.
+[ ${#later[@]} -gt 0 ] || exit 0
 if [ ! -d "$long" ]; then
     mkdir -p "$(dirname "$long")"
     cp -r "$cell" "$long.tmp" && rm -f "$long.tmp/finished.json" && mv "$long.tmp" "$long"
 fi
-if [ ${#later[@]} -gt 0 ]; then
-    SACMOE_BIN="$bin" "$root/experiments/router_snapshots.sh" "$long" "$name" "$out" "${later[@]}" &
-fi
+SACMOE_BIN="$bin" "$root/experiments/router_snapshots.sh" "$long" "$name" "$out" "${later[@]}" &
 [ -f "$long/finished.json" ] || "$bin" train --resume "$long" --steps 1000000 --threads 1
 wait

@@ -21,18 +21,21 @@ pub enum DeviceError {
 
 /// Whether this CPU has bfloat16 matrix instructions: AMX-BF16 or AVX512-BF16 on x86 (the
 /// flags Linux reports in /proc/cpuinfo), BF16 on ARM. `SACMOE_TEST_NO_BF16=1` says no (for
-/// the tests of the refusal on machines that have them).
+/// the tests of the refusal on machines that have them). The CPU is read once per process
+/// (every agent, meta.json, a resume's check and `reproduce`'s per-run comparison resolve
+/// `auto` through it).
 pub fn cpu_has_bf16() -> bool {
-    if std::env::var_os("SACMOE_TEST_NO_BF16").is_some() {
-        return false;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512bf16") {
-        return true;
-    }
-    std::fs::read_to_string("/proc/cpuinfo")
-        .map(|s| s.split_whitespace().any(|w| matches!(w, "amx_bf16" | "avx512_bf16" | "bf16")))
-        .unwrap_or(false)
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    std::env::var_os("SACMOE_TEST_NO_BF16").is_none()
+        && *HAS.get_or_init(|| {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512bf16") {
+                return true;
+            }
+            std::fs::read_to_string("/proc/cpuinfo")
+                .map(|s| s.split_whitespace().any(|w| matches!(w, "amx_bf16" | "avx512_bf16" | "bf16")))
+                .unwrap_or(false)
+        })
 }
 
 /// The first value of the field `name` ("model name", "cpu family", ...) in Linux's

@@ -139,8 +139,9 @@ fn read_meta(dir: &Path) -> serde_json::Map<String, serde_json::Value> {
 ///   checkpoint being the record the run continues from: a file that is missing, unreadable or
 ///   edited is mended, with a warning naming what changed; its other entries are kept;
 /// - a resume on another machine type, device, thread count, number format (`auto` resolves
-///   per machine) or kernel path than the run started with is recorded (`resumed_on`, one entry with its step per such resume), with a warning that from
-///   there on the run is not bit-identical to an uninterrupted one. A meta.json from before the
+///   per machine) or kernel path than the run started with is recorded (`resumed_on`, one
+///   entry with its step per such resume), with a warning that from there on the run is not
+///   bit-identical to an uninterrupted one. A meta.json from before the
 ///   machine was recorded says nothing to compare with.
 pub(crate) fn resume_meta(
     out: &Path,

@@ -22,9 +22,9 @@ pub struct Sac {
     pub act_dim: usize,
     pub actor: Policy,
     /// With bf16 products (`sac.precision = "bf16"`, or `auto` on a CPU with bf16 instructions):
-    /// the actor over its f32 parameters ([`Policy::wide_view`]),
-    /// which every action and routing read (rollouts, evaluation, analysis) while the update's
-    /// products run in bf16 (design §2, "Number formats").
+    /// the actor over its f32 parameters ([`Policy::wide_view`]), which every action and routing
+    /// read (rollouts, evaluation, analysis) while the update's products run in bf16 (design §2,
+    /// "Number formats").
     acting: Option<Policy>,
     pub critic: TwinCritic,
     pub critic_target: ParamStore,

@@ -461,8 +461,11 @@ fn a_cell_may_run_fewer_seeds_than_the_table() {
     assert!(md.contains("| SAC (2 of 3 seeds) | C |"), "{md}");
     // Under the table, where its runs were trained: one way here, two once a run says it was
     // trained on another CPU.
-    let precision = if sacmoe_agent::device::cpu_has_bf16() { "bf16" } else { "f32" };
-    assert!(md.contains(&format!("\nTrained in {precision} (")) && md.contains("), 1 thread, Cpu on "), "{md}");
+    let precision = sacmoe_agent::device::resolve_precision(sacmoe_core::config::Precision::Auto, tch::Device::Cpu);
+    assert!(
+        md.contains(&format!("\nTrained in {} (", precision.name())) && md.contains("), 1 thread, Cpu on "),
+        "{md}"
+    );
     let meta_path = out.join("runs/c/seed_1/meta.json");
     let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
     meta["machine"]["cpu"] = "Another CPU".into();
