@@ -46,3 +46,12 @@ def test_an_unknown_cell_or_set_is_a_clear_error(tmp_path):
     assert out.returncode == 2 and "no evaluation set walker-eval:2.0" in out.stderr, out.stderr
     out = run(tmp_path, "a", "b", "--metric", "laps")
     assert out.returncode == 2 and "no metric laps: it has distance, forward_velocity, return" in out.stderr
+
+
+def test_an_unquoted_comma_is_a_clear_error(tmp_path):
+    # A model name with an unquoted comma shifts the seed column: exit 2 naming the line.
+    csv = tmp_path / "table3-seeds.csv"
+    csv.write_text(SEEDS_CSV + "c,told [ours, privileged],A,0,walker-eval:1.0,6.0,1.0,100,10\n")
+    out = run_bench("paired.py", csv, "a", "b")
+    assert out.returncode == 2 and "line 13: the seed is not a number" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
