@@ -57,9 +57,6 @@ struct Selection<T> {
     topk: Vec<i64>,
     /// `[E, N]`: 1 where chosen, else 0.
     mask: Vec<T>,
-    /// `[E, N]`: its log, 0 where chosen, else -inf (libtorch's log of zeros takes its slow
-    /// path for special values: 90 µs for a batch's 8192 entries on Zen 5, 15 softmaxes' worth).
-    log_mask: Vec<T>,
     /// `[E, N]`: the (k+1)-th largest logit of the token where chosen, else the k-th.
     thresholds: Vec<T>,
     /// Per expert, the tokens it serves, in token order.
@@ -72,7 +69,6 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
         let mut sel = Selection {
             topk: Vec::with_capacity(n * k),
             mask: vec![zero; e * n],
-            log_mask: vec![neg_inf; e * n],
             thresholds: vec![zero; e * n],
             served: (0..e).map(|_| Vec::with_capacity(n * k / e + 1)).collect(),
         };
@@ -99,7 +95,6 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
                 if rank < k {
                     sel.topk.push(x as i64);
                     sel.mask[at] = one;
-                    sel.log_mask[at] = zero;
                     sel.thresholds[at] = kplus1;
                     sel.served[x].push(t as i64);
                 } else {
@@ -115,7 +110,6 @@ impl<T: Copy + PartialOrd + From<f32>> Selection<T> {
 struct Selected {
     topk: Tensor,
     mask: Tensor,
-    log_mask: Tensor,
     thresholds: Tensor,
     served: Tensor,
     served_weights: Tensor,
@@ -144,7 +138,6 @@ impl Selected {
         Selected {
             topk: Tensor::from_slice(&sel.topk).view([n, k as i64]).to_device(device),
             mask: en(&sel.mask),
-            log_mask: en(&sel.log_mask),
             thresholds: en(&sel.thresholds),
             served: Tensor::from_slice(&sel.served.concat()).to_device(device),
             served_weights: Tensor::from_slice(&weight_pos).to_device(device),
@@ -274,11 +267,13 @@ impl MoeActor {
             Some(eps) => &logits + eps.tr() / e as f64,
             None => logits.shallow_clone(),
         };
-        let Selected { topk, mask, log_mask, thresholds, served, served_weights, counts } = Selected::of(&noisy, k);
+        let Selected { topk, mask, thresholds, served, served_weights, counts } = Selected::of(&noisy, k);
         let weights = match self.cfg.gate {
             // probs / (sum of the chosen probs) on the chosen experts is the softmax over the
-            // chosen logits alone: add log(mask) (0 or -inf), so unchosen experts get exactly 0.
-            Gate::Renormalised => (&noisy + log_mask).softmax(0, kind),
+            // chosen logits alone: unchosen experts' logits set to -inf, so they get exactly 0
+            // (the values of noisy + log(mask); libtorch's log of the zeros takes its slow
+            // special-value path, 90 µs a batch on Zen 5, 15 softmaxes' worth).
+            Gate::Renormalised => noisy.masked_fill(&mask.eq(0.0), f64::NEG_INFINITY).softmax(0, kind),
             Gate::Softmax => noisy.softmax(0, kind) * &mask,
         };
         Routing {
