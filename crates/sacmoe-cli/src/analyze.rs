@@ -703,12 +703,13 @@ fn activation_png(out: &std::path::Path, panels: &[Panel], experts: usize, set: 
     let root = root.titled(&format!("Expert mix by friction ({set})"), ("sans-serif", 22)).map_err(err)?;
     for (area, (count, bars)) in root.split_evenly((2, 2)).iter().zip(panels) {
         let n = bars.len().max(1) as f64;
+        let (corner, top) = legend_room(bars);
         let mut chart = ChartBuilder::on(area)
             .caption(count.describe(), ("sans-serif", 16))
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(-0.5..n - 0.5, 0.0..1.0)
+            .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
             .map_err(err)?;
         let labels: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
         chart
@@ -733,10 +734,25 @@ fn activation_png(out: &std::path::Path, panels: &[Panel], experts: usize, set: 
                 .label(format!("expert {e}"))
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled()));
         }
-        series_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        series_legend(&mut chart, corner)?;
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// The share of a panel's height below its top that the legend of four experts covers (85 of
+/// the ~365 pixels of a panel's plot area in `activation_png`), with a margin.
+const LEGEND_BAND: f64 = 0.28;
+
+/// Where a panel of bar groups leaves room for its legend, and its y axis's top: the upper
+/// corner over the lower of the two end groups, the axis extended above 1 where both end
+/// groups reach into the legend's band (the dry floor's expert at 96% hid behind the legend).
+fn legend_room(bars: &[(String, Vec<f64>)]) -> (SeriesLabelPosition, f64) {
+    let peak = |b: Option<&(String, Vec<f64>)>| b.map_or(0.0, |(_, fr)| fr.iter().copied().fold(0.0, f64::max));
+    let (left, right) = (peak(bars.first()), peak(bars.last()));
+    let corner = if left < right { SeriesLabelPosition::UpperLeft } else { SeriesLabelPosition::UpperRight };
+    let top = if left.min(right) > 1.0 - LEGEND_BAND { 1.0 / (1.0 - LEGEND_BAND) } else { 1.0 };
+    (corner, top)
 }
 
 /// `want` indices evenly spread over `0..n` (all of them when `n <= want`).
@@ -985,4 +1001,28 @@ fn write_trajectory(
         .collect();
     track_png(&out.join("trajectory_experts.png"), env.track(), &ctx.segments, title, &traces)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bars(groups: &[[f64; 4]]) -> Vec<(String, Vec<f64>)> {
+        groups.iter().enumerate().map(|(i, g)| (i.to_string(), g.to_vec())).collect()
+    }
+
+    #[test]
+    fn the_legend_goes_where_the_bars_leave_room() {
+        // The paper's shape: spread on ice (left), one expert at 96% on the dry floor (right).
+        let (corner, top) = legend_room(&bars(&[[0.2, 0.35, 0.36, 0.05], [0.01, 0.96, 0.02, 0.01]]));
+        assert!(matches!(corner, SeriesLabelPosition::UpperLeft));
+        assert_eq!(top, 1.0);
+        let (corner, top) = legend_room(&bars(&[[0.9, 0.1, 0.0, 0.0], [0.3, 0.3, 0.2, 0.2]]));
+        assert!(matches!(corner, SeriesLabelPosition::UpperRight));
+        assert_eq!(top, 1.0);
+        // Both ends tall: the axis grows so that the legend sits above every bar.
+        let (_, top) = legend_room(&bars(&[[0.8, 0.1, 0.1, 0.0], [0.0, 0.95, 0.05, 0.0]]));
+        assert!(top * (1.0 - LEGEND_BAND) >= 0.95, "top {top}");
+        assert_eq!(legend_room(&[]).1, 1.0);
+    }
 }
