@@ -41,11 +41,11 @@ def main():
     metric = a.metric or cols[5]
     if metric not in cols[5:-1]:
         fail(f"{a.csv} has no metric {metric}: it has {', '.join(cols[5:-1])}")
-    try:
-        value = {(r["cell"], r["eval_set"], int(r["seed"])): r[metric] for r in rows}
-    except (TypeError, ValueError):
-        bad = next(i for i, r in enumerate(rows, 2) if not (r["seed"] or "").isdigit())
-        fail(f"{a.csv} line {bad}: the seed is not a number (a field with a comma that is not quoted?)")
+    value = {}
+    for line, r in enumerate(rows, 2):
+        if not (r["seed"] or "").isdigit():
+            fail(f"{a.csv} line {line}: the seed is not a number (a field with a comma that is not quoted?)")
+        value[(r["cell"], r["eval_set"], int(r["seed"]))] = r[metric]
     cells = list(dict.fromkeys(r["cell"] for r in rows))
     sets = list(dict.fromkeys(r["eval_set"] for r in rows))
     for c in [a.a] + a.b:
